@@ -1,0 +1,156 @@
+"""The `dldsctl` command line: parses, validates and prints; the work happens in the library."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from dldsctl.errors import UsageError
+
+
+class _Group(typer.core.TyperGroup):
+    """Turns UsageError anywhere below into one line on stderr and exit code 2."""
+
+    def invoke(self, ctx):  # type: ignore[no-untyped-def]
+        try:
+            return super().invoke(ctx)
+        except UsageError as exc:
+            err_console.print(f"[red]error:[/red] {exc}", highlight=False, soft_wrap=True)
+            raise typer.Exit(2) from None
+
+
+err_console = Console(stderr=True)
+app = typer.Typer(
+    cls=_Group,
+    name="dldsctl",
+    help="Train, compare and inspect deep sequenced LDS (dLDS) policies on Metaworld "
+    "(paper: 'Deep Sequenced Linear Dynamical Systems for Manipulation Policy Learning').",
+    rich_markup_mode="rich",
+    context_settings={"help_option_names": ["-h", "--help"]},
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+)
+console = Console()
+
+
+@app.command()
+def demo(
+    task: Annotated[str, typer.Option(help="Metaworld task, e.g. reach-v2 (alias of reach-v3).")],
+    out: Annotated[Path, typer.Option(help="Output .npy (one episode) or .npz (several).")],
+    seed: Annotated[int, typer.Option(help="Seed of the goal variations.")] = 0,
+    episodes: Annotated[int, typer.Option(min=1, help="Episodes to record.")] = 1,
+    max_steps: Annotated[int, typer.Option(min=1, help="Step limit per episode.")] = 500,
+) -> None:
+    """Record Metaworld's scripted expert; save its hand positions obs[:, 0:3] as (T, 3).
+
+    Each episode stops at the expert's first success (or at --max-steps). With --episodes 1 the
+    file is a .npy of shape (T, 3); with more, an .npz holding episode_0, episode_1, … .
+    """
+    from dldsctl.demos import record_expert
+    from dldsctl.envs import resolve_task
+
+    t = resolve_task(task)
+    if t.is_alias:
+        console.print(f"'{t.requested}' is an alias of Metaworld 3's '{t.name}'")
+    if episodes > 1 and out.suffix != ".npz":
+        out = out.with_suffix(".npz")
+    _check_writable(out.parent)
+    demos = record_expert(t.name, seed, episodes, max_steps)
+    for i, d in enumerate(demos):
+        status = (
+            f"[green]succeeded at step {d.success_step}[/green]"
+            if d.success_step is not None
+            else f"[red]did not succeed in {max_steps} steps[/red]"
+        )
+        console.print(f"episode {i}: expert {status}; {len(d.positions)} rows")
+    if episodes == 1:
+        import numpy as np
+
+        np.save(out, demos[0].positions)
+    else:
+        import numpy as np
+
+        np.savez(out, **{f"episode_{i}": d.positions for i, d in enumerate(demos)})
+    console.print(f"wrote {out}")
+
+
+def _check_writable(directory: Path) -> None:
+    import os
+
+    probe = directory
+    while not probe.exists():
+        probe = probe.parent
+    if not probe.is_dir() or not os.access(probe, os.W_OK):
+        raise UsageError(f"cannot write to {directory}")
+
+
+@app.command()
+def extract(
+    demo_file: Annotated[
+        Path, typer.Argument(metavar="DEMO", help=".npy (T, m), one-array .npz or headerless .csv")
+    ],
+    units: Annotated[int, typer.Option(help="Number of dLDS units n.")] = 1,
+    segment: Annotated[
+        str, typer.Option(help="equal (Eq. 15) or auto (best breakpoints).")
+    ] = "equal",
+    steps: Annotated[int, typer.Option(min=1, help="Loss evaluations of the gradient fit.")] = 600,
+    lr: Annotated[
+        float, typer.Option(min=0.0, help="Step scale of the gradient fit (L-BFGS).")
+    ] = 1.0,
+    out: Annotated[
+        Path | None, typer.Option(help="Output directory [default: beside the demo].")
+    ] = None,
+) -> None:
+    """Fit dLDS units to a demonstration (Algorithm 1) beside the least squares of Eq. 6.
+
+    Writes fit.json (per unit: segment, goal, eigenvalues, R, one-step and open-loop MSE, and the
+    closed-form fit), fit.npz (Q, Λ, R of every unit) and fit.png (demo vs reconstruction).
+    """
+    import torch
+
+    from dldsctl.demos import load_demo
+    from dldsctl.extraction import extract as run_extract
+    from dldsctl.extraction import write_fit
+
+    torch.set_num_threads(1)
+    y = load_demo(demo_file)
+    out_dir = out if out is not None else demo_file.parent
+    _check_writable(out_dir)
+    ex = run_extract(y, str(demo_file), units=units, segment=segment, steps=steps, lr=lr)
+    table = Table(title=f"dLDS units of {demo_file} (T={len(y)}, fitted in {ex.seconds:.2f} s)")
+    for col in (
+        "unit",
+        "rows",
+        "goal",
+        "eigenvalues",
+        "one-step MSE",
+        "least-squares MSE",
+        "LS stable",
+    ):
+        table.add_column(col)
+    from dldsctl.lds import is_stable
+
+    for j, u in enumerate(ex.units):
+        table.add_row(
+            str(j),
+            f"{u.start}–{u.end}",
+            ", ".join(f"{g:.3f}" for g in u.goal),
+            ", ".join(f"{e:.3f}" for e in sorted(u.eigenvalues)),
+            f"{u.one_step_mse:.3e}",
+            f"{ex.least_squares_mse(j):.3e}",
+            "yes" if is_stable(ex.least_squares[j]) else "no",
+        )
+    console.print(table)
+    for path in write_fit(ex, out_dir):
+        console.print(f"wrote {path}")
+
+
+def main() -> None:
+    """Entry point of the `dldsctl` console script."""
+    logging.basicConfig(level=logging.WARNING, format="%(message)s")
+    app()

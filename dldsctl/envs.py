@@ -1,0 +1,136 @@
+"""Metaworld 3 tasks: the registry, the paper's -v2 names, and a batch of seeded envs.
+
+The batch steps raw ``SawyerXYZEnv`` instances in one Python loop (what gymnasium's
+``SyncVectorEnv`` does, minus its wrappers and auto-reset). Every env of a batch draws its goal
+variation at each reset from its own generator, a pure function of (seed, env index, episode),
+so a run resumed after a crash sees exactly the goals it would have seen.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from dldsctl.errors import UsageError, closest
+
+log = logging.getLogger(__name__)
+
+#: The seven tasks of the paper (§5), as Metaworld 3 names.
+PAPER_TASKS = (
+    "faucet-open-v3",
+    "reach-v3",
+    "soccer-v3",
+    "assembly-v3",
+    "push-v3",
+    "box-close-v3",
+    "bin-picking-v3",
+)
+#: Episode length used throughout the paper (Appendix C).
+EPISODE_LENGTH = 100
+#: Metres of mocap motion per unit of action (Metaworld's ``action_scale``).
+ACTION_SCALE = 0.01
+#: Observation layout: the hand position is obs[0:3].
+HAND = slice(0, 3)
+OBS_DIM = 39
+ACTION_DIM = 4
+
+
+@functools.cache
+def all_tasks() -> tuple[str, ...]:
+    """Every Metaworld 3 MT1 task name."""
+    import metaworld
+
+    return tuple(sorted(metaworld.MT1.ENV_NAMES))
+
+
+@dataclass(frozen=True)
+class Task:
+    """A task as the user named it and as Metaworld 3 knows it."""
+
+    name: str  # canonical -v3 name
+    requested: str  # what the user typed
+
+    @property
+    def is_alias(self) -> bool:
+        return self.name != self.requested
+
+
+def resolve_task(requested: str) -> Task:
+    """Map a user's task name (``reach``, ``reach-v2``, ``reach-v3``) to a Metaworld 3 task."""
+    base = requested.strip()
+    for suffix in ("-v2", "-v3"):
+        if base.endswith(suffix):
+            base = base[: -len(suffix)]
+    name = f"{base}-v3"
+    if name not in all_tasks():
+        raise UsageError(f"unknown task '{requested}'{closest(name, list(all_tasks()))}")
+    task = Task(name=name, requested=requested)
+    if requested.endswith("-v2"):
+        log.info(
+            "'%s' is an alias of Metaworld 3's '%s' (only Metaworld 3 installs)", requested, name
+        )
+    return task
+
+
+def expert_policy(task: str):
+    """Metaworld's scripted expert for ``task`` (``Sawyer<Task>V3Policy``)."""
+    import metaworld.policies as policies
+
+    camel = "".join(part.capitalize() for part in task.removesuffix("-v3").split("-"))
+    cls = getattr(policies, f"Sawyer{camel}V3Policy", None)
+    if cls is None:
+        raise UsageError(f"Metaworld ships no scripted expert for '{task}'")
+    return cls()
+
+
+@functools.cache
+def _benchmark(task: str, seed: int):
+    import metaworld
+
+    return metaworld.MT1(task, seed=seed)
+
+
+class EnvBatch:
+    """``num_envs`` Metaworld envs of one task, stepped together, reset together.
+
+    ``seed`` fixes the 50 goal variations (Metaworld's MT1 seed) and, with ``stream``, the
+    per-env generators that pick a variation at each reset; training and evaluation use
+    different streams of the same seed.
+    """
+
+    def __init__(self, task: str, num_envs: int, seed: int, stream: int = 0) -> None:
+        bench = _benchmark(task, seed)
+        self.tasks = bench.train_tasks
+        cls = bench.train_classes[task]
+        self.envs = [cls() for _ in range(num_envs)]
+        for i, env in enumerate(self.envs):
+            env.seed(seed * 10_007 + i + 1_000_003 * stream)
+        self.seed = seed
+        self.stream = stream
+        self.num_envs = num_envs
+
+    def reset(self, episode: int) -> np.ndarray:
+        """Start episode number ``episode`` (counted per env) in every env; returns (N, 39)."""
+        obs = np.empty((self.num_envs, OBS_DIM))
+        for i, env in enumerate(self.envs):
+            rng = np.random.default_rng([self.seed, self.stream, i, episode])
+            env.set_task(self.tasks[int(rng.integers(len(self.tasks)))])
+            obs[i] = env.reset()[0]
+        return obs
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Apply one (N, 4) action; returns observations (N, 39), rewards (N,), successes (N,)."""
+        obs = np.empty((self.num_envs, OBS_DIM))
+        rewards = np.empty(self.num_envs)
+        success = np.empty(self.num_envs, dtype=bool)
+        for i, env in enumerate(self.envs):
+            o, r, _, _, info = env.step(actions[i])
+            obs[i], rewards[i], success[i] = o, r, info["success"] > 0
+        return obs, rewards, success
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()

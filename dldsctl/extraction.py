@@ -1,0 +1,150 @@
+"""Learning from demonstration (§4.2): fit n dLDS units to a demo and write fit.json/.npz/.png."""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from dldsctl import lds
+from dldsctl.errors import UsageError
+
+
+@dataclass
+class Extraction:
+    """The units fitted to one demo, each with its closed-form (Eq. 6) counterpart."""
+
+    demo: str
+    y: np.ndarray
+    units: list[lds.UnitFit]
+    least_squares: list[np.ndarray]
+    seconds: float
+
+    def least_squares_mse(self, j: int) -> float:
+        unit = self.units[j]
+        seg = torch.as_tensor(self.y[unit.start : unit.end + 1])
+        r = torch.as_tensor(self.least_squares[j])
+        return float(lds.one_step_mse(r, seg, seg[-1]))
+
+    def rollout(self, j: int) -> np.ndarray:
+        """Open-loop reconstruction of unit j's segment from its first point (Eq. 7)."""
+        u = self.units[j]
+        return lds.open_loop_rollout(u.r, self.y[u.start], u.goal, u.end - u.start)
+
+    def rollout_mse(self, j: int) -> float:
+        u = self.units[j]
+        return float(((self.rollout(j) - self.y[u.start : u.end + 1]) ** 2).mean())
+
+    def total_one_step_mse(self) -> float:
+        """One-step MSE over all transitions of the demo, each predicted by its unit."""
+        sq, count = 0.0, 0
+        for u in self.units:
+            n = u.end - u.start
+            sq += u.one_step_mse * n
+            count += n
+        return sq / count
+
+
+def extract(
+    y: np.ndarray, demo: str, units: int, segment: str, steps: int, lr: float, seed: int = 0
+) -> Extraction:
+    """Segment the demo (Eq. 15 or automatic breakpoints) and fit one unit per segment."""
+    rows, dim = y.shape
+    if units < 1:
+        raise UsageError(f"--units must be at least 1, got {units}")
+    need = lds.min_segment_rows(dim)
+    if units * (need - 1) + 1 > rows:
+        raise UsageError(
+            f"{units} units need at least {units * (need - 1) + 1} rows of a {dim}-d demo, "
+            f"it has {rows}"
+        )
+    try:
+        lds.least_squares_lds(y)
+    except lds.SingularTrajectoryError as exc:
+        raise UsageError(f"{demo}: {exc}") from None
+    if segment == "equal":
+        segments = lds.equal_segments(rows, units)
+    elif segment == "auto":
+        segments = lds.auto_segments(y, units)
+    else:
+        raise UsageError(f"--segment must be 'equal' or 'auto', got '{segment}'")
+    start = time.perf_counter()
+    fits = lds.fit_units(segments, y, steps=steps, lr=lr, seed=seed)
+    seconds = time.perf_counter() - start
+    closed = []
+    for a, b in segments:
+        try:
+            closed.append(lds.least_squares_lds(y[a : b + 1]))
+        except lds.SingularTrajectoryError:
+            seg = y[a : b + 1]
+            x, d = seg[:-1] - seg[-1], seg[1:] - seg[:-1]
+            closed.append(np.linalg.lstsq(x, d, rcond=None)[0].T)  # minimum-norm fallback
+    return Extraction(demo=demo, y=y, units=fits, least_squares=closed, seconds=seconds)
+
+
+def _eig_list(r: np.ndarray) -> list:
+    eig = np.linalg.eigvals(r)
+    if np.all(np.abs(eig.imag) < 1e-12):
+        return sorted(float(e) for e in eig.real)
+    return [[float(e.real), float(e.imag)] for e in eig]
+
+
+def to_json(ex: Extraction) -> dict:
+    """The fit.json document (see README, 'extract')."""
+    rows, dim = ex.y.shape
+    units = []
+    for j, u in enumerate(ex.units):
+        ls = ex.least_squares[j]
+        units.append(
+            {
+                "start": u.start,
+                "end": u.end,
+                "goal": u.goal.tolist(),
+                "eigenvalues": sorted(float(e) for e in u.eigenvalues),
+                "R": u.r.tolist(),
+                "one_step_mse": u.one_step_mse,
+                "rollout_mse": ex.rollout_mse(j),
+                "least_squares": {
+                    "R": ls.tolist(),
+                    "eigenvalues": _eig_list(ls),
+                    "stable": lds.is_stable(ls),
+                    "one_step_mse": ex.least_squares_mse(j),
+                },
+            }
+        )
+    return {
+        "demo": ex.demo,
+        "T": rows,
+        "dim": dim,
+        "seconds": ex.seconds,
+        "total_one_step_mse": ex.total_one_step_mse(),
+        "units": units,
+    }
+
+
+def write_fit(ex: Extraction, out: Path) -> list[Path]:
+    """Write fit.json, fit.npz and fit.png into ``out``; returns the paths written."""
+    from dldsctl.plots import plot_extraction
+
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write-test"
+        probe.touch()
+        probe.unlink()
+    except OSError as exc:
+        raise UsageError(f"cannot write to {out}: {exc.strerror or exc}") from None
+    paths = [out / "fit.json", out / "fit.npz", out / "fit.png"]
+    paths[0].write_text(json.dumps(to_json(ex), indent=2))
+    np.savez(
+        paths[1],
+        Q=np.stack([u.q for u in ex.units]),
+        Lambda=np.stack([u.lam for u in ex.units]),
+        R=np.stack([u.r for u in ex.units]),
+        segments=np.array([[u.start, u.end] for u in ex.units]),
+    )
+    plot_extraction(ex, paths[2])
+    return paths

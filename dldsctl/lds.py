@@ -1,0 +1,329 @@
+"""The dLDS maths of the paper (§3, §4.1, §4.2, Appendix A and B) as batched torch functions.
+
+Every function is differentiable and works on a leading batch of units or environments.
+Shapes: ``m`` is the state dimension, ``n`` the number of units, ``B`` a batch, ``k`` steps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+#: Bound on the log singular values of Q: cond(Q) <= exp(2 * LOG_SIGMA_MAX) ~ 403.
+LOG_SIGMA_MAX = 3.0
+
+
+# ---------------------------------------------------------------------------------------------
+# Eq. 9-10: R = Q · diag(-sigmoid(Λ)) · Q⁻¹
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class EigenParams:
+    """Unconstrained parameters of n units: Q = expm(K₁) · diag(exp(σ)) · expm(K₂).
+
+    ``left``/``right`` (n, m, m) are made skew-symmetric, so expm(·) is a rotation; ``log_sigma``
+    (n, m) is squashed to (−LOG_SIGMA_MAX, LOG_SIGMA_MAX); ``lam`` (n, m) holds Λ of Eq. 9.
+    """
+
+    left: Tensor
+    log_sigma: Tensor
+    right: Tensor
+    lam: Tensor
+
+
+def eigenvector_matrix(left: Tensor, log_sigma: Tensor, right: Tensor) -> tuple[Tensor, Tensor]:
+    """Q and Q⁻¹ from an SVD-shaped parameterisation that cannot become singular.
+
+    Q = U · diag(s) · V with U = expm(A − Aᵀ), V = expm(B − Bᵀ) rotations and
+    s = exp(c · tanh(σ / c)), c = LOG_SIGMA_MAX. This covers every invertible matrix of positive
+    determinant (R does not change when a column of Q flips sign, so nothing is lost), its
+    inverse is exact and solve-free, Vᵀ · diag(1/s) · Uᵀ, and its condition number is bounded by
+    exp(2c) for *any* parameter values. Hence no optimiser step can make Q singular, nor R NaN or
+    unbounded: ‖R‖ ≤ cond(Q) · max|eig| < exp(2c).
+    """
+    rot_u = torch.linalg.matrix_exp(left - left.transpose(-1, -2))
+    rot_v = torch.linalg.matrix_exp(right - right.transpose(-1, -2))
+    log_s = LOG_SIGMA_MAX * torch.tanh(log_sigma / LOG_SIGMA_MAX)
+    q = rot_u * torch.exp(log_s).unsqueeze(-2) @ rot_v
+    q_inv = rot_v.transpose(-1, -2) * torch.exp(-log_s).unsqueeze(-2) @ rot_u.transpose(-1, -2)
+    return q, q_inv
+
+
+#: Margin that keeps −sigmoid(Λ) strictly inside (−1, 0) where sigmoid saturates in floats.
+EIGEN_MARGIN = 1e-6
+
+
+def stable_eigenvalues(lam: Tensor) -> Tensor:
+    """Eq. 9 (and Eq. 16): Λ_s = −sigmoid(Λ), kept strictly in (−1, 0).
+
+    In floating point sigmoid(37) is exactly 1, so the sigmoid is squeezed into
+    (EIGEN_MARGIN, 1 − EIGEN_MARGIN); the difference to Eq. 9 is below 1e-6.
+    """
+    return -(EIGEN_MARGIN + (1 - 2 * EIGEN_MARGIN) * torch.sigmoid(lam))
+
+
+def lds_matrix(params: EigenParams) -> Tensor:
+    """Eq. 10 (and Eq. 17): R = Q · diag(Λ_s) · Q⁻¹ for n units at once, shape (n, m, m)."""
+    q, q_inv = eigenvector_matrix(params.left, params.log_sigma, params.right)
+    return (q * stable_eigenvalues(params.lam).unsqueeze(-2)) @ q_inv
+
+
+def init_params(
+    n: int, m: int, eigenvalue: float = -0.1, noise: float = 0.0, seed: int | None = None
+) -> EigenParams:
+    """Parameters with Q = I (plus optional noise) and all eigenvalues equal to ``eigenvalue``."""
+    gen = torch.Generator().manual_seed(seed) if seed is not None else None
+
+    def jitter(*shape: int) -> Tensor:
+        return noise * torch.randn(*shape, generator=gen, dtype=torch.float64)
+
+    lam0 = float(np.log(-eigenvalue / (1.0 + eigenvalue)))  # sigmoid⁻¹(−eigenvalue), Eq. 9
+    return EigenParams(
+        left=jitter(n, m, m),
+        log_sigma=jitter(n, m),
+        right=jitter(n, m, m),
+        lam=torch.full((n, m), lam0, dtype=torch.float64) + jitter(n, m),
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# Eq. 7-8, 18-19: Euler integration towards a goal
+# ---------------------------------------------------------------------------------------------
+
+
+def euler_rollout(
+    r: Tensor,
+    y0: Tensor,
+    goal: Tensor,
+    steps: int,
+    dt: float = 1.0,
+    residual: Tensor | None = None,
+) -> tuple[Tensor, Tensor]:
+    """Integrate ẏ = R (y − g) + δ (Eq. 18), y ← y + ẏ·Δt (Eq. 19) for ``steps`` steps.
+
+    ``r`` is (m, m) or (B, m, m); ``y0`` and ``goal`` are (B, m); ``residual`` is (B, k, m).
+    Returns the velocities ẏ (B, k, m) and the positions y₀…y_k (B, k + 1, m).
+    """
+    velocities = []
+    positions = [y0]
+    y = y0
+    for i in range(steps):
+        vel = ((y - goal).unsqueeze(-2) @ r.transpose(-1, -2)).squeeze(-2)
+        if residual is not None:
+            vel = vel + residual[..., i, :]
+        velocities.append(vel)
+        y = y + vel * dt
+        positions.append(y)
+    return torch.stack(velocities, dim=-2), torch.stack(positions, dim=-2)
+
+
+def one_step_prediction(r: Tensor, y: Tensor, goal: Tensor) -> Tensor:
+    """Eq. 12: ŷ_{t+1} = R (y_t − g*) + y_t for every row of ``y`` (T, m)."""
+    return (y - goal) @ r.transpose(-1, -2) + y
+
+
+# ---------------------------------------------------------------------------------------------
+# Eq. 6: closed-form least squares of Dixon & Khosla (2004)
+# ---------------------------------------------------------------------------------------------
+
+
+class SingularTrajectoryError(ValueError):
+    """The least squares of Eq. 6 is singular: the trajectory does not span its dimensions."""
+
+
+def least_squares_lds(y: np.ndarray, goal: np.ndarray | None = None) -> np.ndarray:
+    """Eq. 6: R̂ = (Y[2:T] − Y[1:T−1]) · (Y[1:T−1] − Γ_T)ᴾ with Mᴾ = Mᵀ (M Mᵀ)⁻¹.
+
+    ``y`` is (T, m) with rows as states (the paper stacks them as columns); the goal defaults
+    to the last row (Eq. 11).
+    """
+    y = np.asarray(y, dtype=np.float64)
+    g = y[-1] if goal is None else np.asarray(goal, dtype=np.float64)
+    m_mat = (y[:-1] - g).T  # (m, T-1)
+    delta = (y[1:] - y[:-1]).T  # (m, T-1)
+    # Mᴾ computed through an SVD of M (numerically kinder than forming (M Mᵀ)⁻¹; same result).
+    u, s, vt = np.linalg.svd(m_mat, full_matrices=False)
+    if s.size == 0 or s[-1] <= 1e-9 * max(s[0], 1e-300):
+        raise SingularTrajectoryError(
+            "the least squares of Eq. 6 is singular: the trajectory does not move in every "
+            "dimension"
+        )
+    return delta @ vt.T @ np.diag(1.0 / s) @ u.T
+
+
+def is_stable(r: np.ndarray) -> bool:
+    """Whether R has real eigenvalues in (−1, 0), the dLDS family of Eq. 9-10."""
+    eig = np.linalg.eigvals(r)
+    return bool(np.all(np.abs(eig.imag) < 1e-9) and np.all((eig.real > -1) & (eig.real < 0)))
+
+
+# ---------------------------------------------------------------------------------------------
+# Algorithm 1 / Eq. 13: gradient fit of dLDS units to a demonstration
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class UnitFit:
+    """One fitted unit over demo rows ``start..end`` (inclusive) with goal ``y[end]``."""
+
+    start: int
+    end: int
+    goal: np.ndarray
+    r: np.ndarray
+    q: np.ndarray
+    lam: np.ndarray
+    eigenvalues: np.ndarray
+    one_step_mse: float
+
+
+def one_step_mse(r: Tensor, y: Tensor, goal: Tensor) -> Tensor:
+    """Eq. 13 as a mean squared error (Algorithm 1, line 7) over the transitions of ``y``."""
+    return ((one_step_prediction(r, y[:-1], goal) - y[1:]) ** 2).mean()
+
+
+def fit_units(
+    segments: list[tuple[int, int]],
+    y: np.ndarray,
+    steps: int = 600,
+    lr: float = 1.0,
+    seed: int = 0,
+) -> list[UnitFit]:
+    """Algorithm 1 for every segment at once: gradient descent on Eq. 13, one unit per segment.
+
+    The units start near Q = I with eigenvalues −0.1 (Algorithm 1, line 1) and are optimised
+    together in one batched graph (their losses are independent), each with its goal at the
+    segment's last point (Eq. 11). The descent is L-BFGS with a strong-Wolfe line search rather
+    than Algorithm 1's plain gradient step: the same gradients of the same loss, but it reaches
+    the optimum in a few hundred evaluations instead of many thousands. ``steps`` bounds the
+    loss evaluations, ``lr`` is L-BFGS's step scale. Each unit's loss is divided by its mean
+    squared step so that the fit does not depend on the demo's units.
+    """
+    yt = torch.as_tensor(np.asarray(y, dtype=np.float64))
+    n, m = len(segments), yt.shape[1]
+    params = init_params(n, m, eigenvalue=-0.1, noise=0.1, seed=seed)
+    tensors = [params.left, params.log_sigma, params.right, params.lam]
+    for t in tensors:
+        t.requires_grad_(True)
+    pieces = [yt[a : b + 1] for a, b in segments]
+    goals = torch.stack([p[-1] for p in pieces])
+    scales = torch.stack([((p[1:] - p[:-1]) ** 2).mean().clamp_min(1e-300) for p in pieces])
+    # Pad segments to one length with a mask so that the n fits run as one batch.
+    longest = max(len(p) for p in pieces)
+    padded = torch.zeros(n, longest, m, dtype=torch.float64)
+    mask = torch.zeros(n, longest - 1, dtype=torch.float64)
+    for j, p in enumerate(pieces):
+        padded[j, : len(p)] = p
+        mask[j, : len(p) - 1] = 1.0
+    counts = mask.sum(1) * m
+
+    def losses() -> Tensor:
+        r = lds_matrix(params)
+        pred = (padded[:, :-1] - goals[:, None]) @ r.transpose(-1, -2) + padded[:, :-1]
+        err = ((pred - padded[:, 1:]) ** 2).sum(-1) * mask
+        return err.sum(1) / counts
+
+    optimiser = torch.optim.LBFGS(
+        tensors,
+        lr=lr,
+        max_iter=steps,
+        max_eval=steps,
+        history_size=20,
+        tolerance_grad=1e-12,
+        tolerance_change=1e-16,
+        line_search_fn="strong_wolfe",
+    )
+
+    def closure() -> Tensor:
+        optimiser.zero_grad()
+        loss = (losses() / scales).sum()
+        loss.backward()
+        return loss
+
+    optimiser.step(closure)
+    with torch.no_grad():
+        final = losses()
+        r = lds_matrix(params)
+        q, _ = eigenvector_matrix(params.left, params.log_sigma, params.right)
+        eig = stable_eigenvalues(params.lam)
+    return [
+        UnitFit(
+            start=a,
+            end=b,
+            goal=goals[j].numpy(),
+            r=r[j].numpy(),
+            q=q[j].numpy(),
+            lam=params.lam[j].detach().numpy(),
+            eigenvalues=eig[j].numpy(),
+            one_step_mse=float(final[j]),
+        )
+        for j, (a, b) in enumerate(segments)
+    ]
+
+
+def open_loop_rollout(r: np.ndarray, y0: np.ndarray, goal: np.ndarray, steps: int) -> np.ndarray:
+    """Eq. 7 iterated from ``y0`` without feedback: the unit's reconstruction, (steps + 1, m)."""
+    _, positions = euler_rollout(
+        torch.as_tensor(r)[None], torch.as_tensor(y0)[None], torch.as_tensor(goal)[None], steps
+    )
+    return positions[0].numpy()
+
+
+# ---------------------------------------------------------------------------------------------
+# Eq. 15 and automatic breakpoints
+# ---------------------------------------------------------------------------------------------
+
+
+def equal_segments(rows: int, n: int) -> list[tuple[int, int]]:
+    """Eq. 15 over a demo: transition t (row t → t+1) belongs to unit ⌊t / (T−1) · n⌋.
+
+    Returns (start, end) row ranges, inclusive; consecutive segments share their boundary row.
+    """
+    transitions = rows - 1
+    bounds = [int(np.ceil(j * transitions / n)) for j in range(n)] + [transitions]
+    return [(bounds[j], bounds[j + 1]) for j in range(n)]
+
+
+def min_segment_rows(dim: int) -> int:
+    """The fewest rows a segment needs for a non-degenerate fit (dim + 2)."""
+    return dim + 2
+
+
+def auto_segments(y: np.ndarray, n: int, candidates: int = 60) -> list[tuple[int, int]]:
+    """Breakpoints that minimise the total one-step squared error of n least-squares units.
+
+    Dynamic programming over up to ``candidates`` evenly spaced candidate rows; the inner cost
+    of a segment is the residual of its closed-form fit (Eq. 6, pseudo-inverse when singular).
+    """
+    y = np.asarray(y, dtype=np.float64)
+    rows, dim = y.shape
+    grid = np.unique(np.linspace(0, rows - 1, min(rows, candidates + 1)).round().astype(int))
+    need = min_segment_rows(dim)
+    cost = np.full((len(grid), len(grid)), np.inf)
+    for a in range(len(grid)):
+        for b in range(a + 1, len(grid)):
+            seg = y[grid[a] : grid[b] + 1]
+            if len(seg) < need:
+                continue
+            x = seg[:-1] - seg[-1]
+            d = seg[1:] - seg[:-1]
+            r_t, *_ = np.linalg.lstsq(x, d, rcond=None)
+            cost[a, b] = float(((x @ r_t - d) ** 2).sum())
+    best = np.full((n + 1, len(grid)), np.inf)
+    back = np.zeros((n + 1, len(grid)), dtype=int)
+    best[0, 0] = 0.0
+    for units in range(1, n + 1):
+        for b in range(1, len(grid)):
+            totals = best[units - 1, :b] + cost[:b, b]
+            a = int(np.argmin(totals))
+            best[units, b], back[units, b] = totals[a], a
+    if not np.isfinite(best[n, -1]):
+        return equal_segments(rows, n)
+    ends = [len(grid) - 1]
+    for units in range(n, 0, -1):
+        ends.append(back[units, ends[-1]])
+    idx = ends[::-1]
+    return [(int(grid[idx[j]]), int(grid[idx[j + 1]])) for j in range(n)]

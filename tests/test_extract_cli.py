@@ -1,0 +1,116 @@
+"""`dldsctl demo` and `dldsctl extract` as a user runs them, on the real Metaworld expert."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from dldsctl.cli import app
+
+runner = CliRunner()
+
+
+@pytest.fixture(scope="module")
+def reach_demo(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("demo") / "d.npy"
+    result = runner.invoke(app, ["demo", "--task", "reach-v2", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "alias" in result.output and "succeeded at step" in result.output
+    return out
+
+
+def test_demo_saves_hand_positions_until_success(reach_demo):
+    y = np.load(reach_demo)
+    assert y.ndim == 2 and y.shape[1] == 3 and 10 < len(y) <= 101
+    assert y.dtype == np.float64
+    assert np.linalg.norm(y[-1] - y[0]) > 0.05  # the hand moved towards the goal
+
+
+def test_demo_with_several_episodes_writes_an_npz(tmp_path):
+    result = runner.invoke(
+        app, ["demo", "--task", "push", "--episodes", "2", "--out", str(tmp_path / "p.npy")]
+    )
+    assert result.exit_code == 0, result.output
+    with np.load(tmp_path / "p.npz") as z:
+        assert sorted(z.keys()) == ["episode_0", "episode_1"]
+
+
+def test_extract_writes_the_three_files(reach_demo, tmp_path):
+    out = tmp_path / "fit"
+    result = runner.invoke(app, ["extract", str(reach_demo), "--units", "3", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    doc = json.loads((out / "fit.json").read_text())
+    y = np.load(reach_demo)
+    assert doc["T"] == len(y) and doc["dim"] == 3 and len(doc["units"]) == 3
+    assert doc["units"][0]["start"] == 0 and doc["units"][-1]["end"] == len(y) - 1
+    for a, b in zip(doc["units"], doc["units"][1:], strict=False):
+        assert a["end"] == b["start"]
+    for u in doc["units"]:
+        assert all(-1 < e < 0 for e in u["eigenvalues"])
+        assert np.allclose(u["goal"], y[u["end"]])
+        assert u["one_step_mse"] < 1e-4 and u["rollout_mse"] >= 0
+        assert set(u["least_squares"]) == {"R", "eigenvalues", "stable", "one_step_mse"}
+    with np.load(out / "fit.npz") as z:
+        assert (
+            z["Q"].shape == (3, 3, 3) and z["Lambda"].shape == (3, 3) and z["R"].shape == (3, 3, 3)
+        )
+    assert (out / "fit.png").stat().st_size > 10_000
+
+
+def test_extract_auto_segments_and_csv_input(reach_demo, tmp_path):
+    csv = tmp_path / "d.csv"
+    np.savetxt(csv, np.load(reach_demo), delimiter=",")
+    result = runner.invoke(app, ["extract", str(csv), "--units", "2", "--segment", "auto"])
+    assert result.exit_code == 0, result.output
+    doc = json.loads((tmp_path / "fit.json").read_text())
+    assert len(doc["units"]) == 2
+
+
+def bad(tmp_path: Path, name: str, data) -> Path:
+    path = tmp_path / name
+    if isinstance(data, bytes):
+        path.write_bytes(data)
+    else:
+        np.save(path, data)
+    return path
+
+
+@pytest.mark.parametrize(
+    "name,data,message",
+    [
+        ("text.npy", b"hello", "not a numeric array"),
+        ("strings.npy", np.array([["a", "b"], ["c", "d"]]), "not a numeric array"),
+        ("flat.npy", np.zeros(10), "dimension"),
+        ("nan.npy", np.array([[0.0, 1.0, np.nan]] * 10), "NaN or inf"),
+        ("short.npy", np.random.default_rng(0).normal(size=(4, 3)), "too few"),
+        ("still.npy", np.ones((20, 3)), "singular"),
+    ],
+)
+def test_extract_bad_demo_is_one_line_exit_2_nothing_written(tmp_path, name, data, message):
+    path = bad(tmp_path, name, data)
+    result = runner.invoke(app, ["extract", str(path)])
+    assert result.exit_code == 2
+    assert message in result.output
+    assert "Traceback" not in result.output
+    assert not (tmp_path / "fit.json").exists()
+
+
+def test_extract_missing_file_and_bad_units(tmp_path, reach_demo):
+    r = runner.invoke(app, ["extract", str(tmp_path / "none.npy")])
+    assert r.exit_code == 2 and "not found" in r.output
+    r = runner.invoke(app, ["extract", str(reach_demo), "--units", "0"])
+    assert r.exit_code == 2 and "at least 1" in r.output
+    r = runner.invoke(app, ["extract", str(reach_demo), "--units", "1000", "--out", str(tmp_path)])
+    assert r.exit_code == 2 and "rows" in r.output
+    assert not (tmp_path / "fit.json").exists()
+
+
+def test_unwritable_output_and_unknown_task(tmp_path, reach_demo):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    r = runner.invoke(app, ["extract", str(reach_demo), "--out", str(blocker / "sub")])
+    assert r.exit_code == 2 and "cannot write" in r.output
+    r = runner.invoke(app, ["demo", "--task", "reech-v2", "--out", str(tmp_path / "d.npy")])
+    assert r.exit_code == 2 and "reach-v3" in r.output
