@@ -150,6 +150,128 @@ def extract(
         console.print(f"wrote {path}")
 
 
+def _writable_results(results: Path) -> None:
+    try:
+        results.mkdir(parents=True, exist_ok=True)
+        probe = results / ".write-test"
+        probe.touch()
+        probe.unlink()
+    except OSError as exc:
+        raise UsageError(
+            f"cannot write to results directory {results}: {exc.strerror or exc}"
+        ) from None
+
+
+def _check_device(device: str) -> None:
+    import torch
+
+    if device not in ("cpu", "cuda"):
+        raise UsageError(f"--device must be cpu or cuda, got '{device}'")
+    if device == "cuda" and not torch.cuda.is_available():
+        raise UsageError("--device cuda: CUDA is not available on this machine")
+
+
+@app.command()
+def run(
+    algo: Annotated[str | None, typer.Option(help="Algorithm (see `dldsctl list algos`).")] = None,
+    task: Annotated[str | None, typer.Option(help="Metaworld task, e.g. reach-v2.")] = None,
+    seeds: Annotated[int | None, typer.Option(help="Run seeds 0..N-1.")] = None,
+    seed: Annotated[list[int] | None, typer.Option(help="Run this seed (repeatable).")] = None,
+    steps: Annotated[
+        int | None, typer.Option(help="Env-step budget per run [default: 50000].")
+    ] = None,
+    jobs: Annotated[
+        int | None,
+        typer.Option(help="Parallel processes [default: one per run, at most the CPU count]."),
+    ] = None,
+    results: Annotated[Path, typer.Option(help="Root of the run store.")] = Path("results"),
+    experiment: Annotated[
+        str, typer.Option(help="Experiment folder under the results root.")
+    ] = "default",
+    set_: Annotated[
+        list[str] | None,
+        typer.Option("--set", help="Override a config key: key=value (repeatable)."),
+    ] = None,
+    device: Annotated[str, typer.Option(help="cpu or cuda.")] = "cpu",
+    from_: Annotated[
+        Path | None, typer.Option("--from", help="Re-run a stored run's config.yaml exactly.")
+    ] = None,
+) -> None:
+    """Train seeded runs in parallel into results/<experiment>/<task>/<variant>/seed-<n>/.
+
+    Finished runs are skipped, partial ones resume from their checkpoint, and one failing run
+    never stops the others (its traceback is in its error.log; the exit code is then 1).
+    """
+    import os
+
+    from dldsctl import config as config_mod
+    from dldsctl import executor, store
+    from dldsctl.envs import resolve_task
+
+    _check_device(device)
+    if from_ is not None:
+        if not (from_ / "config.yaml").is_file():
+            raise UsageError(f"--from {from_}: no config.yaml there")
+        stored = store.read_config(from_)
+        if steps is not None:
+            stored["total_steps"] = steps
+        if steps is not None and steps <= 0:
+            raise UsageError(f"--steps must be positive, got {steps}")
+        cfgs = [stored]
+    else:
+        if algo is None or task is None:
+            raise UsageError("run needs --algo and --task (or --from RUN_DIR)")
+        if seeds is not None and seed:
+            raise UsageError("give either --seeds N or --seed S ..., not both")
+        if seeds is not None and seeds < 1:
+            raise UsageError(f"--seeds must be at least 1, got {seeds}")
+        seed_list = list(range(seeds)) if seeds is not None else (seed or [0])
+        defaults = config_mod.defaults_for(algo)
+        overrides = config_mod.parse_overrides(set_ or [], defaults, algo)
+        budget = steps if steps is not None else config_mod.DEFAULT_STEPS
+        t = resolve_task(task)
+        if t.is_alias:
+            console.print(f"'{t.requested}' is an alias of Metaworld 3's '{t.name}'")
+        cfgs = [
+            config_mod.resolve_config(algo, task, s, budget, overrides, experiment, device)
+            for s in seed_list
+        ]
+    _writable_results(results)
+    job_list = [executor.Job(c, store.run_dir(results, c)) for c in cfgs]
+    n_jobs = jobs if jobs is not None else min(len(job_list), os.cpu_count() or 1)
+    if n_jobs < 1:
+        raise UsageError(f"--jobs must be at least 1, got {n_jobs}")
+    outcomes = executor.execute(
+        job_list, lambda todo, report: executor.submit_local(todo, report, n_jobs), console
+    )
+    console.print(executor.summary_table(outcomes))
+    if any(o.status == "failed" for o in outcomes):
+        raise typer.Exit(1)
+
+
+@app.command("list")
+def list_(
+    what: Annotated[str, typer.Argument(help="algos or tasks")],
+) -> None:
+    """List the registered algorithms or the Metaworld tasks (the paper's seven marked)."""
+    if what == "algos":
+        from dldsctl.algos import REGISTRY
+
+        table = Table("algorithm", "options (defaults)", "description")
+        for a in REGISTRY.values():
+            opts = ", ".join(f"{k}={v}" for k, v in a.options.items())
+            table.add_row(a.name, opts, a.summary)
+        console.print(table)
+    elif what == "tasks":
+        from dldsctl.envs import PAPER_TASKS, all_tasks
+
+        for name in all_tasks():
+            mark = "  [bold](paper)[/bold]" if name in PAPER_TASKS else ""
+            console.print(f"{name}{mark}")
+    else:
+        raise UsageError(f"list expects algos or tasks, got '{what}'")
+
+
 def main() -> None:
     """Entry point of the `dldsctl` console script."""
     logging.basicConfig(level=logging.WARNING, format="%(message)s")

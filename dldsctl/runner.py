@@ -1,0 +1,224 @@
+"""One seeded run end to end: envs + policy + PPO, metrics.csv per iteration, checkpoint, resume.
+
+Each iteration collects whole episodes (ceil(batch_size / (num_envs · episode_length)) of them
+per env), updates the policy, optionally evaluates, appends its CSV row and then writes the
+checkpoint. A resumed run truncates metrics.csv to the checkpoint's iteration and continues
+with the saved policy, optimiser, normaliser and RNG states; goals depend only on the episode
+number, so the resumed CSV equals that of an uninterrupted run (wall-clock columns aside).
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from dldsctl import store
+from dldsctl.algos import get_algorithm
+from dldsctl.envs import OBS_DIM, EnvBatch
+from dldsctl.policies.base import KStepPolicy
+from dldsctl.ppo import Batch, make_optimizer, ppo_update
+from dldsctl.sampler import RunningNorm, collect_round
+
+
+@dataclass
+class Schedule:
+    """How a budget of env steps splits into iterations of whole episodes."""
+
+    rounds: int  # episodes per env per iteration
+    steps_per_iteration: int
+    iterations: int
+
+    @staticmethod
+    def of(cfg: dict[str, Any]) -> Schedule:
+        per_round = cfg["num_envs"] * cfg["episode_length"]
+        rounds = max(1, math.ceil(cfg["batch_size"] / per_round))
+        steps = rounds * per_round
+        return Schedule(rounds, steps, max(1, math.ceil(cfg["total_steps"] / steps)))
+
+
+def build_policy(cfg: dict[str, Any]) -> KStepPolicy:
+    torch.manual_seed(cfg["seed"])
+    return get_algorithm(cfg["algo"]).build(cfg, OBS_DIM)
+
+
+class Trainer:
+    """Holds the state of one run; ``iteration()`` advances it by one PPO iteration."""
+
+    def __init__(self, cfg: dict[str, Any]) -> None:
+        self.cfg = cfg
+        self.schedule = Schedule.of(cfg)
+        self.device = torch.device(cfg["device"])
+        self.policy = build_policy(cfg).to(self.device)
+        self.optimizer = make_optimizer(self.policy, cfg["learning_rate"], cfg["lds_learning_rate"])
+        self.norm = RunningNorm(OBS_DIM) if cfg["normalize_obs"] else None
+        self.generator = torch.Generator().manual_seed(cfg["seed"] + 1)
+        self.envs = EnvBatch(cfg["task"], cfg["num_envs"], cfg["seed"], stream=0)
+        self.eval_envs: EnvBatch | None = None
+        self.done_iterations = 0
+        self.episodes = 0
+        self.wall_time = 0.0
+
+    # -- checkpoint ------------------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "policy": self.policy.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "norm": self.norm.state_dict() if self.norm else None,
+            "torch_rng": torch.get_rng_state(),
+            "generator": self.generator.get_state(),
+            "iteration": self.done_iterations,
+            "episodes": self.episodes,
+            "wall_time": self.wall_time,
+            "config": self.cfg,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.policy.load_state_dict(state["policy"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        if self.norm is not None:
+            self.norm.load_state_dict(state["norm"])
+        torch.set_rng_state(state["torch_rng"])
+        self.generator.set_state(state["generator"])
+        self.done_iterations = state["iteration"]
+        self.episodes = state["episodes"]
+        self.wall_time = state["wall_time"]
+
+    # -- training --------------------------------------------------------------------------
+    def iteration(self) -> dict[str, Any]:
+        cfg, sched = self.cfg, self.schedule
+        it = self.done_iterations
+        start = time.perf_counter()
+        rounds = [
+            collect_round(
+                self.envs,
+                self.policy,
+                self.norm,
+                episode=it * sched.rounds + r,
+                episode_length=cfg["episode_length"],
+                gamma=cfg["gamma"],
+            )
+            for r in range(sched.rounds)
+        ]
+        t_update = time.perf_counter()
+        batch = Batch.from_rounds(rounds, cfg["gamma"], cfg["gae_lambda"])
+        stats = ppo_update(
+            self.policy,
+            self.optimizer,
+            batch,
+            epochs=cfg["epochs"],
+            minibatches=cfg["minibatches"],
+            clip=cfg["clip"],
+            max_grad_norm=cfg["max_grad_norm"],
+            entropy_coef=cfg["entropy_coef"],
+            value_coef=cfg["value_coef"],
+            generator=self.generator,
+        )
+        update_time = time.perf_counter() - t_update
+        train_time = time.perf_counter() - start
+        self.done_iterations += 1
+        self.episodes += sched.rounds * cfg["num_envs"]
+        eval_success, eval_return = self.maybe_evaluate()
+        self.wall_time += time.perf_counter() - start
+        success = np.concatenate([r.success for r in rounds])
+        returns = np.concatenate([r.returns for r in rounds])
+        discounted = np.concatenate([r.discounted_returns for r in rounds])
+        return {
+            "iteration": self.done_iterations,
+            "env_steps": self.done_iterations * sched.steps_per_iteration,
+            "episodes": self.episodes,
+            "success_rate": float(success.mean()),
+            "average_return": float(returns.mean()),
+            "average_discounted_return": float(discounted.mean()),
+            "eval_success_rate": eval_success,
+            "eval_return": eval_return,
+            **stats,
+            "wall_time_s": round(self.wall_time, 3),
+            "env_steps_per_s": round(sched.steps_per_iteration / train_time, 1),
+            "env_time_s": round(sum(r.timing["env"] for r in rounds), 4),
+            "inference_time_s": round(sum(r.timing["inference"] for r in rounds), 4),
+            "update_time_s": round(update_time, 4),
+        }
+
+    def maybe_evaluate(self) -> tuple[float | str, float | str]:
+        """Deterministic episodes on a separate env stream every ``eval_every`` iterations."""
+        cfg, it = self.cfg, self.done_iterations
+        every, episodes = cfg["eval_every"], cfg["eval_episodes"]
+        last = it == self.schedule.iterations
+        if not episodes or not every or (it % every and not last):
+            return "", ""
+        if self.eval_envs is None:
+            self.eval_envs = EnvBatch(
+                cfg["task"], min(episodes, cfg["num_envs"]), cfg["seed"], stream=1
+            )
+        n = self.eval_envs.num_envs
+        rounds_needed = math.ceil(episodes / n)
+        success, returns = [], []
+        for r in range(rounds_needed):
+            rnd = collect_round(
+                self.eval_envs,
+                self.policy,
+                self.norm,
+                episode=it * rounds_needed + r,
+                episode_length=cfg["episode_length"],
+                gamma=cfg["gamma"],
+                deterministic=True,
+                update_norm=False,
+            )
+            success.append(rnd.success)
+            returns.append(rnd.returns)
+        return (
+            float(np.concatenate(success)[:episodes].mean()),
+            float(np.concatenate(returns)[:episodes].mean()),
+        )
+
+    def close(self) -> None:
+        self.envs.close()
+        if self.eval_envs is not None:
+            self.eval_envs.close()
+
+
+def save_checkpoint(directory: Path, trainer: Trainer) -> None:
+    buf = io.BytesIO()
+    torch.save(trainer.state_dict(), buf)
+    store.write_atomic(directory / "checkpoint.pt", buf.getvalue())
+
+
+def load_checkpoint(directory: Path) -> dict[str, Any] | None:
+    path = directory / "checkpoint.pt"
+    if not path.exists():
+        return None
+    return torch.load(path, weights_only=False)
+
+
+def train(cfg: dict[str, Any], directory: Path, on_iteration=None) -> dict[str, Any]:
+    """Run (or resume) ``cfg`` in ``directory`` until its budget; returns the last CSV row."""
+    torch.set_num_threads(1)
+    directory.mkdir(parents=True, exist_ok=True)
+    store.write_config(directory, cfg)
+    trainer = Trainer(cfg)
+    state = load_checkpoint(directory)
+    if state is not None:
+        trainer.load_state_dict(state)
+    store.truncate_metrics(directory, trainer.done_iterations)
+    (directory / "error.log").unlink(missing_ok=True)
+    (directory / "done").unlink(missing_ok=True)
+    row: dict[str, Any] = {}
+    try:
+        while trainer.done_iterations < trainer.schedule.iterations:
+            row = trainer.iteration()
+            store.append_metrics(directory, row)
+            save_checkpoint(directory, trainer)
+            if on_iteration is not None:
+                on_iteration(row)
+    finally:
+        trainer.close()
+    (directory / "done").write_text(f"{trainer.done_iterations} iterations\n")
+    rows = store.read_metrics_rows(directory)
+    return rows[-1] if rows else row
