@@ -32,6 +32,36 @@ def _gaussian(cfg: dict[str, Any], obs_dim: int) -> KStepPolicy:
     )
 
 
+def _dlds(cfg: dict[str, Any], obs_dim: int, per_decision: bool = False) -> KStepPolicy:
+    from dldsctl.policies.dlds import DLDSPolicy
+
+    return DLDSPolicy(
+        obs_dim,
+        cfg["rollout"],
+        cfg["hidden_sizes"],
+        cfg["init_log_std"],
+        units=cfg["units"],
+        residual=cfg["residual"],
+        dt=cfg["dt"],
+        episode_length=cfg["episode_length"],
+        per_decision_lds=per_decision,
+    )
+
+
+def _olds(cfg: dict[str, Any], obs_dim: int) -> KStepPolicy:
+    return _dlds(cfg, obs_dim, per_decision=True)
+
+
+def _ndp(cfg: dict[str, Any], obs_dim: int) -> KStepPolicy:
+    from dldsctl.policies.ndp import NDPPolicy
+
+    return NDPPolicy(
+        obs_dim, cfg["rollout"], cfg["hidden_sizes"], cfg["init_log_std"], residual=cfg["residual"]
+    )
+
+
+LDS_OPTIONS = {"rollout": 5, "units": 3, "residual": True, "dt": 1.0}
+
 REGISTRY: dict[str, Algorithm] = {
     a.name: a
     for a in [
@@ -41,6 +71,36 @@ REGISTRY: dict[str, Algorithm] = {
             "multi-action PPO: one decision outputs k × 4 actions (§5)",
             _gaussian,
             {"rollout": 5},
+        ),
+        Algorithm(
+            "dlds",
+            "deep sequenced dLDS policy: n global units, goals + residual (§4)",
+            _dlds,
+            LDS_OPTIONS,
+        ),
+        Algorithm(
+            "dlds-nores",
+            "dLDS without the residual (ablation §5.2.3)",
+            _dlds,
+            {**LDS_OPTIONS, "residual": False},
+        ),
+        Algorithm(
+            "olds",
+            "O-LDS: the network outputs Q and Λ at every decision (§5.2.1)",
+            _olds,
+            LDS_OPTIONS,
+        ),
+        Algorithm(
+            "ndp",
+            "Neural Dynamic Policy: a DMP per decision (Bahl et al. 2020)",
+            _ndp,
+            {"rollout": 5, "residual": False},
+        ),
+        Algorithm(
+            "ndp-res",
+            "NDP with a learned per-step residual (§5)",
+            _ndp,
+            {"rollout": 5, "residual": True},
         ),
     ]
 }

@@ -249,6 +249,77 @@ def run(
         raise typer.Exit(1)
 
 
+@app.command()
+def bench(
+    task: Annotated[str, typer.Option(help="Metaworld task.")] = "reach-v3",
+    algo: Annotated[
+        list[str] | None, typer.Option(help="Algorithm(s) to measure (repeatable).")
+    ] = None,
+    steps: Annotated[int, typer.Option(min=1, help="Env steps per measurement.")] = 20_000,
+    set_: Annotated[
+        list[str] | None, typer.Option("--set", help="Override a config key: key=value.")
+    ] = None,
+    extract_demo: Annotated[
+        Path | None, typer.Option(help="Also time a 1-unit extraction of this demo.")
+    ] = None,
+) -> None:
+    """Training env-steps/s against raw random-action env-steps/s, measured in this process.
+
+    Prints the ratio (DESIGN.md's performance contract) and where the training time goes.
+    """
+    from dldsctl import config as config_mod
+    from dldsctl.bench import bench as run_bench
+
+    table = Table(title=f"throughput on {task} (one process, 1 thread)")
+    for col in (
+        "algo",
+        "envs",
+        "raw steps/s",
+        "train steps/s",
+        "ratio",
+        "env",
+        "inference",
+        "update",
+        "other",
+    ):
+        table.add_column(col)
+    for name in algo or ["ppo"]:
+        defaults = config_mod.defaults_for(name)
+        overrides = config_mod.parse_overrides(set_ or [], defaults, name)
+        cfg = config_mod.resolve_config(name, task, 0, steps, overrides, "bench")
+        r = run_bench(cfg, steps)
+        total = r.env_s + r.inference_s + r.update_s + r.other_s
+        table.add_row(
+            name,
+            str(r.num_envs),
+            f"{r.raw_steps_per_s:.0f}",
+            f"{r.train_steps_per_s:.0f}",
+            f"{r.ratio:.2f}",
+            *(f"{100 * x / total:.0f}%" for x in (r.env_s, r.inference_s, r.update_s, r.other_s)),
+        )
+        console.print(table)
+    if extract_demo is not None:
+        import time
+
+        import torch
+
+        from dldsctl.demos import load_demo
+        from dldsctl.extraction import extract as run_extract
+
+        torch.set_num_threads(1)
+        y = load_demo(extract_demo)
+        run_extract(y[: min(len(y), 50)], "warm-up", 1, "equal", 50, 1.0)
+        start = time.perf_counter()
+        ex = run_extract(y, str(extract_demo), 1, "equal", 600, 1.0)
+        seconds = time.perf_counter() - start
+        ls = ex.least_squares_mse(0)
+        console.print(
+            f"extract {extract_demo} (T={len(y)}, 1 unit): {seconds:.2f} s, one-step MSE "
+            f"{ex.units[0].one_step_mse:.3e} = {ex.units[0].one_step_mse / ls:.3f} × least squares "
+            f"({ls:.3e}, {'stable' if __import__('dldsctl.lds').lds.is_stable(ex.least_squares[0]) else 'not stable'})"
+        )
+
+
 @app.command("list")
 def list_(
     what: Annotated[str, typer.Argument(help="algos or tasks")],

@@ -1,0 +1,90 @@
+"""Throughput in one process: raw env-steps/s with random actions vs training env-steps/s.
+
+DESIGN.md's performance contract: the ratio of the two, with the same vectorisation, and where
+the training time goes (env, inference, update).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from dldsctl.envs import ACTION_DIM, EnvBatch
+from dldsctl.runner import Schedule, Trainer
+
+
+@dataclass
+class BenchResult:
+    task: str
+    algo: str
+    num_envs: int
+    steps: int
+    raw_steps_per_s: float
+    train_steps_per_s: float
+    env_s: float
+    inference_s: float
+    update_s: float
+    other_s: float
+
+    @property
+    def ratio(self) -> float:
+        return self.train_steps_per_s / self.raw_steps_per_s
+
+
+def raw_throughput(task: str, num_envs: int, seed: int, steps: int, episode_length: int) -> float:
+    """Env-steps/s of ``num_envs`` envs stepped together with uniform random actions."""
+    envs = EnvBatch(task, num_envs, seed)
+    rng = np.random.default_rng(seed)
+    done = 0
+    start = time.perf_counter()
+    episode = 0
+    while done < steps:
+        envs.reset(episode)
+        for _ in range(episode_length):
+            envs.step(rng.uniform(-1, 1, (num_envs, ACTION_DIM)))
+        done += num_envs * episode_length
+        episode += 1
+    elapsed = time.perf_counter() - start
+    envs.close()
+    return done / elapsed
+
+
+def bench(cfg: dict[str, Any], steps: int) -> BenchResult:
+    """Measure raw and training throughput of ``cfg`` (evaluation off) over ``steps`` steps."""
+    torch.set_num_threads(1)
+    cfg = {**cfg, "eval_every": 0, "total_steps": steps}
+    sched = Schedule.of(cfg)
+    raw = raw_throughput(
+        cfg["task"],
+        cfg["num_envs"],
+        cfg["seed"],
+        sched.steps_per_iteration * sched.iterations,
+        cfg["episode_length"],
+    )
+    trainer = Trainer(cfg)
+    env_s = inf_s = upd_s = 0.0
+    start = time.perf_counter()
+    for _ in range(sched.iterations):
+        row = trainer.iteration()
+        env_s += row["env_time_s"]
+        inf_s += row["inference_time_s"]
+        upd_s += row["update_time_s"]
+    total = time.perf_counter() - start
+    trainer.close()
+    done = sched.steps_per_iteration * sched.iterations
+    return BenchResult(
+        task=cfg["task"],
+        algo=cfg["algo"],
+        num_envs=cfg["num_envs"],
+        steps=done,
+        raw_steps_per_s=raw,
+        train_steps_per_s=done / total,
+        env_s=env_s,
+        inference_s=inf_s,
+        update_s=upd_s,
+        other_s=total - env_s - inf_s - upd_s,
+    )

@@ -1,0 +1,44 @@
+"""Helpers for tests that run the real CLI on tiny budgets."""
+
+from __future__ import annotations
+
+import csv
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from dldsctl.store import WALL_CLOCK_COLUMNS
+
+#: Two iterations of 500 env steps (5 envs × one 100-step episode), a 2-episode evaluation.
+TINY = [
+    "--set",
+    "batch_size=500",
+    "--set",
+    "num_envs=5",
+    "--set",
+    "eval_episodes=2",
+    "--set",
+    "eval_every=1",
+]
+
+
+def dldsctl(
+    *args: str, cwd: Path | None = None, timeout: float = 300
+) -> subprocess.CompletedProcess:
+    """Run the installed CLI in a fresh process, as a user would."""
+    env = {**os.environ, "COLUMNS": "200"}
+    return subprocess.run(
+        [sys.executable, "-m", "dldsctl", *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        timeout=timeout,
+        env=env,
+    )
+
+
+def metrics_without_clock(path: Path) -> list[dict[str, str]]:
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    return [{k: v for k, v in row.items() if k not in WALL_CLOCK_COLUMNS} for row in rows]

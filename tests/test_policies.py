@@ -1,0 +1,153 @@
+"""The paper's policies: dLDS, O-LDS, NDP, NDP-Residual, and the baselines (§4.3-4.5, §5)."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from dldsctl import lds
+from dldsctl.algos import REGISTRY
+from dldsctl.config import resolve_config
+from dldsctl.dmp import dmp_rollout, dmp_rollout_loop
+from dldsctl.envs import ACTION_SCALE, OBS_DIM
+from dldsctl.policies.base import log_prob
+from dldsctl.policies.dlds import GOAL_SCALE, unit_index
+from dldsctl.ppo import Batch, make_optimizer, ppo_update
+from dldsctl.runner import Trainer, build_policy
+
+
+def policy_for(algo: str, **overrides):
+    cfg = resolve_config(algo, "reach-v3", 0, 1000, overrides)
+    return build_policy(cfg), cfg
+
+
+def random_inputs(b: int = 16, seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    obs = torch.randn(b, OBS_DIM, generator=g)
+    hand = torch.rand(b, 3, generator=g) * 0.3 + torch.tensor([0.0, 0.5, 0.1])
+    step = torch.randint(0, 100, (b,), generator=g).float()
+    return obs, hand, step
+
+
+def fake_batch(policy, b: int = 64) -> Batch:
+    obs, hand, step = random_inputs(b)
+    with torch.no_grad():
+        dist = policy.distribution(obs, hand, step)
+        actions = dist.sample()
+        logp = log_prob(dist, actions)
+    adv = torch.randn(b, generator=torch.Generator().manual_seed(1))
+    return Batch(obs, hand, step, actions, logp, adv, torch.randn(b))
+
+
+def test_unit_index_switches_exactly_at_the_segment_boundaries():
+    t = torch.arange(100).float()
+    j = unit_index(t, 100, 3)
+    boundaries = [i for i in range(1, 100) if j[i] != j[i - 1]]
+    assert boundaries == [math.ceil(100 * 1 / 3), math.ceil(100 * 2 / 3)]  # 34, 67
+    assert j[0] == 0 and j[-1] == 2
+    assert unit_index(torch.tensor([100.0]), 100, 3).item() == 2
+    j5 = unit_index(torch.arange(100).float(), 100, 5)
+    assert [i for i in range(1, 100) if j5[i] != j5[i - 1]] == [20, 40, 60, 80]
+
+
+def test_the_ppo_loss_reaches_q_and_lambda():
+    policy, cfg = policy_for("dlds")
+    obs, hand, step = random_inputs()
+    dist = policy.distribution(obs, hand, step)
+    loss = -(log_prob(dist, dist.mean.detach() + 0.3)).mean()
+    loss.backward()
+    for name, p in policy.eigen.items():
+        assert p.grad is not None and p.grad.abs().sum() > 0, name
+
+
+def test_eigenvalues_stay_in_range_after_training_steps():
+    policy, cfg = policy_for("dlds")
+    opt = make_optimizer(policy, 3e-4, 1.0)  # an absurd LDS learning rate
+    batch = fake_batch(policy)
+    before = policy.lds_matrices().detach().clone()
+    ppo_update(policy, opt, batch, 3, 4, 0.1, 0.5, 0.0, 0.5, torch.Generator().manual_seed(0))
+    r = policy.lds_matrices().detach()
+    assert not torch.allclose(r, before)
+    eig = torch.linalg.eigvals(r)
+    assert (eig.real < 0).all() and (eig.real > -1).all()
+
+
+def test_the_lds_learning_rate_is_a_separate_group():
+    policy, cfg = policy_for("dlds")
+    opt = make_optimizer(policy, cfg["learning_rate"], cfg["lds_learning_rate"])
+    lrs = {g.get("name", "net"): g["lr"] for g in opt.param_groups}
+    assert lrs == {"net": 3e-4, "lds": 1e-3}
+    assert sum(p.numel() for p in opt.param_groups[1]["params"]) == 3 * (9 + 3 + 9 + 3)
+
+
+@pytest.mark.parametrize("algo", ["dlds", "dlds-nores", "olds"])
+def test_the_gaussian_mean_is_the_integrated_lds_rollout(algo):
+    policy, cfg = policy_for(algo)
+    with torch.no_grad():
+        for p in policy.actor.parameters():
+            p.normal_(0, 0.3)
+    obs, hand, step = random_inputs()
+    mean = policy.mean_actions(obs, hand, step)
+    assert mean.shape == (16, 5, 4)
+    out = policy.actor(obs)
+    j = unit_index(step, 100, 3)
+    rows = torch.arange(16)
+    goal = hand + GOAL_SCALE * out[:, :9].view(16, 3, 3)[rows, j]
+    if algo == "olds":
+        r = policy._per_decision_r(policy._split(out)[3])[rows, j]
+    else:
+        r = policy.lds_matrices()[j]
+    res = out[:, 9:24].view(16, 5, 3) * ACTION_SCALE if algo != "dlds-nores" else None
+    vel, pos = lds.euler_rollout(r, hand, goal, 5, 1.0, res)
+    torch.testing.assert_close(mean[..., :3], vel / ACTION_SCALE)
+    torch.testing.assert_close(mean[..., :3] * ACTION_SCALE, pos[:, 1:] - pos[:, :-1])
+
+
+@pytest.mark.parametrize("algo", ["ndp", "ndp-res"])
+def test_the_ndp_mean_is_the_integrated_dmp(algo):
+    policy, cfg = policy_for(algo)
+    with torch.no_grad():
+        for p in policy.actor.parameters():
+            p.normal_(0, 0.1)
+    obs, hand, step = random_inputs()
+    mean = policy.mean_actions(obs, hand, step)
+    out = policy.actor(obs)
+    goal = hand + GOAL_SCALE * out[:, :3]
+    w = 100.0 * out[:, 3:21].view(16, 3, 6)
+    pos = dmp_rollout_loop(hand.double(), goal.double(), w.double(), 5).float()
+    xyz = (pos[:, 1:] - pos[:, :-1]) / ACTION_SCALE
+    if algo == "ndp-res":
+        xyz = xyz + out[:, 26:41].view(16, 5, 3)
+    torch.testing.assert_close(mean[..., :3], xyz, atol=1e-3, rtol=1e-4)
+    assert not torch.allclose(mean[:, 0, :3], mean[:, 1, :3])  # not one action held k steps
+
+
+def test_closed_form_dmp_equals_the_sub_step_integration():
+    g = torch.Generator().manual_seed(0)
+    y0, goal = (
+        torch.randn(5, 3, generator=g, dtype=torch.float64),
+        torch.randn(5, 3, generator=g, dtype=torch.float64),
+    )
+    w = 50 * torch.randn(5, 3, 6, generator=g, dtype=torch.float64)
+    for steps in (1, 5, 7):
+        torch.testing.assert_close(
+            dmp_rollout(y0, goal, w, steps), dmp_rollout_loop(y0, goal, w, steps)
+        )
+    # with zero forcing the DMP converges towards the goal
+    far = dmp_rollout_loop(y0, goal, torch.zeros_like(w), 40)
+    assert (far[:, -1] - goal).abs().max() < (y0 - goal).abs().max()
+
+
+@pytest.mark.parametrize("algo", sorted(REGISTRY))
+def test_every_algorithm_trains_two_iterations_on_a_real_task(algo):
+    cfg = resolve_config(
+        algo, "reach-v3", 0, 1000, {"batch_size": 500, "num_envs": 5, "eval_every": 0}
+    )
+    trainer = Trainer(cfg)
+    rows = [trainer.iteration() for _ in range(2)]
+    trainer.close()
+    for row in rows:
+        for key in ("policy_loss", "value_loss", "approx_kl", "average_return"):
+            assert np.isfinite(row[key]), (key, row)
+    assert rows[1]["env_steps"] == 1000

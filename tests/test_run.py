@@ -1,0 +1,215 @@
+"""`dldsctl run` end to end on the real Metaworld with tiny budgets."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import yaml
+
+from dldsctl.store import METRIC_COLUMNS, RunLock
+from helpers import TINY, dldsctl, metrics_without_clock
+
+
+def test_run_writes_the_run_store_and_skips_when_done(tmp_path):
+    res = dldsctl(
+        "run",
+        "--algo",
+        "ppo",
+        "--task",
+        "reach-v2",
+        "--seeds",
+        "2",
+        "--steps",
+        "1000",
+        "--results",
+        str(tmp_path),
+        *TINY,
+    )
+    assert res.returncode == 0, res.stderr
+    assert "alias" in res.stdout
+    variant = "ppo_batch_size=500_eval_episodes=2_eval_every=1_num_envs=5"
+    for seed in (0, 1):
+        d = tmp_path / "default" / "reach-v3" / variant / f"seed-{seed}"
+        assert {"config.yaml", "metrics.csv", "checkpoint.pt", "done"} <= {
+            p.name for p in d.iterdir()
+        }
+        cfg = yaml.safe_load((d / "config.yaml").read_text())
+        assert cfg["task"] == "reach-v3" and cfg["task_requested"] == "reach-v2"
+        assert cfg["seed"] == seed and cfg["batch_size"] == 500 and cfg["gamma"] == 0.99
+        header = (d / "metrics.csv").read_text().splitlines()[0].split(",")
+        assert header == METRIC_COLUMNS
+        rows = metrics_without_clock(d / "metrics.csv")
+        assert [r["iteration"] for r in rows] == ["1", "2"]
+        assert [r["env_steps"] for r in rows] == ["500", "1000"]
+        assert [r["episodes"] for r in rows] == ["5", "10"]
+        assert all(r["eval_success_rate"] != "" for r in rows)
+    again = dldsctl(
+        "run",
+        "--algo",
+        "ppo",
+        "--task",
+        "reach-v2",
+        "--seeds",
+        "2",
+        "--steps",
+        "1000",
+        "--results",
+        str(tmp_path),
+        *TINY,
+    )
+    assert again.returncode == 0
+    assert again.stdout.count("already done, skipped") == 2
+
+
+def test_same_config_and_seed_give_identical_metrics_in_two_processes(tmp_path):
+    for name in ("a", "b"):
+        res = dldsctl(
+            "run",
+            "--algo",
+            "ppo-multi",
+            "--task",
+            "push",
+            "--seed",
+            "3",
+            "--steps",
+            "1000",
+            "--results",
+            str(tmp_path / name),
+            *TINY,
+        )
+        assert res.returncode == 0, res.stderr
+    a, b = (next((tmp_path / n).rglob("metrics.csv")) for n in ("a", "b"))
+    assert metrics_without_clock(a) == metrics_without_clock(b)
+    assert len(metrics_without_clock(a)) == 2
+
+
+def test_a_killed_run_resumes_to_the_identical_csv(tmp_path):
+    args = ["run", "--algo", "ppo", "--task", "reach", "--seed", "0", "--steps", "2500", *TINY]
+    ref = dldsctl(*args, "--results", str(tmp_path / "ref"))
+    assert ref.returncode == 0, ref.stderr
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "dldsctl", *args, "--results", str(tmp_path / "cut")],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
+    deadline = time.time() + 120
+    csv_path = None
+    while time.time() < deadline:
+        found = list((tmp_path / "cut").rglob("metrics.csv"))
+        if found and len(found[0].read_text().splitlines()) >= 3:  # header + 2 iterations
+            csv_path = found[0]
+            break
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert csv_path is not None and not (csv_path.parent / "done").exists()
+    resumed = dldsctl(*args, "--results", str(tmp_path / "cut"))
+    assert resumed.returncode == 0, resumed.stderr
+    reference = next((tmp_path / "ref").rglob("metrics.csv"))
+    assert metrics_without_clock(csv_path) == metrics_without_clock(reference)
+    assert len(metrics_without_clock(csv_path)) == 5
+
+
+def test_one_failing_run_keeps_the_others(tmp_path):
+    variant = "ppo_batch_size=500_eval_episodes=2_eval_every=1_num_envs=5"
+    broken = tmp_path / "default" / "reach-v3" / variant / "seed-1"
+    broken.mkdir(parents=True)
+    (broken / "checkpoint.pt").write_bytes(b"not a checkpoint")  # a corrupted checkpoint
+    res = dldsctl(
+        "run",
+        "--algo",
+        "ppo",
+        "--task",
+        "reach-v2",
+        "--seeds",
+        "2",
+        "--steps",
+        "500",
+        "--results",
+        str(tmp_path),
+        *TINY,
+    )
+    assert res.returncode == 1
+    assert "failed" in res.stdout
+    assert "Traceback" in (broken / "error.log").read_text()
+    assert not (broken / "done").exists()
+    assert (broken.parent / "seed-0" / "done").exists()
+
+
+def test_a_locked_run_is_skipped(tmp_path):
+    variant = "ppo_batch_size=500_eval_episodes=2_eval_every=1_num_envs=5"
+    d = tmp_path / "default" / "reach-v3" / variant / "seed-0"
+    lock = RunLock(d)
+    assert lock.acquire()
+    try:
+        res = dldsctl(
+            "run",
+            "--algo",
+            "ppo",
+            "--task",
+            "reach-v2",
+            "--steps",
+            "500",
+            "--results",
+            str(tmp_path),
+            *TINY,
+        )
+    finally:
+        lock.release()
+    assert res.returncode == 0
+    assert "another dldsctl process" in res.stdout
+    assert not (d / "metrics.csv").exists()
+
+
+def test_from_reruns_a_stored_config_exactly(tmp_path):
+    res = dldsctl(
+        "run",
+        "--algo",
+        "dlds",
+        "--task",
+        "reach",
+        "--seed",
+        "1",
+        "--steps",
+        "500",
+        "--results",
+        str(tmp_path / "a"),
+        *TINY,
+    )
+    assert res.returncode == 0, res.stderr
+    src = next((tmp_path / "a").rglob("config.yaml")).parent
+    res = dldsctl("run", "--from", str(src), "--results", str(tmp_path / "b"))
+    assert res.returncode == 0, res.stderr
+    copy = next((tmp_path / "b").rglob("metrics.csv"))
+    assert metrics_without_clock(copy) == metrics_without_clock(src / "metrics.csv")
+
+
+def test_bad_input_is_one_line_exit_2(tmp_path):
+    cases = [
+        (["--algo", "ppo", "--task", "reech-v2"], "reach-v3"),
+        (["--algo", "ppq", "--task", "reach-v2"], "ppo"),
+        (["--algo", "ppo", "--task", "reach-v2", "--set", "gama=0.9"], "valid keys"),
+        (["--algo", "ppo", "--task", "reach-v2", "--set", "gamma=abc"], "expected float"),
+        (["--algo", "ppo", "--task", "reach-v2", "--set", "units=3"], "does not apply"),
+        (["--algo", "dlds", "--task", "reach-v2", "--set", "units=0"], "units"),
+        (["--algo", "dlds", "--task", "reach-v2", "--set", "rollout=101"], "rollout"),
+        (["--algo", "dlds", "--task", "reach-v2", "--set", "dt=0"], "dt"),
+        (["--algo", "ppo", "--task", "reach-v2", "--steps", "0"], "--steps"),
+        (["--algo", "ppo", "--task", "reach-v2", "--seeds", "0"], "--seeds"),
+        (["--algo", "ppo", "--task", "reach-v2", "--device", "cuda"], "CUDA"),
+        (["--algo", "ppo", "--task", "reach-v2", "--results", "/proc/nope"], "cannot write"),
+    ]
+    for args, message in cases:
+        res = (
+            dldsctl("run", *args, "--results", str(tmp_path))
+            if "--results" not in args
+            else dldsctl("run", *args)
+        )
+        assert res.returncode == 2, (args, res.stdout, res.stderr)
+        assert message in res.stderr, (args, res.stderr)
+        assert "Traceback" not in res.stderr
+        assert len(res.stderr.strip().splitlines()) == 1, res.stderr
+    assert not any(tmp_path.rglob("config.yaml"))
