@@ -6,6 +6,7 @@ import logging
 from pathlib import Path
 from typing import Annotated
 
+import numpy as np
 import typer
 from rich.console import Console
 from rich.table import Table
@@ -312,19 +313,258 @@ def bench(
         start = time.perf_counter()
         ex = run_extract(y, str(extract_demo), 1, "equal", 600, 1.0)
         seconds = time.perf_counter() - start
+        from dldsctl.lds import is_stable
+
         ls = ex.least_squares_mse(0)
+        mse = ex.units[0].one_step_mse
+        stable = "stable" if is_stable(ex.least_squares[0]) else "not stable"
         console.print(
             f"extract {extract_demo} (T={len(y)}, 1 unit): {seconds:.2f} s, one-step MSE "
-            f"{ex.units[0].one_step_mse:.3e} = {ex.units[0].one_step_mse / ls:.3f} × least squares "
-            f"({ls:.3e}, {'stable' if __import__('dldsctl.lds').lds.is_stable(ex.least_squares[0]) else 'not stable'})"
+            f"{mse:.3e} = {mse / ls:.3f} × least squares ({ls:.3e}, {stable})"
         )
+
+
+def _figure(fig: str, profile: str, spec: Path):
+    from dldsctl import experiments
+
+    doc = experiments.load(spec)
+    return experiments.resolve_figure(doc, fig, profile, spec)
+
+
+def _missing_message(missing, fig: str, profile: str, total: int) -> str:
+    names = ", ".join(f"{m.task}/{m.variant}/seed-{m.seed}" for m in missing[:12])
+    more = f" and {len(missing) - 12} more" if len(missing) > 12 else ""
+    return (
+        f"{len(missing)} of {total} runs of {fig} ({profile}) are missing: {names}{more}; "
+        f"make them with: dldsctl reproduce {fig} --profile {profile}"
+    )
+
+
+ProfileOpt = Annotated[str, typer.Option(help="Profile of experiments.yaml: lite or paper.")]
+SpecOpt = Annotated[Path, typer.Option(help="The experiments file.")]
+ResultsOpt = Annotated[Path, typer.Option(help="Root of the run store.")]
+
+
+@app.command()
+def reproduce(
+    fig: Annotated[str, typer.Argument(help="Figure of experiments.yaml, e.g. fig2.")],
+    profile: ProfileOpt = "lite",
+    jobs: Annotated[
+        int | None, typer.Option(help="Parallel processes [default: CPU count].")
+    ] = None,
+    dry_run: Annotated[
+        bool, typer.Option(help="List every run with its state; run nothing.")
+    ] = False,
+    results: ResultsOpt = Path("results"),
+    spec: SpecOpt = Path("experiments.yaml"),
+) -> None:
+    """Run every run a figure still lacks (resuming partial ones), then plot it."""
+    import os
+
+    from dldsctl import executor, experiments, store
+    from dldsctl.figures import draw
+
+    figure = _figure(fig, profile, spec)
+    runs = experiments.expand(figure, profile, results)
+    if dry_run:
+        table = Table(title=f"{fig} ({profile}): {len(runs)} runs, {figure.steps} env steps each")
+        for col in ("task", "variant", "seed", "state", "run directory"):
+            table.add_column(col)
+        for cfg, d in runs:
+            table.add_row(cfg["task"], cfg["variant"], str(cfg["seed"]), store.run_state(d), str(d))
+        console.print(table)
+        return
+    _writable_results(results)
+    job_list = [executor.Job(cfg, d) for cfg, d in runs]
+    n_jobs = jobs or min(len(job_list), os.cpu_count() or 1)
+    outcomes = executor.execute(
+        job_list, lambda todo, report: executor.submit_local(todo, report, n_jobs), console
+    )
+    console.print(executor.summary_table(outcomes))
+    paths, _ = draw(figure, profile, results, results / "figures")
+    for p in paths:
+        console.print(f"wrote {p}")
+    if any(o.status == "failed" for o in outcomes):
+        raise typer.Exit(1)
+
+
+@app.command()
+def plot(
+    target: Annotated[str, typer.Argument(help="A figure (fig2 … fig9) or 'lds'.")],
+    run_dir: Annotated[
+        Path | None, typer.Argument(help="With 'lds': a dLDS run directory.")
+    ] = None,
+    profile: ProfileOpt = "lite",
+    results: ResultsOpt = Path("results"),
+    out: Annotated[
+        Path | None, typer.Option(help="Output folder [default: <results>/figures].")
+    ] = None,
+    spec: SpecOpt = Path("experiments.yaml"),
+) -> None:
+    """Redraw a figure from results/ alone (mean over seeds, 95% bootstrap band), or the units
+    of a dLDS run (`dldsctl plot lds RUN_DIR`)."""
+    if target == "lds":
+        if run_dir is None:
+            raise UsageError("plot lds needs a run directory: dldsctl plot lds RUN_DIR")
+        path = _plot_lds(run_dir, out)
+        console.print(f"wrote {path}")
+        return
+    from dldsctl.figures import draw, runs_of
+
+    figure = _figure(target, profile, spec)
+    paths, missing = draw(figure, profile, results, out or results / "figures")
+    total = len(runs_of(figure, profile, results))
+    if not paths:
+        raise UsageError(_missing_message(missing, target, profile, total))
+    for p in paths:
+        console.print(f"wrote {p}")
+    if missing:
+        console.print(f"[yellow]{_missing_message(missing, target, profile, total)}[/yellow]")
+
+
+def _plot_lds(run_dir: Path, out: Path | None) -> Path:
+    import torch
+
+    from dldsctl.plots import plot_lds_units
+    from dldsctl.runner import build_policy, load_checkpoint
+
+    state = load_checkpoint(run_dir) if run_dir.is_dir() else None
+    if state is None:
+        raise UsageError(f"{run_dir}: no checkpoint.pt (not a run directory?)")
+    cfg = state["config"]
+    policy = build_policy(cfg)
+    policy.load_state_dict(state["policy"])
+    if not policy.lds_parameters():
+        raise UsageError(f"{run_dir}: a '{cfg['algo']}' run has no global dLDS units to draw")
+    with torch.no_grad():
+        r = policy.lds_matrices().double().numpy()
+    eig = [sorted(np.linalg.eigvals(rj).real) for rj in r]
+    target = (out or run_dir) / "lds.png"
+    target.parent.mkdir(parents=True, exist_ok=True)
+    title = f"{cfg['task']} {cfg['variant']} seed {cfg['seed']}: learned dLDS units (x–y plane)"
+    plot_lds_units(r, eig, target, title)
+    return target
+
+
+@app.command()
+def status(
+    fig: Annotated[str | None, typer.Argument(help="Figure [default: every figure].")] = None,
+    profile: ProfileOpt = "lite",
+    results: ResultsOpt = Path("results"),
+    spec: SpecOpt = Path("experiments.yaml"),
+) -> None:
+    """Each run of a figure: done / partial (iterations, last success) / failed / missing, ETA."""
+    from dldsctl import experiments
+    from dldsctl.figures import runs_of
+    from dldsctl.results import run_summary
+
+    names = [fig] if fig else experiments.figure_names(experiments.load(spec))
+    seen = set()
+    table = Table(title=f"runs of {', '.join(names)} ({profile})")
+    for col in ("task", "variant", "seed", "state", "iterations", "last success", "ETA", "error"):
+        table.add_column(col)
+    style = {
+        "done": "green",
+        "partial": "yellow",
+        "running": "cyan",
+        "failed": "red",
+        "missing": "dim",
+    }
+    for name in names:
+        for r in runs_of(_figure(name, profile, spec), profile, results):
+            if r.directory in seen:
+                continue
+            seen.add(r.directory)
+            s = run_summary(r.directory)
+            eta = f"{s['eta_s'] / 60:.0f} min" if s["eta_s"] is not None else ""
+            table.add_row(
+                r.task,
+                r.variant,
+                str(r.seed),
+                f"[{style[s['state']]}]{s['state']}[/]",
+                str(s["iterations"]) if s["iterations"] else "",
+                f"{s['success']:.2f}" if s["success"] is not None else "",
+                eta,
+                s["error"],
+            )
+    console.print(table)
+
+
+@app.command("table")
+def table_(
+    fig: Annotated[str, typer.Argument(help="Figure of experiments.yaml.")],
+    profile: ProfileOpt = "lite",
+    results: ResultsOpt = Path("results"),
+    out: Annotated[
+        Path | None, typer.Option(help="Output folder [default: <results>/figures].")
+    ] = None,
+    spec: SpecOpt = Path("experiments.yaml"),
+) -> None:
+    """Final success rate per task and variant (mean, IQM, 95% bootstrap CIs) as Markdown + CSV."""
+    import csv
+
+    from dldsctl.figures import final_table
+
+    figure = _figure(fig, profile, spec)
+    rows = final_table(figure, profile, results)
+    if not any(r["seeds"] for r in rows):
+        raise UsageError(
+            f"no finished runs of {fig} ({profile}) under {results}; "
+            f"make them with: dldsctl reproduce {fig} --profile {profile}"
+        )
+    metric = (
+        "final success rate" if figure.metric.endswith("success_rate") else f"final {figure.metric}"
+    )
+    lines = [
+        f"{fig} ({profile}): {metric}",
+        "",
+        "| task | variant | seeds | mean [95% CI] | IQM [95% CI] |",
+        "|---|---|---|---|---|",
+    ]
+    for r in rows:
+        if not r["seeds"]:
+            lines.append(f"| {r['task']} | {r['variant']} | 0 | – | – |")
+            continue
+        lines.append(
+            f"| {r['task']} | {r['variant']} | {r['seeds']} | {r['mean']:.2f} "
+            f"[{r['mean_low']:.2f}, {r['mean_high']:.2f}] | {r['iqm']:.2f} "
+            f"[{r['iqm_low']:.2f}, {r['iqm_high']:.2f}] |"
+        )
+    text = "\n".join(lines)
+    console.print(text, markup=False, highlight=False)
+    folder = out or results / "figures"
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / f"{fig}-{profile}-table.md").write_text(text + "\n")
+    keys = [
+        "task",
+        "variant",
+        "seeds",
+        "mean",
+        "mean_low",
+        "mean_high",
+        "iqm",
+        "iqm_low",
+        "iqm_high",
+    ]
+    with open(folder / f"{fig}-{profile}-table.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys, restval="")
+        w.writeheader()
+        w.writerows(rows)
+    console.print(f"wrote {folder / f'{fig}-{profile}-table.md'} and .csv")
 
 
 @app.command("list")
 def list_(
-    what: Annotated[str, typer.Argument(help="algos or tasks")],
+    what: Annotated[str, typer.Argument(help="algos, tasks or figures")],
 ) -> None:
     """List the registered algorithms or the Metaworld tasks (the paper's seven marked)."""
+    if what == "figures":
+        from dldsctl import experiments
+
+        doc = experiments.load(Path("experiments.yaml"))
+        for name in experiments.figure_names(doc):
+            console.print(f"{name}: {doc['figures'][name].get('title', '')}")
+        return
     if what == "algos":
         from dldsctl.algos import REGISTRY
 
@@ -340,7 +580,7 @@ def list_(
             mark = "  [bold](paper)[/bold]" if name in PAPER_TASKS else ""
             console.print(f"{name}{mark}")
     else:
-        raise UsageError(f"list expects algos or tasks, got '{what}'")
+        raise UsageError(f"list expects algos, tasks or figures, got '{what}'")
 
 
 def main() -> None:

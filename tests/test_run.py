@@ -7,9 +7,9 @@ import sys
 import time
 
 import yaml
+from helpers import TINY, dldsctl, metrics_without_clock
 
 from dldsctl.store import METRIC_COLUMNS, RunLock
-from helpers import TINY, dldsctl, metrics_without_clock
 
 
 def test_run_writes_the_run_store_and_skips_when_done(tmp_path):

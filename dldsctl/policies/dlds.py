@@ -103,10 +103,8 @@ class DLDSPolicy(KStepPolicy):
         rows = torch.arange(obs.shape[0])
         origin = torch.tensor(WORKSPACE_CENTRE) if ABSOLUTE_GOALS else hand
         goal = origin + GOAL_SCALE * goals[rows, j]  # g_j of §4.4
-        if lds_out is None:
-            r = self.lds_matrices()[j]
-        else:
-            r = self._per_decision_r(lds_out)[rows, j]
+        per_decision = lds_out is not None
+        r = self._per_decision_r(lds_out)[rows, j] if per_decision else self.lds_matrices()[j]
         res = residual * RESIDUAL_SCALE if residual is not None else None
         vel, _ = lds.euler_rollout(r, hand, goal, self.rollout, self.dt, res)  # Eq. 18-19
         xyz = vel * (self.dt / ACTION_SCALE)  # displacement per env step, in action units

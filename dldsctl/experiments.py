@@ -1,0 +1,159 @@
+"""experiments.yaml: the paper's figures as data, validated, and expanded into run specs."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from dldsctl.errors import UsageError, closest
+
+DEFAULT_FILE = Path("experiments.yaml")
+DEFAULT_PROFILE = "lite"
+METRICS = ("success_rate", "eval_success_rate", "average_return", "average_discounted_return")
+
+
+@dataclass(frozen=True)
+class Variant:
+    algo: str
+    overrides: dict[str, Any]
+    label: str
+
+    @property
+    def name(self) -> str:
+        from dldsctl.config import defaults_for, variant_name
+
+        return variant_name(self.algo, self.overrides, defaults_for(self.algo))
+
+
+@dataclass(frozen=True)
+class Figure:
+    name: str
+    title: str
+    metric: str
+    tasks: list[str]  # canonical -v3 names
+    variants: list[Variant]
+    seeds: int
+    steps: int
+
+
+class SpecError(UsageError):
+    """A validation error that names the file, the figure and the key."""
+
+
+def _expect(where: str, value: Any, kind: type | tuple[type, ...], what: str) -> Any:
+    if isinstance(value, bool) and kind in (int, (int, float)):
+        raise SpecError(f"{where}: expected {what}, got {type(value).__name__}")
+    if not isinstance(value, kind):
+        raise SpecError(f"{where}: expected {what}, got {type(value).__name__}")
+    return value
+
+
+def _field(where: str, mapping: dict, key: str) -> Any:
+    if key not in mapping:
+        raise SpecError(f"{where}: missing '{key}'")
+    return mapping[key]
+
+
+def load(path: Path = DEFAULT_FILE) -> dict[str, Any]:
+    """Parse the YAML; UsageError when it is missing or malformed."""
+    if not path.is_file():
+        raise UsageError(f"{path}: experiments file not found")
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        line = f" (line {mark.line + 1})" if mark is not None else ""
+        raise UsageError(f"{path}: malformed YAML{line}: {getattr(exc, 'problem', exc)}") from None
+    _expect(str(path), doc, dict, "a mapping with 'profiles' and 'figures'")
+    return doc
+
+
+def figure_names(doc: dict[str, Any]) -> list[str]:
+    return list((doc.get("figures") or {}).keys())
+
+
+def resolve_figure(
+    doc: dict[str, Any], name: str, profile: str, path: Path = DEFAULT_FILE
+) -> Figure:
+    """Validate figure ``name`` and resolve it for ``profile``."""
+    from dldsctl.algos import REGISTRY
+    from dldsctl.config import defaults_for, parse_value
+    from dldsctl.envs import resolve_task
+
+    where = str(path)
+    profiles = _expect(f"{where}: profiles", _field(where, doc, "profiles"), dict, "a mapping")
+    figures = _expect(f"{where}: figures", _field(where, doc, "figures"), dict, "a mapping")
+    if name not in figures:
+        raise UsageError(f"{where}: no figure '{name}'{closest(name, list(figures))}")
+    if profile not in profiles:
+        raise UsageError(f"{where}: no profile '{profile}'{closest(profile, list(profiles))}")
+    fw = f"{where}: {name}"
+    fig = _expect(fw, figures[name], dict, "a mapping")
+    metric = _expect(f"{fw}.metric", _field(fw, fig, "metric"), str, "a string")
+    if metric not in METRICS:
+        raise SpecError(f"{fw}.metric: unknown metric '{metric}' (one of {', '.join(METRICS)})")
+    base = _expect(f"{where}: profiles.{profile}", profiles[profile], dict, "a mapping")
+    own = _expect(f"{fw}.profiles", fig.get("profiles") or {}, dict, "a mapping")
+    prof = {
+        **base,
+        **_expect(f"{fw}.profiles.{profile}", own.get(profile) or {}, dict, "a mapping"),
+    }
+    pw = f"{fw} (profile {profile})"
+    seeds = _expect(f"{pw}.seeds", _field(pw, prof, "seeds"), int, "an integer")
+    steps = _expect(f"{pw}.steps", _field(pw, prof, "steps"), int, "an integer")
+    if seeds < 1 or steps < 1:
+        raise SpecError(f"{pw}: seeds and steps must be positive")
+    tasks_raw = prof.get("tasks", _field(fw, fig, "tasks"))
+    _expect(f"{fw}.tasks", tasks_raw, list, "a list of task names")
+    tasks = []
+    for i, t in enumerate(tasks_raw):
+        _expect(f"{fw}.tasks[{i}]", t, str, "a task name")
+        try:
+            tasks.append(resolve_task(t).name)
+        except UsageError as exc:
+            raise SpecError(f"{fw}.tasks[{i}]: {exc}") from None
+    variants = []
+    raw_variants = _expect(f"{fw}.variants", _field(fw, fig, "variants"), list, "a list")
+    for i, v in enumerate(raw_variants):
+        vw = f"{fw}.variants[{i}]"
+        _expect(vw, v, dict, "a mapping")
+        algo = _expect(f"{vw}.algo", _field(vw, v, "algo"), str, "a string")
+        if algo not in REGISTRY:
+            raise SpecError(f"{vw}.algo: unknown algorithm '{algo}'{closest(algo, list(REGISTRY))}")
+        label = _expect(f"{vw}.label", _field(vw, v, "label"), str, "a string")
+        defaults = defaults_for(algo)
+        overrides = {}
+        for key, value in _expect(
+            f"{vw}.overrides", v.get("overrides") or {}, dict, "a mapping"
+        ).items():
+            if key not in defaults:
+                raise SpecError(
+                    f"{vw}.overrides.{key}: unknown override key for '{algo}' "
+                    f"(valid: {', '.join(sorted(defaults))})"
+                )
+            try:
+                overrides[key] = parse_value(key, str(value), defaults[key])
+            except UsageError as exc:
+                raise SpecError(f"{vw}.overrides.{key}: {exc}") from None
+        variants.append(Variant(algo, overrides, label))
+    title = str(fig.get("title", name))
+    return Figure(name, title, metric, tasks, variants, seeds, steps)
+
+
+def expand(figure: Figure, profile: str, results: Path) -> list[tuple[dict[str, Any], Path]]:
+    """Every run of the figure as (resolved config, run directory)."""
+    from dldsctl.config import resolve_config
+    from dldsctl.store import run_dir
+
+    runs = []
+    for task in figure.tasks:
+        for v in figure.variants:
+            for seed in range(figure.seeds):
+                cfg = resolve_config(
+                    v.algo, task, seed, figure.steps, v.overrides, experiment=profile
+                )
+                runs.append((cfg, run_dir(results, cfg)))
+    return runs

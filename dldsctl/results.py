@@ -1,0 +1,115 @@
+"""Loading the run store into pandas and aggregating over seeds (mean, bootstrap CI, IQM)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from scipy import stats
+
+from dldsctl import store
+
+BOOTSTRAP_RESAMPLES = 2000
+
+
+def load_metrics(directory: Path) -> pd.DataFrame | None:
+    path = directory / "metrics.csv"
+    if not path.exists():
+        return None
+    frame = pd.read_csv(path)
+    return frame if len(frame) else None
+
+
+def bootstrap_ci(
+    samples: np.ndarray, statistic=np.mean, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
+    """95% percentile-bootstrap interval of ``statistic`` over axis 0 (seeds).
+
+    With one seed, or seeds that agree exactly, the interval collapses onto the statistic.
+    """
+    samples = np.asarray(samples, dtype=float)
+    point = statistic(samples, axis=0)
+    if samples.shape[0] < 2:
+        return point, point
+    res = stats.bootstrap(
+        (samples,),
+        statistic,
+        axis=0,
+        n_resamples=BOOTSTRAP_RESAMPLES,
+        confidence_level=0.95,
+        method="percentile",
+        rng=np.random.default_rng(seed),
+    )
+    low = np.where(np.isfinite(res.confidence_interval.low), res.confidence_interval.low, point)
+    high = np.where(np.isfinite(res.confidence_interval.high), res.confidence_interval.high, point)
+    return np.minimum(low, point), np.maximum(high, point)
+
+
+def iqm(samples: np.ndarray, axis: int = 0) -> np.ndarray:
+    """Interquartile mean: the mean of the middle 50% (scipy's trim_mean at 25%)."""
+    return stats.trim_mean(samples, 0.25, axis=axis)
+
+
+@dataclass
+class Curve:
+    """A variant's metric over a common episode grid, aggregated over its seeds."""
+
+    episodes: np.ndarray
+    mean: np.ndarray
+    low: np.ndarray
+    high: np.ndarray
+    seeds: int
+
+
+def aligned(frames: list[pd.DataFrame], metric: str) -> tuple[np.ndarray, np.ndarray]:
+    """Seeds on a common episode grid: the episodes every seed reached, interpolated.
+
+    Returns the grid (G,) and the values (seeds, G).
+    """
+    frames = [f.dropna(subset=[metric]) for f in frames]
+    frames = [f for f in frames if len(f)]
+    if not frames:
+        return np.array([]), np.zeros((0, 0))
+    grid = frames[0]["episodes"].to_numpy(dtype=float)
+    horizon = min(f["episodes"].max() for f in frames)
+    grid = grid[grid <= horizon]
+    values = np.stack(
+        [np.interp(grid, f["episodes"].to_numpy(float), f[metric].to_numpy(float)) for f in frames]
+    )
+    return grid, values
+
+
+def curve(frames: list[pd.DataFrame], metric: str) -> Curve | None:
+    grid, values = aligned(frames, metric)
+    if not len(grid):
+        return None
+    low, high = bootstrap_ci(values)
+    return Curve(grid, values.mean(0), low, high, values.shape[0])
+
+
+def final_value(frame: pd.DataFrame, metric: str) -> float:
+    """The run's final value: for success rates the last deterministic evaluation if any."""
+    if metric == "success_rate" and frame["eval_success_rate"].notna().any():
+        return float(frame["eval_success_rate"].dropna().iloc[-1])
+    return float(frame[metric].dropna().iloc[-1])
+
+
+def run_summary(directory: Path) -> dict:
+    """State, iterations, last success rate, ETA and error line of one run directory."""
+    state = store.run_state(directory)
+    out = {"state": state, "iterations": 0, "success": None, "eta_s": None, "error": ""}
+    frame = load_metrics(directory)
+    if frame is not None:
+        out["iterations"] = int(frame["iteration"].iloc[-1])
+        out["success"] = float(frame["success_rate"].iloc[-1])
+        if state != "done" and (directory / "config.yaml").exists():
+            cfg = store.read_config(directory)
+            remaining = max(0, cfg["total_steps"] - int(frame["env_steps"].iloc[-1]))
+            rate = float(frame["env_steps_per_s"].tail(5).mean())
+            out["eta_s"] = remaining / rate if rate > 0 else None
+    if state == "failed":
+        lines = [ln for ln in (directory / "error.log").read_text().splitlines() if ln.strip()]
+        out["error"] = lines[-1] if lines else "failed"
+    return out

@@ -1,0 +1,110 @@
+# Every figure of the paper, as runs of dldsctl.
+#
+# A figure names its tasks, its variants (algorithm + overrides + legend label), the metric it
+# plots and, per profile, its seeds and env-step budget per run (the top-level `profiles` give
+# the defaults; a figure's own `profiles` entry may change tasks, seeds or steps). Runs of one profile live under
+# results/<profile>/<task>/<variant>/seed-<n>/ and are shared between figures: fig7 plots fig2's
+# runs, and the dlds (n = 3, k = 5, residual) runs of fig3-fig6 are fig2's.
+#
+# Profiles:
+#   paper - the paper's scale: 5 seeds, 1M env steps (10,000 episodes of 100 steps) per run.
+#   lite  - fits one 2-core machine in about an hour: fig2 on four of the seven tasks
+#           (reach, faucet-open, push, soccer), 2 seeds, 30k env steps (300 episodes) per run;
+#           the ablations on reach and push with 2 seeds.
+
+profiles:
+  paper:
+    seeds: 5
+    steps: 1000000
+  lite:
+    seeds: 2
+    steps: 30000
+
+figures:
+  fig2:
+    title: "Sample efficiency: success rate (Fig. 2)"
+    metric: success_rate
+    tasks: [faucet-open-v2, reach-v2, soccer-v2, assembly-v2, push-v2, box-close-v2, bin-picking-v2]
+    profiles: {lite: {tasks: [reach-v2, faucet-open-v2, push-v2, soccer-v2]}}
+    variants:
+      - {algo: ppo, label: PPO}
+      - {algo: ppo-multi, label: PPO-Multi}
+      - {algo: ndp, label: NDP}
+      - {algo: ndp-res, label: NDP-Residual}
+      - {algo: dlds, label: "dLDS (n=3)"}
+
+  fig3:
+    title: "Global dLDS units vs LDS predicted every decision (O-LDS) (Fig. 3)"
+    metric: success_rate
+    tasks: [faucet-open-v2, reach-v2, push-v2, assembly-v2]
+    profiles: {lite: {tasks: [reach-v2, push-v2]}}
+    variants:
+      - {algo: dlds, label: dLDS}
+      - {algo: olds, label: O-LDS}
+
+  fig4:
+    title: "Number of dLDS units n (Fig. 4)"
+    metric: success_rate
+    tasks: [reach-v2, bin-picking-v2]
+    profiles: {lite: {tasks: [reach-v2]}}
+    variants:
+      - {algo: dlds, overrides: {units: 1}, label: "n=1"}
+      - {algo: dlds, label: "n=3"}
+      - {algo: dlds, overrides: {units: 5}, label: "n=5"}
+      - {algo: dlds, overrides: {units: 10}, label: "n=10"}
+      - {algo: dlds, overrides: {units: 20}, label: "n=20"}
+
+  fig5:
+    title: "Residual vs no residual (Fig. 5)"
+    metric: success_rate
+    tasks: [box-close-v2, bin-picking-v2]
+    profiles: {lite: {tasks: [push-v2]}}
+    variants:
+      - {algo: dlds, label: "dLDS"}
+      - {algo: dlds-nores, label: "dLDS, no residual"}
+
+  fig6:
+    title: "Rollout length k (Fig. 6)"
+    metric: success_rate
+    tasks: [faucet-open-v2, reach-v2, push-v2, assembly-v2]
+    profiles: {lite: {tasks: [reach-v2]}}
+    variants:
+      - {algo: dlds, overrides: {rollout: 1}, label: "k=1"}
+      - {algo: dlds, overrides: {rollout: 2}, label: "k=2"}
+      - {algo: dlds, label: "k=5"}
+      - {algo: dlds, overrides: {rollout: 10}, label: "k=10"}
+
+  fig7:
+    title: "Average discounted return (Fig. 7)"
+    metric: average_discounted_return
+    tasks: [faucet-open-v2, reach-v2, soccer-v2, assembly-v2, push-v2, box-close-v2, bin-picking-v2]
+    profiles: {lite: {tasks: [reach-v2, faucet-open-v2, push-v2, soccer-v2]}}
+    variants:
+      - {algo: ppo, label: PPO}
+      - {algo: ppo-multi, label: PPO-Multi}
+      - {algo: ndp, label: NDP}
+      - {algo: ndp-res, label: NDP-Residual}
+      - {algo: dlds, label: "dLDS (n=3)"}
+
+  fig8:
+    title: "Number of dLDS units n, more tasks (Fig. 8)"
+    metric: success_rate
+    tasks: [faucet-open-v2, reach-v2, assembly-v2, bin-picking-v2]
+    profiles: {lite: {tasks: [reach-v2, push-v2]}}
+    variants:
+      - {algo: dlds, overrides: {units: 1}, label: "n=1"}
+      - {algo: dlds, label: "n=3"}
+      - {algo: dlds, overrides: {units: 5}, label: "n=5"}
+      - {algo: dlds, overrides: {units: 10}, label: "n=10"}
+      - {algo: dlds, overrides: {units: 20}, label: "n=20"}
+
+  fig9:
+    title: "Residual vs none for dLDS and NDP (Fig. 9)"
+    metric: success_rate
+    tasks: [faucet-open-v2, reach-v2, push-v2, box-close-v2, bin-picking-v2]
+    profiles: {lite: {tasks: [reach-v2, push-v2]}}
+    variants:
+      - {algo: dlds, label: "dLDS"}
+      - {algo: dlds-nores, label: "dLDS, no residual"}
+      - {algo: ndp, label: "NDP"}
+      - {algo: ndp-res, label: "NDP-Residual"}
