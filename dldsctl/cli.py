@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import sys
 from pathlib import Path
 from typing import Annotated
 
@@ -36,7 +37,8 @@ app = typer.Typer(
     no_args_is_help=True,
     pretty_exceptions_enable=False,
 )
-console = Console()
+# Piped output (logs, grep, tests) gets wide tables instead of elided cells.
+console = Console(width=None if sys.stdout.isatty() else 200)
 
 
 @app.command()

@@ -57,6 +57,20 @@ def _field(where: str, mapping: dict, key: str) -> Any:
     return mapping[key]
 
 
+def _tasks(where: str, raw: Any) -> list[str]:
+    from dldsctl.envs import resolve_task
+
+    _expect(where, raw, list, "a list of task names")
+    tasks = []
+    for i, t in enumerate(raw):
+        _expect(f"{where}[{i}]", t, str, "a task name")
+        try:
+            tasks.append(resolve_task(t).name)
+        except UsageError as exc:
+            raise SpecError(f"{where}[{i}]: {exc}") from None
+    return tasks
+
+
 def load(path: Path = DEFAULT_FILE) -> dict[str, Any]:
     """Parse the YAML; UsageError when it is missing or malformed."""
     if not path.is_file():
@@ -81,7 +95,6 @@ def resolve_figure(
     """Validate figure ``name`` and resolve it for ``profile``."""
     from dldsctl.algos import REGISTRY
     from dldsctl.config import defaults_for, parse_value
-    from dldsctl.envs import resolve_task
 
     where = str(path)
     profiles = _expect(f"{where}: profiles", _field(where, doc, "profiles"), dict, "a mapping")
@@ -106,15 +119,8 @@ def resolve_figure(
     steps = _expect(f"{pw}.steps", _field(pw, prof, "steps"), int, "an integer")
     if seeds < 1 or steps < 1:
         raise SpecError(f"{pw}: seeds and steps must be positive")
-    tasks_raw = prof.get("tasks", _field(fw, fig, "tasks"))
-    _expect(f"{fw}.tasks", tasks_raw, list, "a list of task names")
-    tasks = []
-    for i, t in enumerate(tasks_raw):
-        _expect(f"{fw}.tasks[{i}]", t, str, "a task name")
-        try:
-            tasks.append(resolve_task(t).name)
-        except UsageError as exc:
-            raise SpecError(f"{fw}.tasks[{i}]: {exc}") from None
+    declared = _tasks(f"{fw}.tasks", _field(fw, fig, "tasks"))
+    tasks = _tasks(f"{fw}.profiles.{profile}.tasks", prof["tasks"]) if "tasks" in prof else declared
     variants = []
     raw_variants = _expect(f"{fw}.variants", _field(fw, fig, "variants"), list, "a list")
     for i, v in enumerate(raw_variants):

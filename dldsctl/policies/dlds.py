@@ -22,6 +22,8 @@ GOAL_SCALE = 0.3
 #: Centre of Metaworld's hand workspace, the origin of absolute goals.
 WORKSPACE_CENTRE = (0.0, 0.6, 0.15)
 ABSOLUTE_GOALS = False
+#: Initial eigenvalues of every unit (before the noise that makes them distinct).
+INIT_EIGENVALUE = -0.2
 #: Residuals are in metres per step per unit of network output (one action unit).
 RESIDUAL_SCALE = ACTION_SCALE
 
@@ -44,7 +46,7 @@ class DLDSPolicy(KStepPolicy):
         residual: bool,
         dt: float,
         episode_length: int,
-        init_eigenvalue: float = -0.2,
+        init_eigenvalue: float | None = None,
         per_decision_lds: bool = False,
     ) -> None:
         super().__init__(obs_dim, rollout, hidden_sizes, init_log_std)
@@ -58,7 +60,8 @@ class DLDSPolicy(KStepPolicy):
         self.actor = mlp([obs_dim, *hidden_sizes, out], out_scale=0.01)
         # Distinct eigenvalues and rotated eigenvectors: at Q = I with equal eigenvalues R = λI,
         # where the gradient with respect to Q vanishes (a rotation of it leaves R unchanged).
-        init = lds.init_params(units, 3, eigenvalue=init_eigenvalue, noise=0.3)
+        eigenvalue = INIT_EIGENVALUE if init_eigenvalue is None else init_eigenvalue
+        init = lds.init_params(units, 3, eigenvalue=eigenvalue, noise=0.3)
         self.lam0 = float(init.lam[0, 0])
         if per_decision_lds:
             self.eigen = None

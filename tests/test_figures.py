@@ -1,0 +1,197 @@
+"""experiments.yaml, plot, table, status and reproduce --dry-run on run stores written here."""
+
+import csv
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from scipy import stats
+from typer.testing import CliRunner
+
+from dldsctl import store
+from dldsctl.cli import app
+from dldsctl.config import resolve_config
+
+ROOT = Path(__file__).resolve().parents[1]
+SPEC = ROOT / "experiments.yaml"
+runner = CliRunner()
+
+
+def write_run(
+    results: Path,
+    algo: str,
+    task: str,
+    seed: int,
+    success: list[float],
+    overrides: dict | None = None,
+    done: bool = True,
+    profile: str = "lite",
+) -> Path:
+    cfg = resolve_config(algo, task, seed, 5000 * len(success), overrides or {}, experiment=profile)
+    d = store.run_dir(results, cfg)
+    d.mkdir(parents=True)
+    store.write_config(d, cfg)
+    for i, s in enumerate(success, start=1):
+        row = {c: "" for c in store.METRIC_COLUMNS}
+        row.update(
+            iteration=i,
+            env_steps=5000 * i,
+            episodes=50 * i,
+            success_rate=s,
+            average_return=100 * s,
+            average_discounted_return=50 * s,
+            eval_success_rate=s if i == len(success) else "",
+            policy_loss=0.0,
+            value_loss=1.0,
+            entropy=1.0,
+            approx_kl=0.0,
+            clip_fraction=0.0,
+            wall_time_s=i,
+            env_steps_per_s=1000.0,
+        )
+        store.append_metrics(d, row)
+    if done:
+        (d / "done").write_text("done\n")
+    return d
+
+
+def test_plot_writes_images_and_the_plotted_numbers(tmp_path):
+    curves = {0: [0.0, 0.2, 0.6], 1: [0.0, 0.4, 1.0], 2: [0.2, 0.6, 0.8]}
+    for seed, s in curves.items():
+        write_run(tmp_path, "dlds", "reach-v2", seed, s)
+    write_run(tmp_path, "ppo", "reach-v2", 0, [0.0, 0.0, 0.2])
+    spec = yaml.safe_load(SPEC.read_text())
+    spec["profiles"]["lite"]["seeds"] = 3
+    spec["figures"]["fig2"]["profiles"] = {"lite": {"tasks": ["reach-v2"]}}
+    spec_path = tmp_path / "exp.yaml"
+    spec_path.write_text(yaml.safe_dump(spec))
+    r = runner.invoke(app, ["plot", "fig2", "--results", str(tmp_path), "--spec", str(spec_path)])
+    assert r.exit_code == 0, r.output
+    fig_dir = tmp_path / "figures"
+    for ext in ("png", "pdf"):
+        assert (fig_dir / f"fig2-lite.{ext}").stat().st_size > 5000
+    assert (
+        "missing" in r.output and "ppo/seed-1" in r.output and "dldsctl reproduce fig2" in r.output
+    )
+    with open(fig_dir / "fig2-lite.csv") as f:
+        rows = [row for row in csv.DictReader(f) if row["variant"] == "dlds"]
+    assert [int(row["episodes"]) for row in rows] == [50, 100, 150]
+    values = np.array(list(curves.values()))
+    for i, row in enumerate(rows):
+        assert row["seeds"] == "3"
+        assert float(row["mean_success_rate"]) == pytest.approx(values[:, i].mean())
+        ci = stats.bootstrap(
+            (values[:, i],),
+            np.mean,
+            n_resamples=2000,
+            method="percentile",
+            rng=np.random.default_rng(0),
+        ).confidence_interval
+        if values[:, i].std() > 0:
+            assert float(row["ci_low"]) == pytest.approx(ci.low)
+            assert float(row["ci_high"]) == pytest.approx(ci.high)
+        assert float(row["ci_low"]) <= float(row["mean_success_rate"]) <= float(row["ci_high"])
+    t = runner.invoke(app, ["table", "fig2", "--results", str(tmp_path), "--spec", str(spec_path)])
+    assert t.exit_code == 0, t.output
+    md = (fig_dir / "fig2-lite-table.md").read_text()
+    assert "| reach-v3 | dLDS (n=3) | 3 | 0.80" in md  # final evals 0.6, 1.0, 0.8
+
+
+def test_plot_without_any_run_exits_2_naming_the_command(tmp_path):
+    r = runner.invoke(app, ["plot", "fig3", "--results", str(tmp_path), "--spec", str(SPEC)])
+    assert r.exit_code == 2
+    assert "dldsctl reproduce fig3 --profile lite" in r.output
+
+
+def test_every_figure_is_declared_and_fig2_lite_dry_run_lists_its_runs(tmp_path):
+    r = runner.invoke(app, ["list", "figures"], catch_exceptions=False)
+    doc = yaml.safe_load(SPEC.read_text())
+    assert sorted(doc["figures"]) == [f"fig{i}" for i in range(2, 10)]
+    r = runner.invoke(
+        app,
+        ["reproduce", "fig2", "--dry-run", "--results", str(tmp_path), "--spec", str(SPEC)],
+        terminal_width=250,
+    )
+    assert r.exit_code == 0, r.output
+    lite = doc["figures"]["fig2"]["profiles"]["lite"]["tasks"]
+    seeds = doc["profiles"]["lite"]["seeds"]
+    expected = len(lite) * 5 * seeds
+    assert f"{expected} runs" in r.output
+    for algo in ("ppo", "ppo-multi", "ndp", "ndp-res", "dlds"):
+        assert r.output.count(f"/{algo}/seed-") == len(lite) * seeds
+    assert not any(tmp_path.iterdir())  # nothing was run
+
+
+def test_shared_runs_have_one_directory(tmp_path):
+    from dldsctl import experiments
+
+    doc = experiments.load(SPEC)
+    fig2 = experiments.resolve_figure(doc, "fig2", "lite", SPEC)
+    fig4 = experiments.resolve_figure(doc, "fig4", "lite", SPEC)
+    dirs2 = {d for _, d in experiments.expand(fig2, "lite", tmp_path)}
+    dirs4 = {d for _, d in experiments.expand(fig4, "lite", tmp_path)}
+    assert tmp_path / "lite" / "reach-v3" / "dlds" / "seed-0" in dirs2 & dirs4
+    assert tmp_path / "lite" / "reach-v3" / "dlds_units=5" / "seed-0" in dirs4
+
+
+@pytest.mark.parametrize(
+    "mutate,message",
+    [
+        (
+            lambda d: d["figures"]["fig2"]["variants"][0].update(algo="ppx"),
+            "fig2.variants[0].algo: unknown algorithm 'ppx'",
+        ),
+        (lambda d: d["figures"]["fig3"].update(tasks=["reech-v2"]), "fig3.tasks[0]"),
+        (
+            lambda d: d["figures"]["fig4"]["variants"][0].update(overrides={"unitz": 2}),
+            "fig4.variants[0].overrides.unitz",
+        ),
+        (lambda d: d["figures"]["fig5"].pop("metric"), "fig5: missing 'metric'"),
+        (
+            lambda d: d["figures"]["fig6"]["variants"][0].update(overrides={"rollout": "five"}),
+            "fig6.variants[0].overrides.rollout",
+        ),
+        (lambda d: d["profiles"]["lite"].update(seeds="two"), "seeds: expected an integer"),
+        (lambda d: d["figures"]["fig7"].update(variants="dlds"), "fig7.variants: expected a list"),
+    ],
+)
+def test_validation_errors_name_file_figure_and_key(tmp_path, mutate, message):
+    doc = yaml.safe_load(SPEC.read_text())
+    mutate(doc)
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    fig = message.split(".")[0].split(":")[0] if message.startswith("fig") else "fig2"
+    r = runner.invoke(
+        app, ["reproduce", fig, "--dry-run", "--spec", str(path), "--results", str(tmp_path)]
+    )
+    assert r.exit_code == 2, r.output
+    assert str(path) in r.output and message in r.output
+
+
+def test_malformed_yaml_is_one_line(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("figures: [unclosed\n")
+    r = runner.invoke(app, ["status", "fig2", "--spec", str(path)])
+    assert r.exit_code == 2 and "malformed YAML" in r.output
+
+
+def test_status_shows_each_state(tmp_path):
+    write_run(tmp_path, "dlds", "push-v2", 0, [0.1, 0.3])
+    write_run(tmp_path, "dlds", "push-v2", 1, [0.1], done=False)
+    failed = write_run(tmp_path, "dlds-nores", "push-v2", 0, [0.0], done=False)
+    (failed / "error.log").write_text("Traceback (most recent call last):\nValueError: boom\n")
+    r = runner.invoke(
+        app, ["status", "fig5", "--results", str(tmp_path), "--spec", str(SPEC)], terminal_width=250
+    )
+    assert r.exit_code == 0, r.output
+    lines = {
+        tuple(c.strip() for c in ln.split("│")[1:5]): ln
+        for ln in r.output.splitlines()
+        if "│" in ln
+    }
+    assert "done" in lines[("push-v3", "dlds", "0", "done")]
+    partial = lines[("push-v3", "dlds", "1", "partial")]
+    assert "0.10" in partial and "min" in partial
+    assert "ValueError: boom" in lines[("push-v3", "dlds-nores", "0", "failed")]
+    assert ("push-v3", "dlds-nores", "1", "missing") in lines
