@@ -555,6 +555,21 @@ def table_(
     console.print(f"wrote {folder / f'{fig}-{profile}-table.md'} and .csv")
 
 
+@app.command()
+def render(
+    run_dir: Annotated[Path, typer.Argument(help="A run directory with a checkpoint.pt.")],
+    out: Annotated[Path, typer.Option(help="Output GIF.")] = Path("rollout.gif"),
+    episodes: Annotated[int, typer.Option(min=1, help="Deterministic episodes to record.")] = 1,
+    every: Annotated[int, typer.Option(min=1, help="Keep one frame every N env steps.")] = 2,
+) -> None:
+    """Record the trained policy with MuJoCo's offscreen renderer (MUJOCO_GL=egl by default)."""
+    from dldsctl.render import render_run
+
+    _check_writable(out.parent)
+    n, successes = render_run(run_dir, episodes, out, every)
+    console.print(f"wrote {out}: {n} frames, success per episode: {successes}")
+
+
 @app.command("list")
 def list_(
     what: Annotated[str, typer.Argument(help="algos, tasks or figures")],

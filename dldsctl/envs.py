@@ -101,11 +101,21 @@ class EnvBatch:
     different streams of the same seed.
     """
 
-    def __init__(self, task: str, num_envs: int, seed: int, stream: int = 0) -> None:
+    def __init__(
+        self, task: str, num_envs: int, seed: int, stream: int = 0, render_size: int | None = None
+    ) -> None:
         bench = _benchmark(task, seed)
         self.tasks = bench.train_tasks
         cls = bench.train_classes[task]
-        self.envs = [cls() for _ in range(num_envs)]
+        kwargs = {}
+        if render_size is not None:
+            kwargs = dict(
+                render_mode="rgb_array",
+                camera_name="corner",
+                width=render_size,
+                height=render_size * 3 // 4,
+            )
+        self.envs = [cls(**kwargs) for _ in range(num_envs)]
         for i, env in enumerate(self.envs):
             env.seed(seed * 10_007 + i + 1_000_003 * stream)
         self.seed = seed
@@ -130,6 +140,10 @@ class EnvBatch:
             o, r, _, _, info = env.step(actions[i])
             obs[i], rewards[i], success[i] = o, r, info["success"] > 0
         return obs, rewards, success
+
+    def render(self) -> list[np.ndarray]:
+        """One RGB frame per env (only for a batch made with ``render_size``)."""
+        return [env.render() for env in self.envs]
 
     def close(self) -> None:
         for env in self.envs:

@@ -27,6 +27,9 @@ def decision_advantages(
 ) -> tuple[np.ndarray, np.ndarray]:
     """GAE over the D decisions of one episode per env.
 
+    A decision of n env steps is discounted by γⁿ and its trace decays by λⁿ, so λ keeps its
+    per-env-step meaning and k = 1 is the usual GAE (A_i = δ_i + γⁿ λⁿ A_{i+1}).
+
     rewards, values: (D, N); lengths: (D,) env steps per decision; last_values: (N,) the value
     of the state after the last decision, bootstrapped because the episode was truncated.
     Returns advantages and value targets, both (D, N).
@@ -38,7 +41,7 @@ def decision_advantages(
     for i in reversed(range(d)):
         discount = gamma ** lengths[i]
         delta = rewards[i] + discount * next_value - values[i]
-        running = delta + discount * lam * running
+        running = delta + discount * lam ** lengths[i] * running
         adv[i] = running
         next_value = values[i]
     return adv, adv + values

@@ -78,6 +78,7 @@ def collect_round(
     gamma: float,
     deterministic: bool = False,
     update_norm: bool = True,
+    after_step=None,
 ) -> Round:
     """Run episode number ``episode`` in every env of ``envs`` with ``policy``."""
     k = policy.rollout
@@ -112,6 +113,8 @@ def collect_round(
         dec_reward = np.zeros(n)
         for i in range(steps):
             raw, r, s = envs.step(env_actions[:, i])
+            if after_step is not None:
+                after_step(t + i)
             dec_reward += gamma**i * r
             ep_discounted += gamma ** (t + i) * r
             ep_return += r
