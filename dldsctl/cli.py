@@ -174,6 +174,49 @@ def _check_device(device: str) -> None:
         raise UsageError("--device cuda: CUDA is not available on this machine")
 
 
+BackendOpt = Annotated[str, typer.Option(help="local (joblib processes) or dask (a cluster).")]
+SchedulerOpt = Annotated[
+    str | None,
+    typer.Option(help="Dask scheduler, tcp://HOST:PORT.", envvar="DLDSCTL_SCHEDULER"),
+]
+SharedOpt = Annotated[
+    bool, typer.Option(help="Dask workers write straight into --results (mounted on every node).")
+]
+
+
+def _execute(job_list, jobs: int | None, backend: str, scheduler: str | None, shared: bool):
+    """Run jobs on the chosen backend with progress lines and return their outcomes."""
+    import os
+
+    from dldsctl import executor
+
+    if backend == "local":
+        n_jobs = jobs if jobs is not None else min(len(job_list), os.cpu_count() or 1)
+        if n_jobs < 1:
+            raise UsageError(f"--jobs must be at least 1, got {n_jobs}")
+        return executor.execute(
+            job_list, lambda todo, report: executor.submit_local(todo, report, n_jobs), console
+        )
+    if backend != "dask":
+        raise UsageError(f"--backend must be local or dask, got '{backend}'")
+    from dldsctl import cluster
+
+    client = cluster.connect(scheduler)
+    try:
+        console.print(
+            f"dask scheduler {client.scheduler.address}: {len(client.nthreads())} workers"
+        )
+        progress = executor.progress_from_store if shared else cluster.progress_via(client)
+        return executor.execute(
+            job_list,
+            lambda todo, report: cluster.submit_dask(todo, report, client, shared=shared),
+            console,
+            progress,
+        )
+    finally:
+        client.close()
+
+
 @app.command()
 def run(
     algo: Annotated[str | None, typer.Option(help="Algorithm (see `dldsctl list algos`).")] = None,
@@ -199,13 +242,15 @@ def run(
     from_: Annotated[
         Path | None, typer.Option("--from", help="Re-run a stored run's config.yaml exactly.")
     ] = None,
+    backend: BackendOpt = "local",
+    scheduler: SchedulerOpt = None,
+    shared_results: SharedOpt = False,
 ) -> None:
     """Train seeded runs in parallel into results/<experiment>/<task>/<variant>/seed-<n>/.
 
     Finished runs are skipped, partial ones resume from their checkpoint, and one failing run
     never stops the others (its traceback is in its error.log; the exit code is then 1).
     """
-    import os
 
     from dldsctl import config as config_mod
     from dldsctl import executor, store
@@ -241,12 +286,7 @@ def run(
         ]
     _writable_results(results)
     job_list = [executor.Job(c, store.run_dir(results, c)) for c in cfgs]
-    n_jobs = jobs if jobs is not None else min(len(job_list), os.cpu_count() or 1)
-    if n_jobs < 1:
-        raise UsageError(f"--jobs must be at least 1, got {n_jobs}")
-    outcomes = executor.execute(
-        job_list, lambda todo, report: executor.submit_local(todo, report, n_jobs), console
-    )
+    outcomes = _execute(job_list, jobs, backend, scheduler, shared_results)
     console.print(executor.summary_table(outcomes))
     if any(o.status == "failed" for o in outcomes):
         raise typer.Exit(1)
@@ -359,10 +399,11 @@ def reproduce(
     ] = False,
     results: ResultsOpt = Path("results"),
     spec: SpecOpt = Path("experiments.yaml"),
+    backend: BackendOpt = "local",
+    scheduler: SchedulerOpt = None,
+    shared_results: SharedOpt = False,
 ) -> None:
     """Run every run a figure still lacks (resuming partial ones), then plot it."""
-    import os
-
     from dldsctl import executor, experiments, store
     from dldsctl.figures import draw
 
@@ -378,10 +419,7 @@ def reproduce(
         return
     _writable_results(results)
     job_list = [executor.Job(cfg, d) for cfg, d in runs]
-    n_jobs = jobs or min(len(job_list), os.cpu_count() or 1)
-    outcomes = executor.execute(
-        job_list, lambda todo, report: executor.submit_local(todo, report, n_jobs), console
-    )
+    outcomes = _execute(job_list, jobs, backend, scheduler, shared_results)
     console.print(executor.summary_table(outcomes))
     paths, _ = draw(figure, profile, results, results / "figures")
     for p in paths:

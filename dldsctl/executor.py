@@ -38,6 +38,7 @@ class Outcome:
     status: str  # done / skipped / locked / failed
     message: str = ""
     last: dict[str, Any] | None = None
+    pid: int | None = None  # the process that ran it
 
 
 def _same_run(stored: dict[str, Any], cfg: dict[str, Any]) -> bool:
@@ -47,8 +48,10 @@ def _same_run(stored: dict[str, Any], cfg: dict[str, Any]) -> bool:
     }
 
 
-def run_job(cfg: dict[str, Any], directory: Path) -> Outcome:
+def run_job(cfg: dict[str, Any], directory: Path, on_iteration=None) -> Outcome:
     """Run one job in this process: lock, train (or resume), record any failure in error.log."""
+    import os
+
     import torch
 
     from dldsctl.runner import train
@@ -66,12 +69,12 @@ def run_job(cfg: dict[str, Any], directory: Path) -> Outcome:
                     f"{directory} holds a run with a different configuration; "
                     "use another --experiment or --results"
                 )
-        last = train(cfg, directory)
-        return Outcome(name, "done", last=last)
+        last = train(cfg, directory, on_iteration)
+        return Outcome(name, "done", last=last, pid=os.getpid())
     except BaseException as exc:  # noqa: BLE001 - a run's failure must never reach the others
         (directory / "error.log").write_text(traceback.format_exc())
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        return Outcome(name, "failed", f"{type(exc).__name__}: {first}")
+        return Outcome(name, "failed", f"{type(exc).__name__}: {first}", pid=os.getpid())
     finally:
         lock.release()
 
@@ -118,11 +121,10 @@ def submit_local(jobs: list[Job], report: Callable[[Outcome], None], n_jobs: int
         report(outcome)
 
 
-def _progress_fields(directory: Path) -> dict[str, Any]:
-    rows = store.read_metrics_rows(directory)
-    if not rows:
+def progress_fields(last: dict[str, Any] | None) -> dict[str, Any]:
+    """The progress-line fields from a metrics row (or nothing yet)."""
+    if not last:
         return {"it": 0, "steps": 0, "success": "-", "sps": "-"}
-    last = rows[-1]
     return {
         "it": int(last["iteration"]),
         "steps": int(last["env_steps"]),
@@ -131,10 +133,17 @@ def _progress_fields(directory: Path) -> dict[str, Any]:
     }
 
 
+def progress_from_store(job: Job) -> dict[str, Any] | None:
+    """The last metrics row of a job's run directory (runs append and flush every iteration)."""
+    rows = store.read_metrics_rows(job.directory)
+    return rows[-1] if rows else None
+
+
 def execute(
     jobs: list[Job],
-    submit: Callable[[list[Job], Callable[[Outcome], None]], None],
+    submit: Submit,
     console: Console,
+    progress_of: Callable[[Job], dict[str, Any] | None] = progress_from_store,
 ) -> list[Outcome]:
     """Run ``jobs`` through ``submit`` with one progress line per run; returns every outcome."""
     from dldsctl.runner import Schedule
@@ -171,14 +180,14 @@ def execute(
                 job.name,
                 total=sched.iterations,
                 total_it=sched.iterations,
-                **_progress_fields(job.directory),
+                **progress_fields(progress_of(job)),
             )
         thread = threading.Thread(target=worker, daemon=True)
         thread.start()
         while thread.is_alive():
             thread.join(0.5)
             for job in todo:
-                fields = _progress_fields(job.directory)
+                fields = progress_fields(progress_of(job))
                 progress.update(ids[job.name], completed=fields["it"], **fields)
     done_names = {o.name for o in finished}
     for job in todo:

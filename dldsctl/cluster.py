@@ -1,0 +1,152 @@
+"""The dask.distributed backend: each run is one future on a cluster the user already runs.
+
+dldsctl builds the ``distributed.Client`` itself, submits every run with
+``client.submit(fn, …, pure=False, key=<run id>)`` and consumes ``as_completed``; plain futures
+report a worker killed by its task (``KilledWorker``) or a task that cannot be deserialised at
+once, where joblib's dask backend would wait forever.
+
+Results come back to the client as the run's files (default) and are written into the local
+run store, or, with ``shared=True``, workers write straight into a results path every node
+mounts. Runs are idempotent: dask re-runs the task of a worker that died, and a run is a pure
+function of its config (and of the checkpoint it resumes from).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from dldsctl import store
+from dldsctl.errors import UsageError
+from dldsctl.executor import Job, Outcome, run_job
+
+#: The files a run returns to the client, ``done`` last so that it is written last.
+RUN_FILES = ("config.yaml", "metrics.csv", "checkpoint.pt", "error.log", "done")
+CONNECT_TIMEOUT = 10.0
+ENV_SCHEDULER = "DLDSCTL_SCHEDULER"
+
+
+def run_id(job: Job) -> str:
+    c = job.cfg
+    return f"dldsctl:{c['experiment']}/{c['task']}/{c['variant']}/seed-{c['seed']}"
+
+
+def connect(address: str | None, timeout: float = CONNECT_TIMEOUT):
+    """A Client for ``address`` (or $DLDSCTL_SCHEDULER); UsageError if none answers in time."""
+    address = address or os.environ.get(ENV_SCHEDULER)
+    if not address:
+        raise UsageError(f"--backend dask needs --scheduler tcp://HOST:PORT (or ${ENV_SCHEDULER})")
+    try:
+        from distributed import Client
+    except ImportError:  # pragma: no cover - a dependency of dldsctl
+        raise UsageError("--backend dask needs the 'distributed' package") from None
+    try:
+        return Client(address, timeout=f"{timeout}s")
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise UsageError(
+            f"cannot connect to the dask scheduler at {address} within {timeout:g} s "
+            f"({type(exc).__name__})"
+        ) from None
+
+
+def _publish(key: str) -> Callable[[dict[str, Any]], None]:
+    """A per-iteration callback that shares the last metrics row through a dask Variable."""
+    from distributed import Variable, get_client
+
+    var = Variable(f"progress-{key}", client=get_client())
+
+    def on_iteration(row: dict[str, Any]) -> None:
+        var.set({**row, "pid": os.getpid()})
+
+    return on_iteration
+
+
+def run_remote(
+    cfg: dict[str, Any], files: dict[str, bytes], key: str
+) -> tuple[Outcome, dict[str, bytes]]:
+    """On a worker: resume from ``files`` in a scratch directory, return the run's files."""
+    scratch = Path(tempfile.mkdtemp(prefix="dldsctl-"))
+    try:
+        directory = scratch / "run"
+        directory.mkdir()
+        for name, data in files.items():
+            (directory / name).write_bytes(data)
+        outcome = run_job(cfg, directory, _publish(key))
+        out = {n: (directory / n).read_bytes() for n in RUN_FILES if (directory / n).exists()}
+        return outcome, out
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+def run_shared(cfg: dict[str, Any], directory: str, key: str) -> tuple[Outcome, dict[str, bytes]]:
+    """On a worker: run straight into a results directory that every node mounts."""
+    return run_job(cfg, Path(directory), _publish(key)), {}
+
+
+def write_back(directory: Path, files: dict[str, bytes]) -> None:
+    """Install a run's returned files into the local run store (atomic, ``done`` last)."""
+    directory.mkdir(parents=True, exist_ok=True)
+    for name in RUN_FILES:
+        if name in files:
+            store.write_atomic(directory / name, files[name])
+        elif name in ("error.log", "done"):
+            (directory / name).unlink(missing_ok=True)
+
+
+def submit_dask(
+    jobs: list[Job],
+    report: Callable[[Outcome], None],
+    client,
+    shared: bool = False,
+    remote: Callable | None = None,
+) -> None:
+    """Submit every job as a future and report outcomes as they complete.
+
+    ``remote`` replaces the function that runs on the worker (tests use it to misbehave).
+    """
+    from distributed import Variable, as_completed
+
+    futures = {}
+    for job in jobs:
+        key = run_id(job)
+        Variable(f"progress-{key}", client=client).set(None)  # no stale progress
+        if shared:
+            fn = remote or run_shared
+            fut = client.submit(fn, job.cfg, str(job.directory), key, pure=False, key=key)
+        else:
+            files = {
+                n: (job.directory / n).read_bytes()
+                for n in ("config.yaml", "metrics.csv", "checkpoint.pt")
+                if (job.directory / n).exists()
+            }
+            fut = client.submit(remote or run_remote, job.cfg, files, key, pure=False, key=key)
+        futures[fut] = job
+    for fut in as_completed(list(futures)):
+        job = futures[fut]
+        try:
+            outcome, files = fut.result()
+        except Exception as exc:  # KilledWorker, deserialisation errors, …
+            first = (str(exc).splitlines() or [""])[0]
+            report(Outcome(job.name, "failed", f"{type(exc).__name__}: {first}"[:300]))
+            continue
+        if files:
+            write_back(job.directory, files)
+        report(outcome)
+        fut.release()
+
+
+def progress_via(client) -> Callable[[Job], dict[str, Any] | None]:
+    """Progress for runs whose files stay on the workers until they finish."""
+    from distributed import Variable
+
+    def progress_of(job: Job) -> dict[str, Any] | None:
+        try:
+            return Variable(f"progress-{run_id(job)}", client=client).get(timeout=0.05)
+        except Exception:  # not set yet
+            return None
+
+    return progress_of

@@ -1,0 +1,219 @@
+"""The dask backend against a real cluster on 127.0.0.1 (a scheduler and 2 workers with nannies)."""
+
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from helpers import TINY, dldsctl, metrics_without_clock
+from rich.console import Console
+
+from dldsctl import cluster, executor
+from dldsctl.config import resolve_config
+from dldsctl.errors import UsageError
+from dldsctl.store import run_dir
+
+DASK = str(Path(sys.executable).with_name("dask"))
+SMALL = {"batch_size": 500, "num_envs": 5, "eval_episodes": 2, "eval_every": 1}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def scheduler():
+    port = free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    procs = [
+        subprocess.Popen(
+            [DASK, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            start_new_session=True,
+        )
+    ]
+    procs.append(
+        subprocess.Popen(
+            [
+                DASK,
+                "worker",
+                address,
+                "--nworkers",
+                "2",
+                "--nthreads",
+                "1",
+                "--no-dashboard",
+                "--host",
+                "127.0.0.1",
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            start_new_session=True,
+        )
+    )
+    try:
+        client = cluster.connect(address, timeout=30)
+        client.wait_for_workers(2, timeout=60)
+        client.close()
+        yield address
+    finally:
+        for p in procs[::-1]:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+
+
+def jobs_for(root: Path, seeds, steps=1000, task="reach-v3"):
+    out = []
+    for s in seeds:
+        cfg = resolve_config("ppo", task, s, steps, SMALL)
+        out.append(executor.Job(cfg, run_dir(root, cfg)))
+    return out
+
+
+def run_on(address: str, jobs, **kwargs):
+    client = cluster.connect(address)
+    try:
+        return executor.execute(
+            jobs,
+            lambda todo, report: cluster.submit_dask(todo, report, client, **kwargs),
+            Console(quiet=True),
+            cluster.progress_via(client),
+        )
+    finally:
+        client.close()
+
+
+def test_runs_execute_on_workers_and_fill_the_store_as_a_local_run(scheduler, tmp_path):
+    res = dldsctl(
+        "run",
+        "--algo",
+        "ppo",
+        "--task",
+        "reach-v2",
+        "--seeds",
+        "2",
+        "--steps",
+        "1000",
+        "--results",
+        str(tmp_path / "local"),
+        *TINY,
+    )
+    assert res.returncode == 0, res.stderr
+    outcomes = run_on(scheduler, jobs_for(tmp_path / "dask", [0, 1]))
+    assert [o.status for o in outcomes] == ["done", "done"]
+    assert all(o.pid is not None and o.pid != os.getpid() for o in outcomes)
+    for seed in (0, 1):
+        rel = (
+            Path("default/reach-v3/ppo_batch_size=500_eval_episodes=2_eval_every=1_num_envs=5")
+            / f"seed-{seed}"
+        )
+        local, remote = tmp_path / "local" / rel, tmp_path / "dask" / rel
+        assert {p.name for p in remote.iterdir()} == {
+            "config.yaml",
+            "metrics.csv",
+            "checkpoint.pt",
+            "done",
+        }
+        assert metrics_without_clock(local / "metrics.csv") == metrics_without_clock(
+            remote / "metrics.csv"
+        )
+
+
+def test_the_cli_backend_and_shared_results(scheduler, tmp_path):
+    res = dldsctl(
+        "run",
+        "--algo",
+        "dlds",
+        "--task",
+        "reach-v2",
+        "--seed",
+        "0",
+        "--steps",
+        "500",
+        "--results",
+        str(tmp_path),
+        "--backend",
+        "dask",
+        "--scheduler",
+        scheduler,
+        "--shared-results",
+        *TINY,
+    )
+    assert res.returncode == 0, res.stderr
+    assert "workers" in res.stdout
+    assert len(list(tmp_path.rglob("done"))) == 1
+
+
+def test_a_worker_killed_mid_run_still_yields_a_complete_run(scheduler, tmp_path):
+    jobs = jobs_for(tmp_path, [5], steps=3000)
+    client = cluster.connect(scheduler)
+    killed = []
+
+    def progress(job):
+        row = cluster.progress_via(client)(job)
+        if row and not killed:
+            killed.append(row["pid"])
+            os.kill(row["pid"], signal.SIGKILL)  # the worker running it dies mid-run
+        return row
+
+    try:
+        outcomes = executor.execute(
+            jobs,
+            lambda todo, report: cluster.submit_dask(todo, report, client),
+            Console(quiet=True),
+            progress,
+        )
+    finally:
+        client.close()
+    assert killed and outcomes[0].status == "done"
+    assert outcomes[0].pid != killed[0]
+    rows = metrics_without_clock(jobs[0].directory / "metrics.csv")
+    assert [r["iteration"] for r in rows] == [str(i) for i in range(1, 7)]
+    assert (jobs[0].directory / "done").exists()
+
+
+def test_a_run_that_always_kills_its_worker_fails_and_the_others_are_kept(scheduler, tmp_path):
+    def kill_own_worker_for_seed_9(cfg, files, key):  # nested: pickled by value for the workers
+        if cfg["seed"] == 9:
+            os.kill(os.getpid(), signal.SIGKILL)
+        return cluster.run_remote(cfg, files, key)
+
+    jobs = jobs_for(tmp_path, [0, 9], steps=500)
+    start = time.time()
+    outcomes = {
+        o.name.split("/")[-1]: o for o in run_on(scheduler, jobs, remote=kill_own_worker_for_seed_9)
+    }
+    assert time.time() - start < 240
+    assert outcomes["seed-9"].status == "failed" and "KilledWorker" in outcomes["seed-9"].message
+    assert outcomes["seed-0"].status == "done"
+    assert (jobs[0].directory / "done").exists()
+
+
+def test_a_wrong_address_fails_within_the_timeout():
+    start = time.time()
+    with pytest.raises(UsageError, match="cannot connect to the dask scheduler at tcp://127.0.0.1"):
+        cluster.connect(f"tcp://127.0.0.1:{free_port()}", timeout=2)
+    assert time.time() - start < 15
+    res = dldsctl(
+        "run",
+        "--algo",
+        "ppo",
+        "--task",
+        "reach",
+        "--backend",
+        "dask",
+        "--scheduler",
+        f"tcp://127.0.0.1:{free_port()}",
+        "--steps",
+        "500",
+    )
+    assert res.returncode == 2 and "cannot connect to the dask scheduler" in res.stderr
