@@ -48,10 +48,14 @@ def demo(
     seed: Annotated[int, typer.Option(help="Seed of the goal variations.")] = 0,
     episodes: Annotated[int, typer.Option(min=1, help="Episodes to record.")] = 1,
     max_steps: Annotated[int, typer.Option(min=1, help="Step limit per episode.")] = 500,
+    stop_at_success: Annotated[
+        bool, typer.Option(help="End each episode at the expert's first success.")
+    ] = True,
 ) -> None:
     """Record Metaworld's scripted expert; save its hand positions obs[:, 0:3] as (T, 3).
 
-    Each episode stops at the expert's first success (or at --max-steps). With --episodes 1 the
+    Each episode stops at the expert's first success (or at --max-steps; all --max-steps steps
+    with --no-stop-at-success). With --episodes 1 the
     file is a .npy of shape (T, 3); with more, an .npz holding episode_0, episode_1, … .
     """
     from dldsctl.demos import record_expert
@@ -63,7 +67,7 @@ def demo(
     if episodes > 1 and out.suffix != ".npz":
         out = out.with_suffix(".npz")
     _check_writable(out.parent)
-    demos = record_expert(t.name, seed, episodes, max_steps)
+    demos = record_expert(t.name, seed, episodes, max_steps, stop_at_success)
     for i, d in enumerate(demos):
         status = (
             f"[green]succeeded at step {d.success_step}[/green]"
@@ -101,7 +105,7 @@ def extract(
     segment: Annotated[
         str, typer.Option(help="equal (Eq. 15) or auto (best breakpoints).")
     ] = "equal",
-    steps: Annotated[int, typer.Option(min=1, help="Loss evaluations of the gradient fit.")] = 600,
+    steps: Annotated[int, typer.Option(min=1, help="Loss evaluations of the gradient fit.")] = 200,
     lr: Annotated[
         float, typer.Option(min=0.0, help="Step scale of the gradient fit (L-BFGS).")
     ] = 1.0,
@@ -353,7 +357,7 @@ def bench(
         y = load_demo(extract_demo)
         run_extract(y[: min(len(y), 50)], "warm-up", 1, "equal", 50, 1.0)
         start = time.perf_counter()
-        ex = run_extract(y, str(extract_demo), 1, "equal", 600, 1.0)
+        ex = run_extract(y, str(extract_demo), 1, "equal", 200, 1.0)
         seconds = time.perf_counter() - start
         from dldsctl.lds import is_stable
 

@@ -20,8 +20,10 @@ class Demo:
     success_step: int | None
 
 
-def record_expert(task: str, seed: int, episodes: int, max_steps: int) -> list[Demo]:
-    """Run the scripted expert; each episode stops at its first success or at ``max_steps``.
+def record_expert(
+    task: str, seed: int, episodes: int, max_steps: int, stop_at_success: bool = True
+) -> list[Demo]:
+    """Run the scripted expert for ``max_steps`` steps, or until its first success.
 
     The hand position of the reset state is the first row, so a demo of s steps has s + 1 rows.
     """
@@ -37,9 +39,10 @@ def record_expert(task: str, seed: int, episodes: int, max_steps: int) -> list[D
             for step in range(1, max_steps + 1):
                 obs, _, success = envs.step(policy.get_action(obs[0])[None])
                 rows.append(obs[0, HAND].copy())
-                if success[0]:
+                if success[0] and success_step is None:
                     success_step = step
-                    break
+                    if stop_at_success:
+                        break
             demos.append(Demo(np.array(rows), success_step))
     envs.close()
     return demos

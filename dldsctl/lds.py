@@ -35,6 +35,23 @@ class EigenParams:
     lam: Tensor
 
 
+def rotation(a: Tensor) -> Tensor:
+    """expm(A − Aᵀ), a rotation; Rodrigues' closed form for 3 × 3 (what the policies use)."""
+    k = a - a.transpose(-1, -2)
+    if k.shape[-1] != 3:
+        return torch.linalg.matrix_exp(k)
+    w = torch.stack([k[..., 2, 1], k[..., 0, 2], k[..., 1, 0]], dim=-1)
+    theta2 = (w * w).sum(-1)[..., None, None]
+    small = theta2 < 1e-8
+    theta2_safe = torch.where(small, torch.ones_like(theta2), theta2)
+    theta = theta2_safe.sqrt()
+    # sin θ / θ and (1 − cos θ) / θ², with their Taylor series near θ = 0
+    s = torch.where(small, 1 - theta2 / 6, torch.sin(theta) / theta)
+    c = torch.where(small, 0.5 - theta2 / 24, (1 - torch.cos(theta)) / theta2_safe)
+    eye = torch.eye(3, dtype=a.dtype, device=a.device).expand_as(k)
+    return eye + s * k + c * (k @ k)
+
+
 def eigenvector_matrix(left: Tensor, log_sigma: Tensor, right: Tensor) -> tuple[Tensor, Tensor]:
     """Q and Q⁻¹ from an SVD-shaped parameterisation that cannot become singular.
 
@@ -45,8 +62,8 @@ def eigenvector_matrix(left: Tensor, log_sigma: Tensor, right: Tensor) -> tuple[
     exp(2c) for *any* parameter values. Hence no optimiser step can make Q singular, nor R NaN or
     unbounded: ‖R‖ ≤ cond(Q) · max|eig| < exp(2c).
     """
-    rot_u = torch.linalg.matrix_exp(left - left.transpose(-1, -2))
-    rot_v = torch.linalg.matrix_exp(right - right.transpose(-1, -2))
+    rot_u = rotation(left)
+    rot_v = rotation(right)
     log_s = LOG_SIGMA_MAX * torch.tanh(log_sigma / LOG_SIGMA_MAX)
     q = rot_u * torch.exp(log_s).unsqueeze(-2) @ rot_v
     q_inv = rot_v.transpose(-1, -2) * torch.exp(-log_s).unsqueeze(-2) @ rot_u.transpose(-1, -2)
@@ -188,7 +205,7 @@ def one_step_mse(r: Tensor, y: Tensor, goal: Tensor) -> Tensor:
 def fit_units(
     segments: list[tuple[int, int]],
     y: np.ndarray,
-    steps: int = 600,
+    steps: int = 200,
     lr: float = 1.0,
     seed: int = 0,
 ) -> list[UnitFit]:
@@ -200,7 +217,8 @@ def fit_units(
     than Algorithm 1's plain gradient step: the same gradients of the same loss, but it reaches
     the optimum in a few hundred evaluations instead of many thousands. ``steps`` bounds the
     loss evaluations, ``lr`` is L-BFGS's step scale. Each unit's loss is divided by its mean
-    squared step so that the fit does not depend on the demo's units.
+    squared step so that the fit does not depend on the demo's units; the reported one-step
+    MSE is computed from the residuals directly.
     """
     yt = torch.as_tensor(np.asarray(y, dtype=np.float64))
     n, m = len(segments), yt.shape[1]
@@ -210,21 +228,23 @@ def fit_units(
         t.requires_grad_(True)
     pieces = [yt[a : b + 1] for a, b in segments]
     goals = torch.stack([p[-1] for p in pieces])
-    scales = torch.stack([((p[1:] - p[:-1]) ** 2).mean().clamp_min(1e-300) for p in pieces])
-    # Pad segments to one length with a mask so that the n fits run as one batch.
-    longest = max(len(p) for p in pieces)
-    padded = torch.zeros(n, longest, m, dtype=torch.float64)
-    mask = torch.zeros(n, longest - 1, dtype=torch.float64)
-    for j, p in enumerate(pieces):
-        padded[j, : len(p)] = p
-        mask[j, : len(p) - 1] = 1.0
-    counts = mask.sum(1) * m
+    # Eq. 13 per unit through its sufficient statistics: Σ‖R x − d‖² = tr(R Sxx Rᵀ) − 2 tr(R Sxd)
+    # + Sdd with x = y_t − g*, d = y_{t+1} − y_t, so one loss evaluation costs O(m³), not O(T).
+    sxx, sxd, sdd = [], [], []
+    for p, g in zip(pieces, goals, strict=True):
+        x, d = p[:-1] - g, p[1:] - p[:-1]
+        scale = (d**2).mean().clamp_min(1e-300)  # each unit's loss relative to its mean step
+        count = x.shape[0] * m * scale
+        sxx.append(x.T @ x / count)
+        sxd.append(x.T @ d / count)
+        sdd.append((d**2).sum() / count)
+    sxx, sxd, sdd = torch.stack(sxx), torch.stack(sxd), torch.stack(sdd)
 
-    def losses() -> Tensor:
+    def normalised_losses() -> Tensor:
         r = lds_matrix(params)
-        pred = (padded[:, :-1] - goals[:, None]) @ r.transpose(-1, -2) + padded[:, :-1]
-        err = ((pred - padded[:, 1:]) ** 2).sum(-1) * mask
-        return err.sum(1) / counts
+        quad = (r @ sxx * r).sum((-1, -2))
+        cross = (r * sxd.transpose(-1, -2)).sum((-1, -2))
+        return quad - 2 * cross + sdd
 
     optimiser = torch.optim.LBFGS(
         tensors,
@@ -233,20 +253,20 @@ def fit_units(
         max_eval=steps,
         history_size=20,
         tolerance_grad=1e-12,
-        tolerance_change=1e-16,
+        tolerance_change=1e-13,
         line_search_fn="strong_wolfe",
     )
 
     def closure() -> Tensor:
         optimiser.zero_grad()
-        loss = (losses() / scales).sum()
+        loss = normalised_losses().sum()
         loss.backward()
         return loss
 
     optimiser.step(closure)
     with torch.no_grad():
-        final = losses()
         r = lds_matrix(params)
+        final = [one_step_mse(r[j], p, goals[j]) for j, p in enumerate(pieces)]
         q, _ = eigenvector_matrix(params.left, params.log_sigma, params.right)
         eig = stable_eigenvalues(params.lam)
     return [

@@ -1,10 +1,10 @@
-algo: dlds
+algo: ppo
 task: reach-v3
 task_requested: reach-v2
-seed: 2
+seed: 1
 total_steps: 200000
 experiment: learning
-variant: dlds
+variant: ppo
 device: cpu
 batch_size: 5000
 learning_rate: 0.0003
@@ -26,7 +26,3 @@ num_envs: 10
 episode_length: 100
 eval_every: 5
 eval_episodes: 10
-rollout: 5
-units: 3
-residual: true
-dt: 1.0
