@@ -1,16 +1,17 @@
 # Every figure of the paper, as runs of dldsctl.
 #
 # A figure names its tasks, its variants (algorithm + overrides + legend label), the metric it
-# plots and, per profile, its seeds and env-step budget per run (the top-level `profiles` give
-# the defaults; a figure's own `profiles` entry may change tasks, seeds or steps). Runs of one profile live under
-# results/<profile>/<task>/<variant>/seed-<n>/ and are shared between figures: fig7 plots fig2's
-# runs, and the dlds (n = 3, k = 5, residual) runs of fig3-fig6 are fig2's.
+# plots and, per profile, its seeds and env-step budget per run: the top-level `profiles` give
+# the defaults, a figure's own `profiles` entry may change tasks, seeds or steps. Runs of one
+# profile live under results/<profile>/<task>/<variant>/seed-<n>/ and are shared between
+# figures: fig7 plots fig2's runs, and the dlds runs (n = 3, k = 5, residual) of fig3-fig6 and
+# fig8-fig9 are fig2's.
 #
 # Profiles:
 #   paper - the paper's scale: 5 seeds, 1M env steps (10,000 episodes of 100 steps) per run.
-#   lite  - fits one 2-core machine in about an hour: fig2 on four of the seven tasks
-#           (reach, faucet-open, push, soccer), 2 seeds, 30k env steps (300 episodes) per run;
-#           the ablations on reach and push with 2 seeds.
+#   lite  - fits one 2-core machine in about an hour: 2 seeds, 50k env steps (500 episodes) per
+#           run; fig2/fig7 on four of the seven tasks (reach, faucet-open, push, soccer), the
+#           ablations on reach and push only. fig2 alone is 40 runs, about 25 minutes.
 
 profiles:
   paper:
@@ -18,7 +19,7 @@ profiles:
     steps: 1000000
   lite:
     seeds: 2
-    steps: 30000
+    steps: 50000
 
 figures:
   fig2:
