@@ -12,7 +12,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from dldsctl.errors import UsageError
+from dldsctl.errors import UsageError, ensure_writable_dir
 
 
 class _Group(typer.core.TyperGroup):
@@ -158,15 +158,7 @@ def extract(
 
 
 def _writable_results(results: Path) -> None:
-    try:
-        results.mkdir(parents=True, exist_ok=True)
-        probe = results / ".write-test"
-        probe.touch()
-        probe.unlink()
-    except OSError as exc:
-        raise UsageError(
-            f"cannot write to results directory {results}: {exc.strerror or exc}"
-        ) from None
+    ensure_writable_dir(results, "results directory ")
 
 
 def _check_device(device: str) -> None:
@@ -389,6 +381,9 @@ def _missing_message(missing, fig: str, profile: str, total: int) -> str:
 ProfileOpt = Annotated[str, typer.Option(help="Profile of experiments.yaml: lite or paper.")]
 SpecOpt = Annotated[Path, typer.Option(help="The experiments file.")]
 ResultsOpt = Annotated[Path, typer.Option(help="Root of the run store.")]
+FigureOutOpt = Annotated[
+    Path | None, typer.Option(help="Output folder [default: <results>/figures].")
+]
 
 
 @app.command()
@@ -440,9 +435,7 @@ def plot(
     ] = None,
     profile: ProfileOpt = "lite",
     results: ResultsOpt = Path("results"),
-    out: Annotated[
-        Path | None, typer.Option(help="Output folder [default: <results>/figures].")
-    ] = None,
+    out: FigureOutOpt = None,
     spec: SpecOpt = Path("experiments.yaml"),
 ) -> None:
     """Redraw a figure from results/ alone (mean over seeds, 95% bootstrap band), or the units
@@ -539,9 +532,7 @@ def table_(
     fig: Annotated[str, typer.Argument(help="Figure of experiments.yaml.")],
     profile: ProfileOpt = "lite",
     results: ResultsOpt = Path("results"),
-    out: Annotated[
-        Path | None, typer.Option(help="Output folder [default: <results>/figures].")
-    ] = None,
+    out: FigureOutOpt = None,
     spec: SpecOpt = Path("experiments.yaml"),
 ) -> None:
     """Final success rate per task and variant (mean, IQM, 95% bootstrap CIs) as Markdown + CSV."""

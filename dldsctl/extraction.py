@@ -11,7 +11,7 @@ import numpy as np
 import torch
 
 from dldsctl import lds
-from dldsctl.errors import UsageError
+from dldsctl.errors import UsageError, ensure_writable_dir
 
 
 @dataclass
@@ -130,13 +130,7 @@ def write_fit(ex: Extraction, out: Path) -> list[Path]:
     """Write fit.json, fit.npz and fit.png into ``out``; returns the paths written."""
     from dldsctl.plots import plot_extraction
 
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".write-test"
-        probe.touch()
-        probe.unlink()
-    except OSError as exc:
-        raise UsageError(f"cannot write to {out}: {exc.strerror or exc}") from None
+    ensure_writable_dir(out)
     paths = [out / "fit.json", out / "fit.npz", out / "fit.png"]
     paths[0].write_text(json.dumps(to_json(ex), indent=2))
     np.savez(
