@@ -12,6 +12,8 @@
 #   lite  - fits one 2-core machine in about an hour: 2 seeds, 50k env steps (500 episodes) per
 #           run; fig2/fig7 on four of the seven tasks (reach, faucet-open, push, soccer), the
 #           ablations on reach and push only. fig2 alone is 40 runs, about 25 minutes.
+#   learning - 3 seeds, 200k env steps: the check that dLDS learns (`dlds-vs-ppo`, not a paper
+#           figure), run with `dldsctl reproduce dlds-vs-ppo --profile learning`.
 
 profiles:
   paper:
@@ -20,6 +22,9 @@ profiles:
   lite:
     seeds: 2
     steps: 50000
+  learning:
+    seeds: 3
+    steps: 200000
 
 figures:
   fig2:
@@ -109,3 +114,11 @@ figures:
       - {algo: dlds-nores, label: "dLDS, no residual"}
       - {algo: ndp, label: "NDP"}
       - {algo: ndp-res, label: "NDP-Residual"}
+
+  dlds-vs-ppo:
+    title: "Does dLDS learn? dLDS vs PPO (not a paper figure; profile learning)"
+    metric: success_rate
+    tasks: [reach-v2, faucet-open-v2]
+    variants:
+      - {algo: ppo, label: PPO}
+      - {algo: dlds, label: "dLDS (n=3)"}

@@ -107,7 +107,8 @@ def test_plot_without_any_run_exits_2_naming_the_command(tmp_path):
 def test_every_figure_is_declared_and_fig2_lite_dry_run_lists_its_runs(tmp_path):
     r = runner.invoke(app, ["list", "figures"], catch_exceptions=False)
     doc = yaml.safe_load(SPEC.read_text())
-    assert sorted(doc["figures"]) == [f"fig{i}" for i in range(2, 10)]
+    assert {f"fig{i}" for i in range(2, 10)} <= set(doc["figures"])
+    assert all(f"fig{i}" in r.output for i in range(2, 10))
     r = runner.invoke(
         app,
         ["reproduce", "fig2", "--dry-run", "--results", str(tmp_path), "--spec", str(SPEC)],
