@@ -19,9 +19,6 @@ from dldsctl.policies.base import KStepPolicy, mlp
 
 #: Goals are predicted relative to y_t, in metres per unit of network output.
 GOAL_SCALE = 0.3
-#: Centre of Metaworld's hand workspace, the origin of absolute goals.
-WORKSPACE_CENTRE = (0.0, 0.6, 0.15)
-ABSOLUTE_GOALS = False
 #: Initial eigenvalues of every unit (before the noise that makes them distinct).
 INIT_EIGENVALUE = -0.2
 #: Residuals are in metres per step per unit of network output (one action unit).
@@ -104,8 +101,7 @@ class DLDSPolicy(KStepPolicy):
         goals, residual, grab, lds_out = self._split(self.actor(obs))
         j = unit_index(step, self.episode_length, self.units)
         rows = torch.arange(obs.shape[0])
-        origin = torch.tensor(WORKSPACE_CENTRE) if ABSOLUTE_GOALS else hand
-        goal = origin + GOAL_SCALE * goals[rows, j]  # g_j of §4.4
+        goal = hand + GOAL_SCALE * goals[rows, j]  # g_j of §4.4, relative to y_t
         per_decision = lds_out is not None
         r = self._per_decision_r(lds_out)[rows, j] if per_decision else self.lds_matrices()[j]
         res = residual * RESIDUAL_SCALE if residual is not None else None
