@@ -370,10 +370,9 @@ def _figure(fig: str, profile: str, spec: Path):
 
 
 def _missing_message(missing, fig: str, profile: str, total: int) -> str:
-    names = ", ".join(f"{m.task}/{m.variant}/seed-{m.seed}" for m in missing[:12])
-    more = f" and {len(missing) - 12} more" if len(missing) > 12 else ""
+    names = ", ".join(f"{m.task}/{m.variant}/seed-{m.seed}" for m in missing)
     return (
-        f"{len(missing)} of {total} runs of {fig} ({profile}) are missing: {names}{more}; "
+        f"{len(missing)} of {total} runs of {fig} ({profile}) are missing: {names}; "
         f"make them with: dldsctl reproduce {fig} --profile {profile}"
     )
 
