@@ -336,7 +336,7 @@ def bench(
             f"{r.ratio:.2f}",
             *(f"{100 * x / total:.0f}%" for x in (r.env_s, r.inference_s, r.update_s, r.other_s)),
         )
-        console.print(table)
+    console.print(table)
     if extract_demo is not None:
         import time
 
