@@ -48,6 +48,26 @@ def _same_run(stored: dict[str, Any], cfg: dict[str, Any]) -> bool:
     }
 
 
+def _stop_when_orphaned(on_iteration=None):
+    """A per-iteration callback that stops the run once the process that started it is gone.
+
+    Worker processes (joblib's) outlive a parent that was killed; without this they would go
+    on writing the run store. The check runs after the iteration's checkpoint, so the run
+    resumes cleanly later.
+    """
+    import os
+
+    parent = os.getppid()
+
+    def check(row: dict[str, Any]) -> None:
+        if os.getppid() != parent:
+            raise RuntimeError("the process that started this run has gone; stopped")
+        if on_iteration is not None:
+            on_iteration(row)
+
+    return check
+
+
 def run_job(cfg: dict[str, Any], directory: Path, on_iteration=None) -> Outcome:
     """Run one job in this process: lock, train (or resume), record any failure in error.log."""
     import os
@@ -69,7 +89,7 @@ def run_job(cfg: dict[str, Any], directory: Path, on_iteration=None) -> Outcome:
                     f"{directory} holds a run with a different configuration; "
                     "use another --experiment or --results"
                 )
-        last = train(cfg, directory, on_iteration)
+        last = train(cfg, directory, _stop_when_orphaned(on_iteration))
         return Outcome(name, "done", last=last, pid=os.getpid())
     except BaseException as exc:  # noqa: BLE001 - a run's failure must never reach the others
         (directory / "error.log").write_text(traceback.format_exc())

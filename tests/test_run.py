@@ -213,3 +213,24 @@ def test_bad_input_is_one_line_exit_2(tmp_path):
         assert "Traceback" not in res.stderr
         assert len(res.stderr.strip().splitlines()) == 1, res.stderr
     assert not any(tmp_path.rglob("config.yaml"))
+
+
+def test_workers_stop_when_the_run_command_is_killed(tmp_path):
+    args = ["run", "--algo", "ppo", "--task", "reach", "--seeds", "2", "--steps", "50000", *TINY]
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "dldsctl", *args, "--results", str(tmp_path)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    deadline = time.time() + 120
+    while time.time() < deadline and len(list(tmp_path.rglob("metrics.csv"))) < 2:
+        time.sleep(0.1)
+    proc.kill()  # only the parent: its joblib workers are orphaned
+    proc.wait()
+    time.sleep(8)  # an orphan notices at the end of its current iteration
+    sizes = {p: p.stat().st_size for p in tmp_path.rglob("metrics.csv")}
+    time.sleep(4)
+    assert sizes == {p: p.stat().st_size for p in tmp_path.rglob("metrics.csv")}
+    for log in tmp_path.rglob("error.log"):
+        assert "has gone" in log.read_text()
+    assert not list(tmp_path.rglob("done"))
