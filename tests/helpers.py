@@ -42,3 +42,8 @@ def metrics_without_clock(path: Path) -> list[dict[str, str]]:
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
     return [{k: v for k, v in row.items() if k not in WALL_CLOCK_COLUMNS} for row in rows]
+
+
+def tiny_run(results: Path, args: str) -> subprocess.CompletedProcess:
+    """`dldsctl run ARGS --results RESULTS` with the tiny budget of TINY."""
+    return dldsctl("run", *args.split(), "--results", str(results), *TINY)

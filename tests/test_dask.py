@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
-from helpers import TINY, dldsctl, metrics_without_clock
+from helpers import TINY, dldsctl, metrics_without_clock, tiny_run
 from rich.console import Console
 
 from dldsctl import cluster, executor
@@ -93,20 +93,7 @@ def run_on(address: str, jobs, **kwargs):
 
 
 def test_runs_execute_on_workers_and_fill_the_store_as_a_local_run(scheduler, tmp_path):
-    res = dldsctl(
-        "run",
-        "--algo",
-        "ppo",
-        "--task",
-        "reach-v2",
-        "--seeds",
-        "2",
-        "--steps",
-        "1000",
-        "--results",
-        str(tmp_path / "local"),
-        *TINY,
-    )
+    res = tiny_run(tmp_path / "local", "--algo ppo --task reach-v2 --seeds 2 --steps 1000")
     assert res.returncode == 0, res.stderr
     outcomes = run_on(scheduler, jobs_for(tmp_path / "dask", [0, 1]))
     assert [o.status for o in outcomes] == ["done", "done"]

@@ -7,26 +7,13 @@ import sys
 import time
 
 import yaml
-from helpers import TINY, dldsctl, metrics_without_clock
+from helpers import TINY, dldsctl, metrics_without_clock, tiny_run
 
 from dldsctl.store import METRIC_COLUMNS, RunLock
 
 
 def test_run_writes_the_run_store_and_skips_when_done(tmp_path):
-    res = dldsctl(
-        "run",
-        "--algo",
-        "ppo",
-        "--task",
-        "reach-v2",
-        "--seeds",
-        "2",
-        "--steps",
-        "1000",
-        "--results",
-        str(tmp_path),
-        *TINY,
-    )
+    res = tiny_run(tmp_path, "--algo ppo --task reach-v2 --seeds 2 --steps 1000")
     assert res.returncode == 0, res.stderr
     assert "alias" in res.stdout
     variant = "ppo_batch_size=500_eval_episodes=2_eval_every=1_num_envs=5"
@@ -45,20 +32,7 @@ def test_run_writes_the_run_store_and_skips_when_done(tmp_path):
         assert [r["env_steps"] for r in rows] == ["500", "1000"]
         assert [r["episodes"] for r in rows] == ["5", "10"]
         assert all(r["eval_success_rate"] != "" for r in rows)
-    again = dldsctl(
-        "run",
-        "--algo",
-        "ppo",
-        "--task",
-        "reach-v2",
-        "--seeds",
-        "2",
-        "--steps",
-        "1000",
-        "--results",
-        str(tmp_path),
-        *TINY,
-    )
+    again = tiny_run(tmp_path, "--algo ppo --task reach-v2 --seeds 2 --steps 1000")
     assert again.returncode == 0
     assert again.stdout.count("already done, skipped") == 2
 
