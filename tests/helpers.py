@@ -11,6 +11,8 @@ from pathlib import Path
 from dldsctl.store import WALL_CLOCK_COLUMNS
 
 #: Two iterations of 500 env steps (5 envs × one 100-step episode), a 2-episode evaluation.
+#: The variant directory that TINY's overrides give the ppo algorithm.
+TINY_PPO = "ppo_batch_size=500_eval_episodes=2_eval_every=1_num_envs=5"
 TINY = [
     "--set",
     "batch_size=500",

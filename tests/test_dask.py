@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
-from helpers import TINY, dldsctl, metrics_without_clock, tiny_run
+from helpers import TINY, TINY_PPO, dldsctl, metrics_without_clock, tiny_run
 from rich.console import Console
 
 from dldsctl import cluster, executor
@@ -99,10 +99,7 @@ def test_runs_execute_on_workers_and_fill_the_store_as_a_local_run(scheduler, tm
     assert [o.status for o in outcomes] == ["done", "done"]
     assert all(o.pid is not None and o.pid != os.getpid() for o in outcomes)
     for seed in (0, 1):
-        rel = (
-            Path("default/reach-v3/ppo_batch_size=500_eval_episodes=2_eval_every=1_num_envs=5")
-            / f"seed-{seed}"
-        )
+        rel = Path("default/reach-v3") / TINY_PPO / f"seed-{seed}"
         local, remote = tmp_path / "local" / rel, tmp_path / "dask" / rel
         assert {p.name for p in remote.iterdir()} == {
             "config.yaml",

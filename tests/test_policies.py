@@ -30,6 +30,13 @@ def random_inputs(b: int = 16, seed: int = 0):
     return obs, hand, step
 
 
+def randomise_actor(policy, std: float) -> None:
+    """Replace the near-zero initial head by random weights, so the outputs matter."""
+    with torch.no_grad():
+        for p in policy.actor.parameters():
+            p.normal_(0, std)
+
+
 def fake_batch(policy, b: int = 64) -> Batch:
     obs, hand, step = random_inputs(b)
     with torch.no_grad():
@@ -84,9 +91,7 @@ def test_the_lds_learning_rate_is_a_separate_group():
 @pytest.mark.parametrize("algo", ["dlds", "dlds-nores", "olds"])
 def test_the_gaussian_mean_is_the_integrated_lds_rollout(algo):
     policy, cfg = policy_for(algo)
-    with torch.no_grad():
-        for p in policy.actor.parameters():
-            p.normal_(0, 0.3)
+    randomise_actor(policy, 0.3)
     obs, hand, step = random_inputs()
     mean = policy.mean_actions(obs, hand, step)
     assert mean.shape == (16, 5, 4)
@@ -107,9 +112,7 @@ def test_the_gaussian_mean_is_the_integrated_lds_rollout(algo):
 @pytest.mark.parametrize("algo", ["ndp", "ndp-res"])
 def test_the_ndp_mean_is_the_integrated_dmp(algo):
     policy, cfg = policy_for(algo)
-    with torch.no_grad():
-        for p in policy.actor.parameters():
-            p.normal_(0, 0.1)
+    randomise_actor(policy, 0.1)
     obs, hand, step = random_inputs()
     mean = policy.mean_actions(obs, hand, step)
     out = policy.actor(obs)

@@ -7,7 +7,7 @@ import sys
 import time
 
 import yaml
-from helpers import TINY, dldsctl, metrics_without_clock, tiny_run
+from helpers import TINY, TINY_PPO, dldsctl, metrics_without_clock, tiny_run
 
 from dldsctl.store import METRIC_COLUMNS, RunLock
 
@@ -16,7 +16,7 @@ def test_run_writes_the_run_store_and_skips_when_done(tmp_path):
     res = tiny_run(tmp_path, "--algo ppo --task reach-v2 --seeds 2 --steps 1000")
     assert res.returncode == 0, res.stderr
     assert "alias" in res.stdout
-    variant = "ppo_batch_size=500_eval_episodes=2_eval_every=1_num_envs=5"
+    variant = TINY_PPO
     for seed in (0, 1):
         d = tmp_path / "default" / "reach-v3" / variant / f"seed-{seed}"
         assert {"config.yaml", "metrics.csv", "checkpoint.pt", "done"} <= {
@@ -88,24 +88,11 @@ def test_a_killed_run_resumes_to_the_identical_csv(tmp_path):
 
 
 def test_one_failing_run_keeps_the_others(tmp_path):
-    variant = "ppo_batch_size=500_eval_episodes=2_eval_every=1_num_envs=5"
+    variant = TINY_PPO
     broken = tmp_path / "default" / "reach-v3" / variant / "seed-1"
     broken.mkdir(parents=True)
     (broken / "checkpoint.pt").write_bytes(b"not a checkpoint")  # a corrupted checkpoint
-    res = dldsctl(
-        "run",
-        "--algo",
-        "ppo",
-        "--task",
-        "reach-v2",
-        "--seeds",
-        "2",
-        "--steps",
-        "500",
-        "--results",
-        str(tmp_path),
-        *TINY,
-    )
+    res = tiny_run(tmp_path, "--algo ppo --task reach-v2 --seeds 2 --steps 500")
     assert res.returncode == 1
     assert "failed" in res.stdout
     assert "Traceback" in (broken / "error.log").read_text()
@@ -114,23 +101,12 @@ def test_one_failing_run_keeps_the_others(tmp_path):
 
 
 def test_a_locked_run_is_skipped(tmp_path):
-    variant = "ppo_batch_size=500_eval_episodes=2_eval_every=1_num_envs=5"
+    variant = TINY_PPO
     d = tmp_path / "default" / "reach-v3" / variant / "seed-0"
     lock = RunLock(d)
     assert lock.acquire()
     try:
-        res = dldsctl(
-            "run",
-            "--algo",
-            "ppo",
-            "--task",
-            "reach-v2",
-            "--steps",
-            "500",
-            "--results",
-            str(tmp_path),
-            *TINY,
-        )
+        res = tiny_run(tmp_path, "--algo ppo --task reach-v2 --steps 500")
     finally:
         lock.release()
     assert res.returncode == 0

@@ -43,7 +43,7 @@ class DLDSPolicy(KStepPolicy):
         residual: bool,
         dt: float,
         episode_length: int,
-        init_eigenvalue: float | None = None,
+        init_eigenvalue: float = INIT_EIGENVALUE,
         per_decision_lds: bool = False,
     ) -> None:
         super().__init__(obs_dim, rollout, hidden_sizes, init_log_std)
@@ -57,8 +57,7 @@ class DLDSPolicy(KStepPolicy):
         self.actor = mlp([obs_dim, *hidden_sizes, out], out_scale=0.01)
         # Distinct eigenvalues and rotated eigenvectors: at Q = I with equal eigenvalues R = λI,
         # where the gradient with respect to Q vanishes (a rotation of it leaves R unchanged).
-        eigenvalue = INIT_EIGENVALUE if init_eigenvalue is None else init_eigenvalue
-        init = lds.init_params(units, 3, eigenvalue=eigenvalue, noise=0.3)
+        init = lds.init_params(units, 3, eigenvalue=init_eigenvalue, noise=0.3)
         self.lam0 = float(init.lam[0, 0])
         if per_decision_lds:
             self.eigen = None
