@@ -26,7 +26,21 @@ BASE_DEFAULTS: dict[str, Any] = {
     "episode_length": 100,
     "eval_every": 5,  # iterations; 0 disables evaluation
     "eval_episodes": 10,
+    # credit of a k-step decision's actions: "step" (each applied action its own per-env-step
+    # GAE advantage) or "decision" (Algorithm 2 as written: one advantage from GAE over
+    # decisions for all k actions); no difference for k = 1
+    "credit": "step",
 }
+
+CREDIT_CHOICES = ("decision", "step")
+
+#: Keys added after runs were first stored, with the value that reproduces those older runs.
+ADDED_KEYS: dict[str, Any] = {"credit": "decision"}
+
+
+def with_added_keys(stored: dict[str, Any]) -> dict[str, Any]:
+    """A stored config.yaml, completed with the keys it predates (``ADDED_KEYS``)."""
+    return {**stored, **{k: v for k, v in ADDED_KEYS.items() if k not in stored}}
 
 
 def parse_value(key: str, text: str, default: Any) -> Any:
@@ -140,5 +154,7 @@ def resolve_config(
     for key in ("eval_every", "eval_episodes"):
         if cfg[key] < 0:
             raise UsageError(f"{key} must be non-negative, got {cfg[key]}")
+    if cfg["credit"] not in CREDIT_CHOICES:
+        raise UsageError(f"credit must be one of {', '.join(CREDIT_CHOICES)}, got {cfg['credit']}")
     validate_options(cfg)
     return cfg

@@ -36,20 +36,20 @@ class EigenParams:
 
 
 def rotation(a: Tensor) -> Tensor:
-    """expm(A − Aᵀ), a rotation; Rodrigues' closed form for 3 × 3 (what the policies use)."""
+    """expm(A − Aᵀ), a rotation; Rodrigues' closed form for 3 × 3 (what the policies use).
+
+    With K = A − Aᵀ and θ its rotation angle (θ² = ‖K‖²_F / 2): expm(K) = I + (sin θ / θ) K +
+    ((1 − cos θ) / θ²) K², the last coefficient written as ½ (sin(θ/2) / (θ/2))², which has no
+    cancellation at small θ; a tiny ε under the root keeps θ = 0 (the identity) differentiable.
+    """
     k = a - a.transpose(-1, -2)
     if k.shape[-1] != 3:
         return torch.linalg.matrix_exp(k)
-    w = torch.stack([k[..., 2, 1], k[..., 0, 2], k[..., 1, 0]], dim=-1)
-    theta2 = (w * w).sum(-1)[..., None, None]
-    small = theta2 < 1e-8
-    theta2_safe = torch.where(small, torch.ones_like(theta2), theta2)
-    theta = theta2_safe.sqrt()
-    # sin θ / θ and (1 − cos θ) / θ², with their Taylor series near θ = 0
-    s = torch.where(small, 1 - theta2 / 6, torch.sin(theta) / theta)
-    c = torch.where(small, 0.5 - theta2 / 24, (1 - torch.cos(theta)) / theta2_safe)
-    eye = torch.eye(3, dtype=a.dtype, device=a.device).expand_as(k)
-    return eye + s * k + c * (k @ k)
+    theta = (0.5 * (k * k).sum((-1, -2), keepdim=True) + 1e-12).sqrt()
+    half = 0.5 * theta
+    s = torch.sin(theta) / theta
+    c = 0.5 * (torch.sin(half) / half) ** 2
+    return s * k + c * (k @ k) + torch.eye(3, dtype=a.dtype, device=a.device)
 
 
 def eigenvector_matrix(left: Tensor, log_sigma: Tensor, right: Tensor) -> tuple[Tensor, Tensor]:
@@ -62,8 +62,7 @@ def eigenvector_matrix(left: Tensor, log_sigma: Tensor, right: Tensor) -> tuple[
     exp(2c) for *any* parameter values. Hence no optimiser step can make Q singular, nor R NaN or
     unbounded: ‖R‖ ≤ cond(Q) · max|eig| < exp(2c).
     """
-    rot_u = rotation(left)
-    rot_v = rotation(right)
+    rot_u, rot_v = rotation(torch.stack([left, right])).unbind(0)
     log_s = LOG_SIGMA_MAX * torch.tanh(log_sigma / LOG_SIGMA_MAX)
     q = rot_u * torch.exp(log_s).unsqueeze(-2) @ rot_v
     q_inv = rot_v.transpose(-1, -2) * torch.exp(-log_s).unsqueeze(-2) @ rot_u.transpose(-1, -2)
@@ -85,8 +84,12 @@ def stable_eigenvalues(lam: Tensor) -> Tensor:
 
 def lds_matrix(params: EigenParams) -> Tensor:
     """Eq. 10 (and Eq. 17): R = Q · diag(Λ_s) · Q⁻¹ for n units at once, shape (n, m, m)."""
-    q, q_inv = eigenvector_matrix(params.left, params.log_sigma, params.right)
-    return (q * stable_eigenvalues(params.lam).unsqueeze(-2)) @ q_inv
+    # With Q = U·S·V: R = U · (S · V Λ_s Vᵀ · S⁻¹) · Uᵀ, the same product in fewer operations
+    rot_u, rot_v = rotation(torch.stack([params.left, params.right])).unbind(0)
+    s = torch.exp(LOG_SIGMA_MAX * torch.tanh(params.log_sigma / LOG_SIGMA_MAX))
+    inner = (rot_v * stable_eigenvalues(params.lam).unsqueeze(-2)) @ rot_v.transpose(-1, -2)
+    inner = inner * (s.unsqueeze(-1) / s.unsqueeze(-2))
+    return rot_u @ inner @ rot_u.transpose(-1, -2)
 
 
 def init_params(
@@ -123,19 +126,25 @@ def euler_rollout(
     """Integrate ẏ = R (y − g) + δ (Eq. 18), y ← y + ẏ·Δt (Eq. 19) for ``steps`` steps.
 
     ``r`` is (m, m) or (B, m, m); ``y0`` and ``goal`` are (B, m); ``residual`` is (B, k, m).
-    Returns the velocities ẏ (B, k, m) and the positions y₀…y_k (B, k + 1, m).
+    Returns the velocities ẏ (B, k, m) and the positions y₀…y_k (B, k + 1, m). The loop runs
+    on e = y − g, three tensor operations a step (the policies' update cost is per operation).
     """
+    b, m = y0.shape
+    r_t = r.transpose(-1, -2).expand(b, m, m)
+    e = (y0 - goal).unsqueeze(-2)  # (B, 1, m)
+    deltas = residual.unbind(-2) if residual is not None else None
     velocities = []
-    positions = [y0]
-    y = y0
     for i in range(steps):
-        vel = ((y - goal).unsqueeze(-2) @ r.transpose(-1, -2)).squeeze(-2)
-        if residual is not None:
-            vel = vel + residual[..., i, :]
+        if deltas is not None:
+            vel = torch.baddbmm(deltas[i].unsqueeze(-2), e, r_t)
+        else:
+            vel = torch.bmm(e, r_t)
         velocities.append(vel)
-        y = y + vel * dt
-        positions.append(y)
-    return torch.stack(velocities, dim=-2), torch.stack(positions, dim=-2)
+        if i < steps - 1:
+            e = torch.add(e, vel, alpha=dt)
+    vel = torch.cat(velocities, dim=-2)
+    positions = torch.cat([y0.unsqueeze(-2), y0.unsqueeze(-2) + dt * vel.cumsum(-2)], dim=-2)
+    return vel, positions
 
 
 def one_step_prediction(r: Tensor, y: Tensor, goal: Tensor) -> Tensor:

@@ -7,13 +7,14 @@ truncation: the last decision bootstraps from V of the state where the episode w
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import torch
-from torch import nn
 
-from dldsctl.policies.base import KStepPolicy, entropy, log_prob
+from dldsctl.optim import FlatAdam
+from dldsctl.policies.base import KStepPolicy, entropy, log_prob, step_log_probs
 from dldsctl.sampler import Round
 
 
@@ -49,48 +50,97 @@ def decision_advantages(
 
 @dataclass
 class Batch:
-    """Flattened decisions of one iteration, as tensors."""
+    """The decisions of one iteration as tensors; B decisions, c credit terms per decision.
 
-    obs: torch.Tensor
-    hand: torch.Tensor
-    step: torch.Tensor
-    actions: torch.Tensor
-    log_probs: torch.Tensor
-    advantages: torch.Tensor
-    returns: torch.Tensor
+    ``credit: decision`` (Algorithm 2): one term per decision (c = 1), its log-probability that
+    of all k actions, its advantage from GAE over decisions, its value target at the
+    decision's state. ``credit: step``: one term per applied action (c = k), each with the
+    per-env-step GAE advantage of the step it was applied at and that step's state for the
+    critic. The action at t+i was drawn at t, independently of everything that happened
+    before t+i, so V(s_{t+i}) is a valid baseline for it and the estimator stays unbiased,
+    while it no longer charges an action with the rewards that came before it.
+    """
+
+    obs: torch.Tensor  # (B, obs_dim) decision states, normalised
+    hand: torch.Tensor  # (B, 3)
+    step: torch.Tensor  # (B,)
+    actions: torch.Tensor  # (B, k, 4)
+    log_probs: torch.Tensor  # (B, c)
+    advantages: torch.Tensor  # (B, c)
+    returns: torch.Tensor  # (B, c) value targets
+    value_obs: torch.Tensor  # (B, c, obs_dim) the states the value targets belong to
+    mask: torch.Tensor | None = None  # (B, c) terms of actions that were applied; None: all
 
     @staticmethod
-    def from_rounds(rounds: list[Round], gamma: float, lam: float) -> Batch:
+    def from_rounds(
+        rounds: list[Round], gamma: float, lam: float, value_fn: Callable | None = None
+    ) -> Batch:
+        """Decision credit, or step credit when the rounds recorded every step (needs
+        ``value_fn``, the critic, for the states inside decisions)."""
         parts: dict[str, list[np.ndarray]] = {k: [] for k in Batch.__dataclass_fields__}
         for r in rounds:
-            adv, ret = decision_advantages(
-                r.rewards, r.lengths, r.values, r.last_values, gamma, lam
-            )
-            n = r.obs.shape[1]
-            parts["obs"].append(r.obs.reshape(-1, r.obs.shape[-1]))
+            d, n = r.obs.shape[:2]
+            parts["obs"].append(r.obs.reshape(d * n, -1))
             parts["hand"].append(r.hand.reshape(-1, 3))
             parts["step"].append(np.repeat(r.step, n).astype(np.float32))
-            parts["actions"].append(r.actions.reshape(-1, *r.actions.shape[2:]))
-            parts["log_probs"].append(r.log_probs.reshape(-1))
-            parts["advantages"].append(adv.reshape(-1))
-            parts["returns"].append(ret.reshape(-1))
-        return Batch(
-            **{k: torch.as_tensor(np.concatenate(v), dtype=torch.float32) for k, v in parts.items()}
-        )
+            parts["actions"].append(r.actions.reshape(d * n, *r.actions.shape[2:]))
+            if r.step_obs is None:
+                adv, ret = decision_advantages(
+                    r.rewards, r.lengths, r.values, r.last_values, gamma, lam
+                )
+                parts["log_probs"].append(r.log_probs.sum(-1).reshape(-1, 1))
+                parts["advantages"].append(adv.reshape(-1, 1))
+                parts["returns"].append(ret.reshape(-1, 1))
+                parts["value_obs"].append(r.obs.reshape(d * n, 1, -1))
+                parts["mask"].append(np.ones((d * n, 1)))
+                continue
+            steps, k = r.step_rewards.shape[0], r.actions.shape[2]
+            values = value_fn(r.step_obs.reshape(steps * n, -1)).reshape(steps, n)
+            adv, ret = decision_advantages(
+                r.step_rewards, np.ones(steps, dtype=int), values, r.last_values, gamma, lam
+            )
+            offsets = np.arange(k)
+            rows = np.minimum(r.step[:, None] + offsets, steps - 1)  # (D, k)
+            applied = offsets[None, :] < r.lengths[:, None]  # (D, k)
+            applied = np.broadcast_to(applied[:, None, :], (d, n, k)).reshape(d * n, k)
+            parts["log_probs"].append(r.log_probs.reshape(d * n, k))
+            parts["advantages"].append(adv[rows].transpose(0, 2, 1).reshape(d * n, k) * applied)
+            parts["returns"].append(ret[rows].transpose(0, 2, 1).reshape(d * n, k) * applied)
+            parts["value_obs"].append(r.step_obs[rows].transpose(0, 2, 1, 3).reshape(d * n, k, -1))
+            parts["mask"].append(applied.astype(np.float32))
+        tensors = {
+            k: torch.as_tensor(np.concatenate(v), dtype=torch.float32) for k, v in parts.items()
+        }
+        if bool((tensors["mask"] == 1).all()):
+            tensors["mask"] = None
+        return Batch(**tensors)
 
 
-def make_optimizer(policy: KStepPolicy, lr: float, lds_lr: float) -> torch.optim.Adam:
+def _masked_mean(x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+    return x.mean() if mask is None else (x * mask).sum() / mask.sum()
+
+
+def normalise_advantages(adv: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+    """Per minibatch (dim 0): zero mean, unit std over its (applied) terms."""
+    flat = adv.flatten(1)
+    if mask is None:
+        return (adv - flat.mean(1).view(-1, 1, 1)) / (flat.std(1).view(-1, 1, 1) + 1e-8)
+    m = mask.flatten(1)
+    count = m.sum(1)
+    mean = (flat * m).sum(1) / count
+    var = (((flat - mean[:, None]) ** 2) * m).sum(1) / (count - 1).clamp(min=1)
+    return (adv - mean.view(-1, 1, 1)) / (var.sqrt().view(-1, 1, 1) + 1e-8) * mask
+
+
+def make_optimizer(policy: KStepPolicy, lr: float, lds_lr: float) -> FlatAdam:
     """Adam with a separate learning rate for the policy's LDS parameters (Appendix C)."""
-    lds_ids = {id(p) for p in policy.lds_parameters()}
-    groups = [{"params": [p for p in policy.parameters() if id(p) not in lds_ids], "lr": lr}]
-    if lds_ids:
-        groups.append({"params": policy.lds_parameters(), "lr": lds_lr, "name": "lds"})
-    return torch.optim.Adam(groups, eps=1e-5, fused=True)
+    lds = policy.lds_parameters()
+    return FlatAdam(policy, lr, {"lds": (lds, lds_lr)} if lds else None, eps=1e-5)
 
 
 def ppo_update(
     policy: KStepPolicy,
-    optimizer: torch.optim.Optimizer,
+    optimizer: FlatAdam,
     batch: Batch,
     epochs: int,
     minibatches: int,
@@ -100,38 +150,50 @@ def ppo_update(
     value_coef: float,
     generator: torch.Generator,
 ) -> dict[str, float]:
-    """Clipped-surrogate PPO epochs over shuffled minibatches; returns mean loss statistics."""
+    """Clipped-surrogate PPO epochs over shuffled minibatches; returns mean loss statistics.
+
+    Each epoch shuffles the whole batch once (one gather per field) and normalises the
+    advantages of all its minibatches at once; the minibatches are then slices.
+    """
     size = batch.obs.shape[0]
     mb = max(1, size // minibatches)
-    stats = {
-        "policy_loss": [],
-        "value_loss": [],
-        "entropy": [],
-        "approx_kl": [],
-        "clip_fraction": [],
-    }
+    count = size // mb
+    per_step = batch.log_probs.shape[1] > 1
+    fields = [f for f in Batch.__dataclass_fields__ if getattr(batch, f) is not None]
+    stats: list[torch.Tensor] = []
     for _ in range(epochs):
-        order = torch.randperm(size, generator=generator)
-        for start in range(0, size - mb + 1, mb):
-            idx = order[start : start + mb]
-            dist = policy.distribution(batch.obs[idx], batch.hand[idx], batch.step[idx])
-            new_logp = log_prob(dist, batch.actions[idx])
-            log_ratio = new_logp - batch.log_probs[idx]
+        order = torch.randperm(size, generator=generator)[: count * mb]
+        shuffled = {name: getattr(batch, name)[order] for name in fields}
+        mask_all = shuffled["mask"].view(count, mb, -1) if batch.mask is not None else None
+        adv_all = shuffled["advantages"].view(count, mb, -1)
+        if mb > 1:
+            adv_all = normalise_advantages(adv_all, mask_all)
+        for i in range(count):
+            part = slice(i * mb, (i + 1) * mb)
+            mask = mask_all[i] if mask_all is not None else None
+            dist = policy.distribution(
+                shuffled["obs"][part], shuffled["hand"][part], shuffled["step"][part]
+            )
+            actions = shuffled["actions"][part]
+            new_logp = step_log_probs(dist, actions) if per_step else log_prob(dist, actions)
+            log_ratio = new_logp.view(mb, -1) - shuffled["log_probs"][part]
             ratio = log_ratio.exp()
-            adv = batch.advantages[idx]
-            adv = (adv - adv.mean()) / (adv.std() + 1e-8) if len(idx) > 1 else adv
-            policy_loss = -torch.min(ratio * adv, ratio.clamp(1 - clip, 1 + clip) * adv).mean()
-            value_loss = 0.5 * ((policy.value(batch.obs[idx]) - batch.returns[idx]) ** 2).mean()
+            adv = adv_all[i]
+            surrogate = torch.min(ratio * adv, ratio.clamp(1 - clip, 1 + clip) * adv)
+            policy_loss = -_masked_mean(surrogate, mask)
+            value = policy.value(shuffled["value_obs"][part])
+            value_loss = 0.5 * _masked_mean((value - shuffled["returns"][part]) ** 2, mask)
             ent = entropy(dist)
-            loss = policy_loss + value_coef * value_loss - entropy_coef * ent
+            loss = policy_loss + value_coef * value_loss
+            if entropy_coef:
+                loss = loss - entropy_coef * ent
             optimizer.zero_grad()
             loss.backward()
-            nn.utils.clip_grad_norm_(policy.parameters(), max_grad_norm)
-            optimizer.step()
+            optimizer.step(max_grad_norm)
             with torch.no_grad():
-                stats["policy_loss"].append(policy_loss.item())
-                stats["value_loss"].append(value_loss.item())
-                stats["entropy"].append(ent.item())
-                stats["approx_kl"].append(((ratio - 1) - log_ratio).mean().item())
-                stats["clip_fraction"].append(((ratio - 1).abs() > clip).float().mean().item())
-    return {k: float(np.mean(v)) for k, v in stats.items()}
+                approx_kl = _masked_mean((ratio - 1) - log_ratio, mask)
+                clipped = _masked_mean(((ratio - 1).abs() > clip).float(), mask)
+                stats.append(torch.stack([policy_loss, value_loss, ent, approx_kl, clipped]))
+    names = ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")
+    means = torch.stack(stats).double().mean(0).tolist()
+    return dict(zip(names, means, strict=True))

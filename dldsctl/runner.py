@@ -61,6 +61,7 @@ class Trainer:
         self.generator = torch.Generator().manual_seed(cfg["seed"] + 1)
         self.envs = EnvBatch(cfg["task"], cfg["num_envs"], cfg["seed"], stream=0)
         self.eval_envs: EnvBatch | None = None
+        self.per_step_credit = cfg["credit"] == "step" and self.policy.rollout > 1
         self.done_iterations = 0
         self.episodes = 0
         self.wall_time = 0.0
@@ -90,6 +91,11 @@ class Trainer:
         self.episodes = state["episodes"]
         self.wall_time = state["wall_time"]
 
+    def values_of(self, obs: np.ndarray) -> np.ndarray:
+        """V of a batch of normalised observations (the critic, no gradient)."""
+        with torch.no_grad():
+            return self.policy.value(torch.as_tensor(obs, device=self.device)).cpu().numpy()
+
     # -- training --------------------------------------------------------------------------
     def iteration(self) -> dict[str, Any]:
         cfg, sched = self.cfg, self.schedule
@@ -103,11 +109,12 @@ class Trainer:
                 episode=it * sched.rounds + r,
                 episode_length=cfg["episode_length"],
                 gamma=cfg["gamma"],
+                record_steps=self.per_step_credit,
             )
             for r in range(sched.rounds)
         ]
         t_update = time.perf_counter()
-        batch = Batch.from_rounds(rounds, cfg["gamma"], cfg["gae_lambda"])
+        batch = Batch.from_rounds(rounds, cfg["gamma"], cfg["gae_lambda"], self.values_of)
         stats = ppo_update(
             self.policy,
             self.optimizer,

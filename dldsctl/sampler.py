@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 from dldsctl.envs import HAND, EnvBatch
-from dldsctl.policies.base import KStepPolicy, log_prob
+from dldsctl.policies.base import KStepPolicy, step_log_probs
 
 
 class RunningNorm:
@@ -54,7 +54,7 @@ class Round:
     hand: np.ndarray  # (D, N, 3) raw hand positions
     step: np.ndarray  # (D,) episode step of each decision
     actions: np.ndarray  # (D, N, k, 4) sampled (unclipped)
-    log_probs: np.ndarray  # (D, N)
+    log_probs: np.ndarray  # (D, N, k) of each of the k actions; a decision's is their sum
     values: np.ndarray  # (D, N)
     rewards: np.ndarray  # (D, N) decision rewards Σᵢ γⁱ r_{t+i}
     lengths: np.ndarray  # (D,) env steps each decision applied
@@ -62,6 +62,8 @@ class Round:
     success: np.ndarray  # (N,) success at any step
     returns: np.ndarray  # (N,) undiscounted episode return
     discounted_returns: np.ndarray  # (N,) Σ γᵗ r_t
+    step_obs: np.ndarray | None = None  # (T, N, obs_dim) normalised obs of every env step
+    step_rewards: np.ndarray | None = None  # (T, N) reward of every env step
     timing: dict[str, float] = field(default_factory=dict)
 
 
@@ -79,8 +81,14 @@ def collect_round(
     deterministic: bool = False,
     update_norm: bool = True,
     after_step=None,
+    record_steps: bool = False,
 ) -> Round:
-    """Run episode number ``episode`` in every env of ``envs`` with ``policy``."""
+    """Run episode number ``episode`` in every env of ``envs`` with ``policy``.
+
+    ``record_steps`` also keeps the observation and reward of every env step (for per-step
+    credit, ``credit: step``); observations inside a decision are normalised with the
+    statistics of the decision's start.
+    """
     k = policy.rollout
     n = envs.num_envs
     env_time = infer_time = 0.0
@@ -89,6 +97,8 @@ def collect_round(
     env_time += time.perf_counter() - t0
     buf: dict[str, list] = {key: [] for key in ("obs", "hand", "step", "act", "logp", "val")}
     rewards, lengths = [], []
+    step_obs: list[np.ndarray] = []
+    step_rewards: list[np.ndarray] = []
     success = np.zeros(n, dtype=bool)
     ep_return = np.zeros(n)
     ep_discounted = np.zeros(n)
@@ -103,7 +113,7 @@ def collect_round(
             obs_t = _tensor(obs)
             dist = policy.distribution(obs_t, _tensor(hand), torch.full((n,), float(t)))
             act_t = dist.mean if deterministic else dist.sample()
-            logp = log_prob(dist, act_t).numpy()
+            logp = step_log_probs(dist, act_t).numpy()
             val = policy.value(obs_t).numpy()
         act = act_t.numpy()
         env_actions = np.clip(act, -1.0, 1.0).astype(np.float64)
@@ -112,7 +122,11 @@ def collect_round(
         steps = min(k, episode_length - t)
         dec_reward = np.zeros(n)
         for i in range(steps):
+            if record_steps:
+                step_obs.append(obs if i == 0 else (norm(raw) if norm is not None else raw))
             raw, r, s = envs.step(env_actions[:, i])
+            if record_steps:
+                step_rewards.append(r)
             if after_step is not None:
                 after_step(t + i)
             dec_reward += gamma**i * r
@@ -143,5 +157,7 @@ def collect_round(
         success=success,
         returns=ep_return,
         discounted_returns=ep_discounted,
+        step_obs=np.stack(step_obs).astype(np.float32) if record_steps else None,
+        step_rewards=np.stack(step_rewards) if record_steps else None,
         timing={"env": env_time, "inference": infer_time},
     )

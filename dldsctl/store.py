@@ -64,7 +64,10 @@ def write_config(directory: Path, cfg: dict[str, Any]) -> None:
 
 
 def read_config(directory: Path) -> dict[str, Any]:
-    return yaml.safe_load((directory / "config.yaml").read_text())
+    """A run's config.yaml, completed with any keys added since it was written."""
+    from dldsctl.config import with_added_keys
+
+    return with_added_keys(yaml.safe_load((directory / "config.yaml").read_text()))
 
 
 def read_metrics_rows(directory: Path) -> list[dict[str, str]]:

@@ -43,8 +43,8 @@ def fake_batch(policy, b: int = 64) -> Batch:
         dist = policy.distribution(obs, hand, step)
         actions = dist.sample()
         logp = log_prob(dist, actions)
-    adv = torch.randn(b, generator=torch.Generator().manual_seed(1))
-    return Batch(obs, hand, step, actions, logp, adv, torch.randn(b))
+    adv = torch.randn(b, 1, generator=torch.Generator().manual_seed(1))
+    return Batch(obs, hand, step, actions, logp[:, None], adv, torch.randn(b, 1), obs[:, None])
 
 
 def test_unit_index_switches_exactly_at_the_segment_boundaries():

@@ -5,9 +5,9 @@ import torch
 
 from dldsctl.config import resolve_config
 from dldsctl.envs import EnvBatch
-from dldsctl.ppo import decision_advantages
+from dldsctl.ppo import Batch, decision_advantages
 from dldsctl.runner import build_policy
-from dldsctl.sampler import collect_round
+from dldsctl.sampler import Round, collect_round
 
 
 def test_gae_over_decisions_with_a_truncated_last_decision():
@@ -62,3 +62,73 @@ def test_collected_decision_rewards_are_discounted_sums_of_env_rewards():
     np.testing.assert_allclose(rnd.returns, np.sum(rewards, axis=0))
     discounted = sum(0.9**t * r for t, r in enumerate(rewards))
     np.testing.assert_allclose(rnd.discounted_returns, discounted)
+
+
+def fake_round(k: int, lengths: list[int], n: int = 2, seed: int = 0) -> Round:
+    """A round of len(lengths) decisions of k actions; obs[..., 0] encodes V (see value_of)."""
+    rng = np.random.default_rng(seed)
+    steps = sum(lengths)
+    d = len(lengths)
+    step_obs = rng.normal(size=(steps, n, 4)).astype(np.float32)
+    starts = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    return Round(
+        obs=step_obs[starts],
+        hand=np.zeros((d, n, 3), np.float32),
+        step=starts,
+        actions=rng.normal(size=(d, n, k, 4)),
+        log_probs=rng.normal(size=(d, n, k)),
+        values=step_obs[starts, :, 0],
+        rewards=rng.normal(size=(d, n)),
+        lengths=np.array(lengths),
+        last_values=rng.normal(size=n),
+        success=np.zeros(n, bool),
+        returns=np.zeros(n),
+        discounted_returns=np.zeros(n),
+        step_obs=step_obs,
+        step_rewards=rng.normal(size=(steps, n)),
+    )
+
+
+def value_of(obs: np.ndarray) -> np.ndarray:
+    return obs[:, 0]
+
+
+def test_step_credit_gives_each_applied_action_the_gae_of_its_own_step():
+    gamma, lam = 0.9, 0.8
+    rnd = fake_round(k=5, lengths=[5, 5, 2])  # 12 steps: the last decision is cut
+    batch = Batch.from_rounds([rnd], gamma, lam, value_of)
+    per_step, targets = decision_advantages(
+        rnd.step_rewards, np.ones(12, int), rnd.step_obs[:, :, 0], rnd.last_values, gamma, lam
+    )
+    adv = batch.advantages.numpy().reshape(3, 2, 5)  # (decision, env, action)
+    ret = batch.returns.numpy().reshape(3, 2, 5)
+    mask = batch.mask.numpy().reshape(3, 2, 5)
+    for d, start in enumerate([0, 5, 10]):
+        for i in range(rnd.lengths[d]):
+            np.testing.assert_allclose(adv[d, :, i], per_step[start + i], rtol=1e-5)
+            np.testing.assert_allclose(ret[d, :, i], targets[start + i], rtol=1e-5)
+            value_obs = batch.value_obs.numpy().reshape(3, 2, 5, 4)[d, :, i]
+            np.testing.assert_array_equal(value_obs, rnd.step_obs[start + i])
+    assert mask[:2].all() and mask[2, :, :2].all() and not mask[2, :, 2:].any()
+    np.testing.assert_allclose(batch.log_probs.numpy().reshape(3, 2, 5), rnd.log_probs, rtol=1e-6)
+
+
+def test_decision_credit_is_gae_over_decisions_with_the_summed_log_probability():
+    rnd = fake_round(k=5, lengths=[5, 5, 2])
+    batch = Batch.from_rounds([rnd.__class__(**{**rnd.__dict__, "step_obs": None})], 0.9, 0.8)
+    adv, _ = decision_advantages(rnd.rewards, rnd.lengths, rnd.values, rnd.last_values, 0.9, 0.8)
+    np.testing.assert_allclose(batch.advantages.numpy()[:, 0], adv.reshape(-1), rtol=1e-5)
+    np.testing.assert_allclose(batch.log_probs.numpy()[:, 0], rnd.log_probs.sum(-1).reshape(-1))
+    assert batch.mask is None and batch.value_obs.shape == (6, 1, 4)
+
+
+def test_step_credit_records_every_env_step_of_a_real_round():
+    cfg = resolve_config("dlds", "reach-v3", 0, 1000, {"num_envs": 2, "episode_length": 12})
+    policy = build_policy(cfg)
+    rnd = collect_round(EnvBatch("reach-v3", 2, 0), policy, None, 0, 12, 0.9, record_steps=True)
+    assert rnd.step_obs.shape == (12, 2, 39) and rnd.step_rewards.shape == (12, 2)
+    np.testing.assert_array_equal(rnd.step_obs[[0, 5, 10]], rnd.obs)
+    for d, start in enumerate([0, 5, 10]):
+        n = rnd.lengths[d]
+        discounted = sum(0.9**i * rnd.step_rewards[start + i] for i in range(n))
+        np.testing.assert_allclose(rnd.rewards[d], discounted)

@@ -137,6 +137,17 @@ def test_from_reruns_a_stored_config_exactly(tmp_path):
     assert metrics_without_clock(copy) == metrics_without_clock(src / "metrics.csv")
 
 
+def test_a_config_stored_before_the_credit_key_reads_as_decision_credit(tmp_path):
+    from dldsctl.config import resolve_config
+    from dldsctl.store import read_config, write_config
+
+    cfg = resolve_config("dlds", "reach-v3", 0, 1000, {"credit": "step"})
+    write_config(tmp_path, cfg)
+    assert read_config(tmp_path)["credit"] == "step"
+    write_config(tmp_path, {k: v for k, v in cfg.items() if k != "credit"})
+    assert read_config(tmp_path)["credit"] == "decision"
+
+
 def test_bad_input_is_one_line_exit_2(tmp_path):
     cases = [
         (["--algo", "ppo", "--task", "reech-v2"], "reach-v3"),
@@ -147,6 +158,7 @@ def test_bad_input_is_one_line_exit_2(tmp_path):
         (["--algo", "dlds", "--task", "reach-v2", "--set", "units=0"], "units"),
         (["--algo", "dlds", "--task", "reach-v2", "--set", "rollout=101"], "rollout"),
         (["--algo", "dlds", "--task", "reach-v2", "--set", "dt=0"], "dt"),
+        (["--algo", "dlds", "--task", "reach-v2", "--set", "credit=episode"], "credit"),
         (["--algo", "ppo", "--task", "reach-v2", "--steps", "0"], "--steps"),
         (["--algo", "ppo", "--task", "reach-v2", "--seeds", "0"], "--seeds"),
         (["--algo", "ppo", "--task", "reach-v2", "--device", "cuda"], "CUDA"),

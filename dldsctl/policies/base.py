@@ -68,10 +68,15 @@ class KStepPolicy(nn.Module):
         return []
 
 
+def step_log_probs(dist: DiagonalGaussian, actions: Tensor) -> Tensor:
+    """The log-probability of each of a decision's k actions, (B, k) (sums over its 4 numbers)."""
+    z = (actions - dist.mean) * torch.exp(-dist.log_std)
+    return -0.5 * (z**2).sum(-1) - (dist.log_std.sum(-1) + _HALF_LOG_2PI * z.shape[-1])
+
+
 def log_prob(dist: DiagonalGaussian, actions: Tensor) -> Tensor:
     """One log-probability per decision: the sum over its k × 4 action numbers."""
-    z = (actions - dist.mean) * torch.exp(-dist.log_std)
-    return -0.5 * (z**2).sum((-1, -2)) - (dist.log_std.sum() + _HALF_LOG_2PI * z[0].numel())
+    return step_log_probs(dist, actions).sum(-1)
 
 
 def entropy(dist: DiagonalGaussian) -> Tensor:
