@@ -224,7 +224,7 @@ def run(
     ] = None,
     jobs: Annotated[
         int | None,
-        typer.Option(help="Parallel processes [default: one per run, at most the CPU count]."),
+        typer.Option(help="Parallel processes (default: one per run, at most the CPU count)."),
     ] = None,
     results: Annotated[Path, typer.Option(help="Root of the run store.")] = Path("results"),
     experiment: Annotated[
@@ -390,7 +390,7 @@ def reproduce(
     fig: Annotated[str, typer.Argument(help="Figure of experiments.yaml, e.g. fig2.")],
     profile: ProfileOpt = "lite",
     jobs: Annotated[
-        int | None, typer.Option(help="Parallel processes [default: CPU count].")
+        int | None, typer.Option(help="Parallel processes (default: the CPU count).")
     ] = None,
     dry_run: Annotated[
         bool, typer.Option(help="List every run with its state; run nothing.")
@@ -600,6 +600,25 @@ def render(
     _check_writable(out.parent)
     n, successes = render_run(run_dir, episodes, out, every)
     console.print(f"wrote {out}: {n} frames, success per episode: {successes}")
+
+
+@app.command()
+def evaluate(
+    run_dir: Annotated[Path, typer.Argument(help="A run directory with a checkpoint.pt.")],
+    episodes: Annotated[int, typer.Option(min=1, help="Deterministic episodes.")] = 50,
+    seed: Annotated[int, typer.Option(help="Seed of the goal variations.")] = 1000,
+) -> None:
+    """Deterministic (mean-action) success of a run's checkpoint on goals it never saw.
+
+    The periodic evaluation in metrics.csv uses 10 episodes; this gives a tighter number.
+    """
+    from dldsctl.evaluation import evaluate_run
+
+    result = evaluate_run(run_dir, episodes, seed)
+    console.print(
+        f"{run_dir}: success {result.success_rate:.2f} over {result.episodes} deterministic "
+        f"episodes, mean return {result.mean_return:.1f}"
+    )
 
 
 @app.command("list")

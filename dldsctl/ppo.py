@@ -1,8 +1,11 @@
 """PPO over decisions that each apply k actions (paper §4.6, Algorithm 2; Appendix C values).
 
-Between decisions the discount is γ^{n} with n the env steps the decision applied; GAE runs
-over decisions. Episodes end only by the time limit (Metaworld never terminates), which is a
-truncation: the last decision bootstraps from V of the state where the episode was cut.
+Two ways to credit a decision's actions (config key ``credit``, see ``Batch``): per env step
+(each applied action is a PPO term with its own per-step GAE advantage) or per decision
+(Algorithm 2: between decisions the discount is γ^{n} with n the env steps the decision
+applied, GAE runs over decisions). Episodes end only by the time limit (Metaworld never
+terminates), which is a truncation: the last step bootstraps from V of the state where the
+episode was cut.
 """
 
 from __future__ import annotations

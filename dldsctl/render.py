@@ -7,32 +7,19 @@ from pathlib import Path
 
 import numpy as np
 
-from dldsctl.errors import UsageError
-
 
 def render_run(
     run_dir: Path, episodes: int, out: Path, every: int = 2, size: int = 320
 ) -> tuple[int, list[bool]]:
     """Deterministic episodes of the run's latest checkpoint; returns (frames, successes)."""
     os.environ.setdefault("MUJOCO_GL", "egl")
-    import torch
     from PIL import Image
 
     from dldsctl.envs import EnvBatch
-    from dldsctl.runner import build_policy, load_checkpoint
-    from dldsctl.sampler import RunningNorm, collect_round
+    from dldsctl.evaluation import load_trained
+    from dldsctl.sampler import collect_round
 
-    state = load_checkpoint(run_dir) if run_dir.is_dir() else None
-    if state is None:
-        raise UsageError(f"{run_dir}: no checkpoint.pt (not a run directory?)")
-    cfg = state["config"]
-    torch.set_num_threads(1)
-    policy = build_policy(cfg)
-    policy.load_state_dict(state["policy"])
-    norm = None
-    if state["norm"] is not None:
-        norm = RunningNorm(len(state["norm"]["mean"]))
-        norm.load_state_dict(state["norm"])
+    cfg, policy, norm = load_trained(run_dir)
     envs = EnvBatch(cfg["task"], 1, cfg["seed"], stream=2, render_size=size)
     frames: list[np.ndarray] = []
     successes = []

@@ -1,4 +1,4 @@
-"""Pictures of what was learned: `plot lds` and `render` on a real (tiny) dLDS run."""
+"""What was learned: `plot lds`, `render` and `evaluate` on a real (tiny) dLDS run."""
 
 import numpy as np
 import pytest
@@ -44,3 +44,19 @@ def test_render_records_an_upright_gif(dlds_run, tmp_path):
     assert gif.n_frames == 10
     frame = np.asarray(gif.convert("RGB"), dtype=float)
     assert frame.std() > 10  # a real picture, not a blank buffer
+
+
+def test_evaluate_reports_deterministic_success_of_the_checkpoint(dlds_run):
+    from dldsctl.evaluation import evaluate_run
+
+    r = runner.invoke(app, ["evaluate", str(dlds_run), "--episodes", "3"])
+    assert r.exit_code == 0, r.output
+    assert "over 3 deterministic episodes" in r.output
+    first, again = evaluate_run(dlds_run, 3, seed=5), evaluate_run(dlds_run, 3, seed=5)
+    assert first == again  # deterministic: the mean action, fixed goal variations
+    assert first.mean_return > 0
+
+
+def test_evaluate_refuses_a_directory_without_a_checkpoint(tmp_path):
+    r = runner.invoke(app, ["evaluate", str(tmp_path)])
+    assert r.exit_code == 2 and "checkpoint" in r.output

@@ -1,6 +1,6 @@
 algo: dlds
 task: faucet-open-v3
-task_requested: faucet-open-v2
+task_requested: faucet-open-v3
 seed: 2
 total_steps: 200000
 experiment: learning
@@ -26,6 +26,7 @@ num_envs: 10
 episode_length: 100
 eval_every: 5
 eval_episodes: 10
+credit: step
 rollout: 5
 units: 3
 residual: true

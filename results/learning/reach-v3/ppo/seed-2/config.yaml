@@ -1,6 +1,6 @@
 algo: ppo
 task: reach-v3
-task_requested: reach-v2
+task_requested: reach-v3
 seed: 2
 total_steps: 200000
 experiment: learning
@@ -26,3 +26,4 @@ num_envs: 10
 episode_length: 100
 eval_every: 5
 eval_episodes: 10
+credit: step

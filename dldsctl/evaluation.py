@@ -1,0 +1,69 @@
+"""Deterministic evaluation of a stored run's checkpoint on goal variations it never saw."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dldsctl.errors import UsageError
+from dldsctl.policies.base import KStepPolicy
+from dldsctl.sampler import RunningNorm
+
+#: Env stream of ``evaluate`` (training uses 0, the periodic evaluation 1, ``render`` 2).
+EVALUATE_STREAM = 3
+
+
+def load_trained(run_dir: Path) -> tuple[dict[str, Any], KStepPolicy, RunningNorm | None]:
+    """The config, policy and observation normaliser of a run's latest checkpoint."""
+    import torch
+
+    from dldsctl.runner import build_policy, load_checkpoint
+
+    state = load_checkpoint(run_dir) if run_dir.is_dir() else None
+    if state is None:
+        raise UsageError(f"{run_dir}: no checkpoint.pt (not a run directory?)")
+    cfg = state["config"]
+    torch.set_num_threads(1)
+    policy = build_policy(cfg)
+    policy.load_state_dict(state["policy"])
+    norm = None
+    if state["norm"] is not None:
+        norm = RunningNorm(len(state["norm"]["mean"]))
+        norm.load_state_dict(state["norm"])
+    return cfg, policy, norm
+
+
+@dataclass
+class Evaluation:
+    episodes: int
+    success_rate: float
+    mean_return: float
+
+
+def evaluate_run(run_dir: Path, episodes: int, seed: int, num_envs: int = 10) -> Evaluation:
+    """``episodes`` deterministic (mean-action) episodes of the run's checkpoint."""
+    from dldsctl.envs import EnvBatch
+    from dldsctl.sampler import collect_round
+
+    cfg, policy, norm = load_trained(run_dir)
+    envs = EnvBatch(cfg["task"], min(episodes, num_envs), seed, stream=EVALUATE_STREAM)
+    success, returns = [], []
+    for episode in range(-(-episodes // envs.num_envs)):
+        rnd = collect_round(
+            envs,
+            policy,
+            norm,
+            episode,
+            cfg["episode_length"],
+            cfg["gamma"],
+            deterministic=True,
+            update_norm=False,
+        )
+        success.append(rnd.success)
+        returns.append(rnd.returns)
+    envs.close()
+    ok = np.concatenate(success)[:episodes]
+    return Evaluation(episodes, float(ok.mean()), float(np.concatenate(returns)[:episodes].mean()))
