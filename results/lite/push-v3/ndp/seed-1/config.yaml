@@ -26,5 +26,6 @@ num_envs: 10
 episode_length: 100
 eval_every: 5
 eval_episodes: 10
+credit: step
 rollout: 5
 residual: false
