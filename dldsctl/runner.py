@@ -213,7 +213,10 @@ def train(cfg: dict[str, Any], directory: Path, on_iteration=None) -> dict[str, 
     state = load_checkpoint(directory)
     if state is not None:
         trainer.load_state_dict(state)
-    store.truncate_metrics(directory, trainer.done_iterations)
+    done, every = trainer.done_iterations, cfg["eval_every"]
+    # a row that was the last of a smaller budget was evaluated for that reason only
+    evaluated_anyway = 0 < done < trainer.schedule.iterations and not (every and done % every == 0)
+    store.truncate_metrics(directory, done, blank_last_eval=evaluated_anyway)
     (directory / "error.log").unlink(missing_ok=True)
     (directory / "done").unlink(missing_ok=True)
     row: dict[str, Any] = {}

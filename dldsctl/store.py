@@ -78,12 +78,22 @@ def read_metrics_rows(directory: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
-def truncate_metrics(directory: Path, rows: int) -> None:
-    """Keep the header and the first ``rows`` rows (those covered by the checkpoint)."""
+#: Columns of the periodic deterministic evaluation.
+EVAL_COLUMNS = ["eval_success_rate", "eval_return"]
+
+
+def truncate_metrics(directory: Path, rows: int, blank_last_eval: bool = False) -> None:
+    """Keep the header and the first ``rows`` rows (those covered by the checkpoint).
+
+    ``blank_last_eval`` empties the evaluation of the last kept row: a run extended to a larger
+    budget evaluated there only because it was its last iteration then.
+    """
     path = directory / "metrics.csv"
     if not path.exists():
         return
     kept = read_metrics_rows(directory)[:rows]
+    if blank_last_eval and kept:
+        kept[-1].update({column: "" for column in EVAL_COLUMNS})
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=METRIC_COLUMNS, lineterminator="\n")
     writer.writeheader()

@@ -196,3 +196,22 @@ def test_workers_stop_when_the_run_command_is_killed(tmp_path):
     for log in tmp_path.rglob("error.log"):
         assert "has gone" in log.read_text()
     assert not list(tmp_path.rglob("done"))
+
+
+def test_extending_a_finished_run_equals_running_the_larger_budget(tmp_path):
+    # evaluated every 2 iterations: the 1-iteration run evaluates at its last iteration, the
+    # 3-iteration run does not evaluate there, so the extension must drop that evaluation
+    def run(results, steps):
+        return dldsctl(
+            "run", "--algo", "ppo", "--task", "reach-v2", "--steps", steps,
+            "--results", str(results), *TINY, "--set", "eval_every=2",
+        )  # fmt: skip
+
+    assert run(tmp_path / "a", "500").returncode == 0
+    res = run(tmp_path / "a", "1500")
+    assert res.returncode == 0, res.stderr
+    assert run(tmp_path / "b", "1500").returncode == 0
+    extended = metrics_without_clock(next((tmp_path / "a").rglob("metrics.csv")))
+    direct = metrics_without_clock(next((tmp_path / "b").rglob("metrics.csv")))
+    assert [r["eval_success_rate"] != "" for r in direct] == [False, True, True]
+    assert extended == direct
