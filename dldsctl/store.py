@@ -1,7 +1,8 @@
 """The run store of DESIGN.md: results/<experiment>/<task>/<variant>/seed-<n>/.
 
 Files: config.yaml (resolved spec), metrics.csv (a row per iteration, flushed), checkpoint.pt
-(atomic), done (marker), error.log (traceback of a failed run), .lock (held while running).
+(atomic), done (marker), error.log (traceback of a failed run); beside the run directory
+.seed-<n>.lock (held while running).
 """
 
 from __future__ import annotations
@@ -115,10 +116,15 @@ def append_metrics(directory: Path, row: dict[str, Any]) -> None:
 
 
 class RunLock:
-    """An exclusive, non-blocking flock on <run>/.lock, released when the process ends."""
+    """An exclusive, non-blocking flock on ``.seed-<n>.lock`` beside the run directory.
+
+    The lock file lives outside the run directory, so deleting the directory while a run holds
+    the lock does not release it: a second writer still sees the run as taken. The kernel
+    releases the lock when the holding process ends.
+    """
 
     def __init__(self, directory: Path) -> None:
-        self.path = directory / ".lock"
+        self.path = directory.parent / f".{directory.name}.lock"
         self.fd: int | None = None
 
     def acquire(self) -> bool:

@@ -1,6 +1,7 @@
 """`dldsctl run` end to end on the real Metaworld with tiny budgets."""
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -106,6 +107,21 @@ def test_a_locked_run_is_skipped(tmp_path):
     lock = RunLock(d)
     assert lock.acquire()
     try:
+        res = tiny_run(tmp_path, "--algo ppo --task reach-v2 --steps 500")
+    finally:
+        lock.release()
+    assert res.returncode == 0
+    assert "another dldsctl process" in res.stdout
+    assert not (d / "metrics.csv").exists()
+
+
+def test_deleting_a_locked_run_directory_does_not_let_a_second_writer_in(tmp_path):
+    d = tmp_path / "default" / "reach-v3" / TINY_PPO / "seed-0"
+    d.mkdir(parents=True)
+    lock = RunLock(d)
+    assert lock.acquire()
+    try:
+        shutil.rmtree(d)  # a user cleans up while the run still writes
         res = tiny_run(tmp_path, "--algo ppo --task reach-v2 --steps 500")
     finally:
         lock.release()
