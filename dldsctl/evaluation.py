@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from dldsctl.envs import EnvBatch
 from dldsctl.errors import UsageError
 from dldsctl.policies.base import KStepPolicy
-from dldsctl.sampler import RunningNorm
+from dldsctl.sampler import Round, RunningNorm, collect_round
 
 #: Env stream of ``evaluate`` (training uses 0, the periodic evaluation 1, ``render`` 2).
 EVALUATE_STREAM = 3
@@ -36,6 +38,28 @@ def load_trained(run_dir: Path) -> tuple[dict[str, Any], KStepPolicy, RunningNor
     return cfg, policy, norm
 
 
+def deterministic_round(
+    envs: EnvBatch,
+    policy: KStepPolicy,
+    norm: RunningNorm | None,
+    cfg: dict[str, Any],
+    episode: int,
+    after_step: Callable[[int], None] | None = None,
+) -> Round:
+    """One episode of every env with the mean action, the normaliser frozen."""
+    return collect_round(
+        envs,
+        policy,
+        norm,
+        episode,
+        cfg["episode_length"],
+        cfg["gamma"],
+        deterministic=True,
+        update_norm=False,
+        after_step=after_step,
+    )
+
+
 @dataclass
 class Evaluation:
     episodes: int
@@ -45,23 +69,11 @@ class Evaluation:
 
 def evaluate_run(run_dir: Path, episodes: int, seed: int, num_envs: int = 10) -> Evaluation:
     """``episodes`` deterministic (mean-action) episodes of the run's checkpoint."""
-    from dldsctl.envs import EnvBatch
-    from dldsctl.sampler import collect_round
-
     cfg, policy, norm = load_trained(run_dir)
     envs = EnvBatch(cfg["task"], min(episodes, num_envs), seed, stream=EVALUATE_STREAM)
     success, returns = [], []
     for episode in range(-(-episodes // envs.num_envs)):
-        rnd = collect_round(
-            envs,
-            policy,
-            norm,
-            episode,
-            cfg["episode_length"],
-            cfg["gamma"],
-            deterministic=True,
-            update_norm=False,
-        )
+        rnd = deterministic_round(envs, policy, norm, cfg, episode)
         success.append(rnd.success)
         returns.append(rnd.returns)
     envs.close()

@@ -16,8 +16,7 @@ def render_run(
     from PIL import Image
 
     from dldsctl.envs import EnvBatch
-    from dldsctl.evaluation import load_trained
-    from dldsctl.sampler import collect_round
+    from dldsctl.evaluation import deterministic_round, load_trained
 
     cfg, policy, norm = load_trained(run_dir)
     envs = EnvBatch(cfg["task"], 1, cfg["seed"], stream=2, render_size=size)
@@ -29,17 +28,7 @@ def render_run(
             if step % every == 0:
                 frames.append(envs.render()[0][::-1])  # MuJoCo images are bottom-up
 
-        rnd = collect_round(
-            envs,
-            policy,
-            norm,
-            episode,
-            cfg["episode_length"],
-            cfg["gamma"],
-            deterministic=True,
-            update_norm=False,
-            after_step=grab,
-        )
+        rnd = deterministic_round(envs, policy, norm, cfg, episode, after_step=grab)
         successes.append(bool(rnd.success[0]))
     envs.close()
     images = [Image.fromarray(f) for f in frames]

@@ -7,6 +7,7 @@ import subprocess
 import sys
 import time
 
+import pytest
 import yaml
 from helpers import TINY, TINY_PPO, dldsctl, metrics_without_clock, tiny_run
 
@@ -101,27 +102,15 @@ def test_one_failing_run_keeps_the_others(tmp_path):
     assert (broken.parent / "seed-0" / "done").exists()
 
 
-def test_a_locked_run_is_skipped(tmp_path):
-    variant = TINY_PPO
-    d = tmp_path / "default" / "reach-v3" / variant / "seed-0"
-    lock = RunLock(d)
-    assert lock.acquire()
-    try:
-        res = tiny_run(tmp_path, "--algo ppo --task reach-v2 --steps 500")
-    finally:
-        lock.release()
-    assert res.returncode == 0
-    assert "another dldsctl process" in res.stdout
-    assert not (d / "metrics.csv").exists()
-
-
-def test_deleting_a_locked_run_directory_does_not_let_a_second_writer_in(tmp_path):
+@pytest.mark.parametrize("deleted", [False, True])
+def test_a_locked_run_is_skipped(tmp_path, deleted):
     d = tmp_path / "default" / "reach-v3" / TINY_PPO / "seed-0"
     d.mkdir(parents=True)
     lock = RunLock(d)
     assert lock.acquire()
     try:
-        shutil.rmtree(d)  # a user cleans up while the run still writes
+        if deleted:  # a user cleans up while the run still writes: still locked
+            shutil.rmtree(d)
         res = tiny_run(tmp_path, "--algo ppo --task reach-v2 --steps 500")
     finally:
         lock.release()
