@@ -157,10 +157,6 @@ def extract(
         console.print(f"wrote {path}")
 
 
-def _writable_results(results: Path) -> None:
-    ensure_writable_dir(results, "results directory ")
-
-
 def _check_device(device: str) -> None:
     import torch
 
@@ -280,7 +276,7 @@ def run(
             config_mod.resolve_config(algo, task, s, budget, overrides, experiment, device)
             for s in seed_list
         ]
-    _writable_results(results)
+    ensure_writable_dir(results, "results directory ")
     job_list = [executor.Job(c, store.run_dir(results, c)) for c in cfgs]
     outcomes = _execute(job_list, jobs, backend, scheduler, shared_results)
     console.print(executor.summary_table(outcomes))
@@ -415,7 +411,7 @@ def reproduce(
             table.add_row(cfg["task"], cfg["variant"], str(cfg["seed"]), store.run_state(d), str(d))
         console.print(table)
         return
-    _writable_results(results)
+    ensure_writable_dir(results, "results directory ")
     job_list = [executor.Job(cfg, d) for cfg, d in runs]
     outcomes = _execute(job_list, jobs, backend, scheduler, shared_results)
     console.print(executor.summary_table(outcomes))

@@ -52,6 +52,12 @@ def rotation(a: Tensor) -> Tensor:
     return s * k + c * (k @ k) + torch.eye(3, dtype=a.dtype, device=a.device)
 
 
+def _factors(left: Tensor, log_sigma: Tensor, right: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """The rotations U, V (both in one batched call) and the squashed log singular values."""
+    rot_u, rot_v = rotation(torch.stack([left, right])).unbind(0)
+    return rot_u, LOG_SIGMA_MAX * torch.tanh(log_sigma / LOG_SIGMA_MAX), rot_v
+
+
 def eigenvector_matrix(left: Tensor, log_sigma: Tensor, right: Tensor) -> tuple[Tensor, Tensor]:
     """Q and Q⁻¹ from an SVD-shaped parameterisation that cannot become singular.
 
@@ -62,8 +68,7 @@ def eigenvector_matrix(left: Tensor, log_sigma: Tensor, right: Tensor) -> tuple[
     exp(2c) for *any* parameter values. Hence no optimiser step can make Q singular, nor R NaN or
     unbounded: ‖R‖ ≤ cond(Q) · max|eig| < exp(2c).
     """
-    rot_u, rot_v = rotation(torch.stack([left, right])).unbind(0)
-    log_s = LOG_SIGMA_MAX * torch.tanh(log_sigma / LOG_SIGMA_MAX)
+    rot_u, log_s, rot_v = _factors(left, log_sigma, right)
     q = rot_u * torch.exp(log_s).unsqueeze(-2) @ rot_v
     q_inv = rot_v.transpose(-1, -2) * torch.exp(-log_s).unsqueeze(-2) @ rot_u.transpose(-1, -2)
     return q, q_inv
@@ -85,8 +90,8 @@ def stable_eigenvalues(lam: Tensor) -> Tensor:
 def lds_matrix(params: EigenParams) -> Tensor:
     """Eq. 10 (and Eq. 17): R = Q · diag(Λ_s) · Q⁻¹ for n units at once, shape (n, m, m)."""
     # With Q = U·S·V: R = U · (S · V Λ_s Vᵀ · S⁻¹) · Uᵀ, the same product in fewer operations
-    rot_u, rot_v = rotation(torch.stack([params.left, params.right])).unbind(0)
-    s = torch.exp(LOG_SIGMA_MAX * torch.tanh(params.log_sigma / LOG_SIGMA_MAX))
+    rot_u, log_s, rot_v = _factors(params.left, params.log_sigma, params.right)
+    s = torch.exp(log_s)
     inner = (rot_v * stable_eigenvalues(params.lam).unsqueeze(-2)) @ rot_v.transpose(-1, -2)
     inner = inner * (s.unsqueeze(-1) / s.unsqueeze(-2))
     return rot_u @ inner @ rot_u.transpose(-1, -2)
@@ -115,19 +120,19 @@ def init_params(
 # ---------------------------------------------------------------------------------------------
 
 
-def euler_rollout(
+def euler_velocities(
     r: Tensor,
     y0: Tensor,
     goal: Tensor,
     steps: int,
     dt: float = 1.0,
     residual: Tensor | None = None,
-) -> tuple[Tensor, Tensor]:
-    """Integrate ẏ = R (y − g) + δ (Eq. 18), y ← y + ẏ·Δt (Eq. 19) for ``steps`` steps.
+) -> Tensor:
+    """The velocities ẏ (B, k, m) of ``steps`` Euler steps of ẏ = R (y − g) + δ (Eq. 18-19).
 
     ``r`` is (m, m) or (B, m, m); ``y0`` and ``goal`` are (B, m); ``residual`` is (B, k, m).
-    Returns the velocities ẏ (B, k, m) and the positions y₀…y_k (B, k + 1, m). The loop runs
-    on e = y − g, three tensor operations a step (the policies' update cost is per operation).
+    The loop runs on e = y − g, three tensor operations a step (the policies' update cost is
+    per operation).
     """
     b, m = y0.shape
     r_t = r.transpose(-1, -2).expand(b, m, m)
@@ -142,7 +147,19 @@ def euler_rollout(
         velocities.append(vel)
         if i < steps - 1:
             e = torch.add(e, vel, alpha=dt)
-    vel = torch.cat(velocities, dim=-2)
+    return torch.cat(velocities, dim=-2)
+
+
+def euler_rollout(
+    r: Tensor,
+    y0: Tensor,
+    goal: Tensor,
+    steps: int,
+    dt: float = 1.0,
+    residual: Tensor | None = None,
+) -> tuple[Tensor, Tensor]:
+    """``euler_velocities`` and the positions y₀…y_k (B, k + 1, m) they integrate to (Eq. 19)."""
+    vel = euler_velocities(r, y0, goal, steps, dt, residual)
     positions = torch.cat([y0.unsqueeze(-2), y0.unsqueeze(-2) + dt * vel.cumsum(-2)], dim=-2)
     return vel, positions
 

@@ -14,7 +14,7 @@ import math
 from typing import Any
 
 import torch
-from torch import Tensor, nn
+from torch import nn
 
 
 class FlatAdam:
@@ -63,13 +63,10 @@ class FlatAdam:
     def zero_grad(self) -> None:
         self.grad.zero_()
 
-    def step(self, max_grad_norm: float | None = None) -> Tensor:
-        """Clip the gradient to ``max_grad_norm`` (as clip_grad_norm_), then one Adam step.
-
-        Returns the gradient norm before clipping.
-        """
-        norm = torch.linalg.vector_norm(self.grad)
+    def step(self, max_grad_norm: float | None = None) -> None:
+        """Clip the gradient to ``max_grad_norm`` (as clip_grad_norm_), then one Adam step."""
         if max_grad_norm is not None:
+            norm = torch.linalg.vector_norm(self.grad)
             self.grad.mul_(torch.clamp(max_grad_norm / (norm + 1e-6), max=1.0))
         beta1, beta2 = self.betas
         self.steps += 1
@@ -79,14 +76,12 @@ class FlatAdam:
         bias2 = 1 - beta2**self.steps
         denom = (self.exp_avg_sq.sqrt() / math.sqrt(bias2)).add_(self.eps)
         self.flat.addcmul_(self.exp_avg / denom, self.lr, value=-1.0 / bias1)
-        return norm
 
     def state_dict(self) -> dict[str, Any]:
         return {
             "steps": self.steps,
             "exp_avg": self.exp_avg.clone(),
             "exp_avg_sq": self.exp_avg_sq.clone(),
-            "lr": {g["name"]: g["lr"] for g in self.param_groups},
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:

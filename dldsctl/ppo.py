@@ -107,8 +107,8 @@ class Batch:
             applied = offsets[None, :] < r.lengths[:, None]  # (D, k)
             applied = np.broadcast_to(applied[:, None, :], (d, n, k)).reshape(d * n, k)
             parts["log_probs"].append(r.log_probs.reshape(d * n, k))
-            parts["advantages"].append(adv[rows].transpose(0, 2, 1).reshape(d * n, k) * applied)
-            parts["returns"].append(ret[rows].transpose(0, 2, 1).reshape(d * n, k) * applied)
+            parts["advantages"].append(adv[rows].transpose(0, 2, 1).reshape(d * n, k))
+            parts["returns"].append(ret[rows].transpose(0, 2, 1).reshape(d * n, k))
             parts["value_obs"].append(r.step_obs[rows].transpose(0, 2, 1, 3).reshape(d * n, k, -1))
             parts["mask"].append(applied.astype(np.float32))
         tensors = {

@@ -153,12 +153,17 @@ class Trainer:
             "update_time_s": round(update_time, 4),
         }
 
+    def evaluates_at(self, iteration: int) -> bool:
+        """Whether ``iteration`` is evaluated: every ``eval_every`` iterations and at the last."""
+        every, episodes = self.cfg["eval_every"], self.cfg["eval_episodes"]
+        last = iteration == self.schedule.iterations
+        return bool(episodes and every and (iteration % every == 0 or last))
+
     def maybe_evaluate(self) -> tuple[float | str, float | str]:
         """Deterministic episodes on a separate env stream every ``eval_every`` iterations."""
         cfg, it = self.cfg, self.done_iterations
-        every, episodes = cfg["eval_every"], cfg["eval_episodes"]
-        last = it == self.schedule.iterations
-        if not episodes or not every or (it % every and not last):
+        episodes = cfg["eval_episodes"]
+        if not self.evaluates_at(it):
             return "", ""
         if self.eval_envs is None:
             self.eval_envs = EnvBatch(
@@ -213,10 +218,10 @@ def train(cfg: dict[str, Any], directory: Path, on_iteration=None) -> dict[str, 
     state = load_checkpoint(directory)
     if state is not None:
         trainer.load_state_dict(state)
-    done, every = trainer.done_iterations, cfg["eval_every"]
-    # a row that was the last of a smaller budget was evaluated for that reason only
-    evaluated_anyway = 0 < done < trainer.schedule.iterations and not (every and done % every == 0)
-    store.truncate_metrics(directory, done, blank_last_eval=evaluated_anyway)
+    done = trainer.done_iterations
+    # a row that was the last of a smaller budget may have been evaluated for that reason only
+    stale_eval = 0 < done < trainer.schedule.iterations and not trainer.evaluates_at(done)
+    store.truncate_metrics(directory, done, blank_last_eval=stale_eval)
     (directory / "error.log").unlink(missing_ok=True)
     (directory / "done").unlink(missing_ok=True)
     row: dict[str, Any] = {}

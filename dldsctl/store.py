@@ -16,6 +16,8 @@ from typing import Any
 
 import yaml
 
+from dldsctl.config import with_added_keys
+
 METRIC_COLUMNS = [
     "iteration",
     "env_steps",
@@ -66,8 +68,6 @@ def write_config(directory: Path, cfg: dict[str, Any]) -> None:
 
 def read_config(directory: Path) -> dict[str, Any]:
     """A run's config.yaml, completed with any keys added since it was written."""
-    from dldsctl.config import with_added_keys
-
     return with_added_keys(yaml.safe_load((directory / "config.yaml").read_text()))
 
 

@@ -104,6 +104,6 @@ class DLDSPolicy(KStepPolicy):
         per_decision = lds_out is not None
         r = self._per_decision_r(lds_out)[rows, j] if per_decision else self.lds_matrices()[j]
         res = residual * RESIDUAL_SCALE if residual is not None else None
-        vel, _ = lds.euler_rollout(r, hand, goal, self.rollout, self.dt, res)  # Eq. 18-19
+        vel = lds.euler_velocities(r, hand, goal, self.rollout, self.dt, res)  # Eq. 18-19
         xyz = vel * (self.dt / ACTION_SCALE)  # displacement per env step, in action units
         return torch.cat([xyz, grab.unsqueeze(-1)], dim=-1)
