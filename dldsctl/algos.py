@@ -13,7 +13,12 @@ from dldsctl.errors import UsageError, closest
 from dldsctl.policies.base import KStepPolicy
 
 #: Every policy option any algorithm accepts (for "does not apply to …" messages).
-POLICY_OPTION_KEYS = ("rollout", "units", "residual", "dt")
+POLICY_OPTION_KEYS = ("rollout", "units", "residual", "dt", "exploration")
+
+#: Noise of a k-step decision's actions (policy option ``exploration``, k-step algorithms):
+#: "independent" per action number (a diagonal Gaussian, as the paper states), or "coherent",
+#: one offset per action number shared by the decision's k steps on top of per-step noise.
+EXPLORATION_CHOICES = ("independent", "coherent")
 
 
 @dataclass(frozen=True)
@@ -28,8 +33,16 @@ def _gaussian(cfg: dict[str, Any], obs_dim: int) -> KStepPolicy:
     from dldsctl.policies.gaussian import GaussianMLPPolicy
 
     return GaussianMLPPolicy(
-        obs_dim, cfg.get("rollout", 1), cfg["hidden_sizes"], cfg["init_log_std"]
+        obs_dim,
+        cfg.get("rollout", 1),
+        cfg["hidden_sizes"],
+        cfg["init_log_std"],
+        coherent=_coherent(cfg),
     )
+
+
+def _coherent(cfg: dict[str, Any]) -> bool:
+    return cfg.get("exploration", "independent") == "coherent"
 
 
 def _dlds(cfg: dict[str, Any], obs_dim: int, per_decision: bool = False) -> KStepPolicy:
@@ -45,6 +58,7 @@ def _dlds(cfg: dict[str, Any], obs_dim: int, per_decision: bool = False) -> KSte
         dt=cfg["dt"],
         episode_length=cfg["episode_length"],
         per_decision_lds=per_decision,
+        coherent=_coherent(cfg),
     )
 
 
@@ -56,11 +70,18 @@ def _ndp(cfg: dict[str, Any], obs_dim: int) -> KStepPolicy:
     from dldsctl.policies.ndp import NDPPolicy
 
     return NDPPolicy(
-        obs_dim, cfg["rollout"], cfg["hidden_sizes"], cfg["init_log_std"], residual=cfg["residual"]
+        obs_dim,
+        cfg["rollout"],
+        cfg["hidden_sizes"],
+        cfg["init_log_std"],
+        residual=cfg["residual"],
+        coherent=_coherent(cfg),
     )
 
 
-LDS_OPTIONS = {"rollout": 5, "units": 3, "residual": True, "dt": 1.0}
+#: Options of every k-step algorithm (k > 1 by default).
+K_STEP_OPTIONS = {"rollout": 5, "exploration": "coherent"}
+LDS_OPTIONS = {**K_STEP_OPTIONS, "units": 3, "residual": True, "dt": 1.0}
 
 REGISTRY: dict[str, Algorithm] = {
     a.name: a
@@ -70,7 +91,7 @@ REGISTRY: dict[str, Algorithm] = {
             "ppo-multi",
             "multi-action PPO: one decision outputs k × 4 actions (§5)",
             _gaussian,
-            {"rollout": 5},
+            K_STEP_OPTIONS,
         ),
         Algorithm(
             "dlds",
@@ -94,13 +115,13 @@ REGISTRY: dict[str, Algorithm] = {
             "ndp",
             "Neural Dynamic Policy: a DMP per decision (Bahl et al. 2020)",
             _ndp,
-            {"rollout": 5, "residual": False},
+            {**K_STEP_OPTIONS, "residual": False},
         ),
         Algorithm(
             "ndp-res",
             "NDP with a learned per-step residual (§5)",
             _ndp,
-            {"rollout": 5, "residual": True},
+            {**K_STEP_OPTIONS, "residual": True},
         ),
     ]
 }
@@ -123,3 +144,7 @@ def validate_options(cfg: dict[str, Any]) -> None:
         raise UsageError(f"units must be at least 1, got {cfg['units']}")
     if "dt" in cfg and cfg["dt"] <= 0:
         raise UsageError(f"dt must be positive, got {cfg['dt']}")
+    if "exploration" in cfg and cfg["exploration"] not in EXPLORATION_CHOICES:
+        raise UsageError(
+            f"exploration must be one of {', '.join(EXPLORATION_CHOICES)}, got {cfg['exploration']}"
+        )

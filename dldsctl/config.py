@@ -34,13 +34,19 @@ BASE_DEFAULTS: dict[str, Any] = {
 
 CREDIT_CHOICES = ("decision", "step")
 
-#: Keys added after runs were first stored, with the value that reproduces those older runs.
-ADDED_KEYS: dict[str, Any] = {"credit": "decision"}
+#: Keys added after runs were first stored, with the value that reproduces those older runs
+#: (a policy option only for the algorithms that take it).
+ADDED_KEYS: dict[str, Any] = {"credit": "decision", "exploration": "independent"}
 
 
 def with_added_keys(stored: dict[str, Any]) -> dict[str, Any]:
     """A stored config.yaml, completed with the keys it predates (``ADDED_KEYS``)."""
-    return {**stored, **{k: v for k, v in ADDED_KEYS.items() if k not in stored}}
+    from dldsctl.algos import REGISTRY
+
+    algo = REGISTRY.get(stored.get("algo", ""))
+    takes = set(BASE_DEFAULTS) | (set(algo.options) if algo is not None else set())
+    added = {k: v for k, v in ADDED_KEYS.items() if k not in stored and k in takes}
+    return {**stored, **added}
 
 
 def parse_value(key: str, text: str, default: Any) -> Any:

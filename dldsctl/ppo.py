@@ -59,9 +59,11 @@ class Batch:
     of all k actions, its advantage from GAE over decisions, its value target at the
     decision's state. ``credit: step``: one term per applied action (c = k), each with the
     per-env-step GAE advantage of the step it was applied at and that step's state for the
-    critic. The action at t+i was drawn at t, independently of everything that happened
-    before t+i, so V(s_{t+i}) is a valid baseline for it and the estimator stays unbiased,
-    while it no longer charges an action with the rewards that came before it.
+    critic. Given the decision's earlier actions (on which it depends through the shared
+    offset of coherent exploration), the action at t+i was drawn independently of what the
+    env did before t+i, so its term is log π(a_{t+i} | s_t, a_t…a_{t+i−1}), V(s_{t+i}) is a
+    valid baseline for it and the estimator stays unbiased, while it no longer charges an
+    action with the rewards that came before it.
     """
 
     obs: torch.Tensor  # (B, obs_dim) decision states, normalised

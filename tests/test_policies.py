@@ -11,7 +11,7 @@ from dldsctl.algos import REGISTRY
 from dldsctl.config import resolve_config
 from dldsctl.dmp import dmp_rollout, dmp_rollout_loop
 from dldsctl.envs import ACTION_SCALE, OBS_DIM
-from dldsctl.policies.base import log_prob
+from dldsctl.policies.base import DiagonalGaussian, entropy, log_prob, step_log_probs
 from dldsctl.policies.dlds import GOAL_SCALE, unit_index
 from dldsctl.ppo import Batch, make_optimizer, ppo_update
 from dldsctl.runner import Trainer, build_policy
@@ -154,3 +154,59 @@ def test_every_algorithm_trains_two_iterations_on_a_real_task(algo):
         for key in ("policy_loss", "value_loss", "approx_kl", "average_return"):
             assert np.isfinite(row[key]), (key, row)
     assert rows[1]["env_steps"] == 1000
+
+
+def one_factor_gaussian(mean, log_std, shared_log_std):
+    """Per action number: covariance diag(s²) + c²·11ᵀ over the k steps (torch's reference)."""
+    return [
+        torch.distributions.MultivariateNormal(
+            mean[..., d],
+            torch.diag(torch.exp(2 * log_std[:, d])) + torch.exp(2 * shared_log_std[d]),
+        )
+        for d in range(mean.shape[-1])
+    ]
+
+
+def test_coherent_step_log_probs_add_up_to_the_one_factor_gaussian_density():
+    g = torch.Generator().manual_seed(3)
+    mean = torch.randn(8, 5, 4, generator=g)
+    log_std = 0.4 * torch.randn(5, 4, generator=g)
+    shared = 0.4 * torch.randn(4, generator=g)
+    dist = DiagonalGaussian(mean, log_std, shared)
+    actions = dist.sample()
+    reference = one_factor_gaussian(mean, log_std, shared)
+    expected = sum(m.log_prob(actions[..., d]) for d, m in enumerate(reference))
+    torch.testing.assert_close(log_prob(dist, actions), expected, rtol=1e-5, atol=1e-4)
+    # the first step's term is its marginal: N(mean, s² + c²)
+    var0 = torch.exp(2 * log_std[0]) + torch.exp(2 * shared)
+    first = torch.distributions.Normal(mean[:, 0], var0.sqrt()).log_prob(actions[:, 0]).sum(-1)
+    torch.testing.assert_close(step_log_probs(dist, actions)[:, 0], first, rtol=1e-5, atol=1e-4)
+    ent = sum(m.entropy() for m in reference)[0]
+    torch.testing.assert_close(entropy(dist), ent, rtol=1e-5, atol=1e-4)
+
+
+def test_coherent_noise_is_shared_by_the_steps_of_one_decision_only():
+    policy, _ = policy_for("ppo-multi")
+    assert policy.shared_log_std is not None
+    obs, hand, step = random_inputs(1)
+    torch.manual_seed(0)
+    with torch.no_grad():
+        dist = policy.distribution(
+            obs.expand(20_000, -1), hand.expand(20_000, -1), step.repeat(20_000)
+        )
+        noise = (dist.sample() - dist.mean).numpy()
+    # at init s = c = 1: half of each action number's variance is shared by the 5 steps
+    corr_steps = np.corrcoef(noise[:, 0, 0], noise[:, 4, 0])[0, 1]
+    corr_numbers = np.corrcoef(noise[:, 0, 0], noise[:, 0, 1])[0, 1]
+    assert abs(corr_steps - 0.5) < 0.03 and abs(corr_numbers) < 0.03
+    assert abs(noise[:, :, 2].var() - 2.0) < 0.1
+
+
+@pytest.mark.parametrize("algo", ["ppo-multi", "dlds", "olds", "ndp-res"])
+def test_k_step_algorithms_explore_coherently_unless_told_otherwise(algo):
+    assert policy_for(algo)[1]["exploration"] == "coherent"
+    assert policy_for(algo)[0].shared_log_std is not None
+    independent, cfg = policy_for(algo, exploration="independent")
+    assert independent.shared_log_std is None
+    assert policy_for(algo, rollout=1)[0].shared_log_std is None  # nothing to share at k = 1
+    assert "exploration" not in resolve_config("ppo", "reach-v3", 0, 1000, {})

@@ -142,7 +142,7 @@ def test_from_reruns_a_stored_config_exactly(tmp_path):
     assert metrics_without_clock(copy) == metrics_without_clock(src / "metrics.csv")
 
 
-def test_a_config_stored_before_the_credit_key_reads_as_decision_credit(tmp_path):
+def test_a_config_stored_before_the_credit_or_exploration_key_reads_as_then(tmp_path):
     from dldsctl.config import resolve_config
     from dldsctl.store import read_config, write_config
 
@@ -151,6 +151,11 @@ def test_a_config_stored_before_the_credit_key_reads_as_decision_credit(tmp_path
     assert read_config(tmp_path)["credit"] == "step"
     write_config(tmp_path, {k: v for k, v in cfg.items() if k != "credit"})
     assert read_config(tmp_path)["credit"] == "decision"
+    # exploration came later still: such dlds runs explored independently; ppo never takes it
+    write_config(tmp_path, {k: v for k, v in cfg.items() if k != "exploration"})
+    assert read_config(tmp_path)["exploration"] == "independent"
+    write_config(tmp_path, resolve_config("ppo", "reach-v3", 0, 1000, {}))
+    assert "exploration" not in read_config(tmp_path)
 
 
 def test_bad_input_is_one_line_exit_2(tmp_path):
@@ -164,6 +169,8 @@ def test_bad_input_is_one_line_exit_2(tmp_path):
         (["--algo", "dlds", "--task", "reach-v2", "--set", "rollout=101"], "rollout"),
         (["--algo", "dlds", "--task", "reach-v2", "--set", "dt=0"], "dt"),
         (["--algo", "dlds", "--task", "reach-v2", "--set", "credit=episode"], "credit"),
+        (["--algo", "ndp", "--task", "reach-v2", "--set", "exploration=pink"], "exploration"),
+        (["--algo", "ppo", "--task", "reach-v2", "--set", "exploration=coherent"], "does not"),
         (["--algo", "ppo", "--task", "reach-v2", "--steps", "0"], "--steps"),
         (["--algo", "ppo", "--task", "reach-v2", "--seeds", "0"], "--seeds"),
         (["--algo", "ppo", "--task", "reach-v2", "--device", "cuda"], "CUDA"),

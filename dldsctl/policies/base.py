@@ -2,7 +2,11 @@
 
 A decision at episode step t maps the normalised observation, the raw hand position y_t and t
 to the mean of k actions (k × 4: xyz in action units, grab effort); the distribution is a
-diagonal Gaussian over all k × 4 numbers, so one decision has one log-probability.
+Gaussian over all k × 4 numbers, so one decision has one log-probability. Its noise is either
+independent per action number (a diagonal Gaussian) or coherent over the k steps: each of the
+4 action numbers gets one offset c·u shared by the decision's k steps on top of independent
+per-step noise s_i·e_i, a one-factor Gaussian with covariance diag(s²) + c²·11ᵀ per number
+(exploration of whole k-step motions rather than of single steps).
 """
 
 from __future__ import annotations
@@ -15,17 +19,31 @@ from torch import Tensor, nn
 
 _HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
 
+#: Initial log of the shared (coherent) noise scale c: as large as the per-step scale at
+#: init_log_std 0, so half of each action's initial variance is shared by the k steps.
+INIT_SHARED_LOG_STD = 0.0
+
 
 @dataclass
 class DiagonalGaussian:
-    """A diagonal Gaussian over the (B, k, 4) actions of a decision (no torch.distributions
-    object: its argument checks cost more than the tiny networks here)."""
+    """The Gaussian over the (B, k, 4) actions of a decision (no torch.distributions object:
+    its argument checks cost more than the tiny networks here). Diagonal when
+    ``shared_log_std`` is None; otherwise one-factor: a = mean + c·u + s·e, u ~ N(0, 1) per
+    decision and action number, e ~ N(0, 1) per step."""
 
     mean: Tensor
-    log_std: Tensor  # (k, 4), shared by the batch
+    log_std: Tensor  # (k, 4) per-step scale s, shared by the batch
+    shared_log_std: Tensor | None = None  # (4,) scale c of the offset shared by the k steps
 
     def sample(self) -> Tensor:
-        return self.mean + self.log_std.exp() * torch.randn_like(self.mean)
+        if self.shared_log_std is None:
+            return self.mean + self.log_std.exp() * torch.randn_like(self.mean)
+        shared = torch.randn_like(self.mean[:, :1])
+        return (
+            self.mean
+            + self.shared_log_std.exp() * shared
+            + self.log_std.exp() * torch.randn_like(self.mean)
+        )
 
 
 def mlp(sizes: list[int], out_scale: float = 1.0) -> nn.Sequential:
@@ -46,19 +64,32 @@ class KStepPolicy(nn.Module):
     """Base class: a critic V(s), a learned log-std per action number, and ``mean_actions``."""
 
     def __init__(
-        self, obs_dim: int, rollout: int, hidden_sizes: list[int], init_log_std: float
+        self,
+        obs_dim: int,
+        rollout: int,
+        hidden_sizes: list[int],
+        init_log_std: float,
+        coherent: bool = False,
     ) -> None:
         super().__init__()
         self.rollout = rollout
         self.critic = mlp([obs_dim, *hidden_sizes, 1], out_scale=1.0)
         self.log_std = nn.Parameter(torch.full((rollout, 4), float(init_log_std)))
+        # Coherent exploration needs k > 1 steps to share an offset; at k = 1 it is off.
+        self.shared_log_std = (
+            nn.Parameter(torch.full((4,), INIT_SHARED_LOG_STD))
+            if coherent and rollout > 1
+            else None
+        )
 
     def mean_actions(self, obs: Tensor, hand: Tensor, step: Tensor) -> Tensor:
         """Mean of the k actions, (B, k, 4). ``obs`` normalised, ``hand`` raw, ``step`` (B,)."""
         raise NotImplementedError
 
     def distribution(self, obs: Tensor, hand: Tensor, step: Tensor) -> DiagonalGaussian:
-        return DiagonalGaussian(self.mean_actions(obs, hand, step), self.log_std)
+        return DiagonalGaussian(
+            self.mean_actions(obs, hand, step), self.log_std, self.shared_log_std
+        )
 
     def value(self, obs: Tensor) -> Tensor:
         return self.critic(obs).squeeze(-1)
@@ -69,9 +100,30 @@ class KStepPolicy(nn.Module):
 
 
 def step_log_probs(dist: DiagonalGaussian, actions: Tensor) -> Tensor:
-    """The log-probability of each of a decision's k actions, (B, k) (sums over its 4 numbers)."""
+    """The log-probability of each of a decision's k actions given the ones before it, (B, k)
+    (sums over its 4 numbers); their sum over k is the decision's log-probability."""
+    if dist.shared_log_std is not None:
+        return _one_factor_step_log_probs(dist, actions)
     z = (actions - dist.mean) * torch.exp(-dist.log_std)
     return -0.5 * (z**2).sum(-1) - (dist.log_std.sum(-1) + _HALF_LOG_2PI * z.shape[-1])
+
+
+def _one_factor_step_log_probs(dist: DiagonalGaussian, actions: Tensor) -> Tensor:
+    """log p(a_i | a_0…a_{i−1}) of a = mean + c·u + s·e (per action number).
+
+    Given the deviations z_j = a_j − mean_j of the steps before i, the shared u has precision
+    P_i = 1 + c² Σ_{j<i} 1/s_j² and mean (c Σ_{j<i} z_j/s_j²) / P_i, so z_i is Gaussian with
+    mean c·E[u] and variance s_i² + c²/P_i.
+    """
+    z = actions - dist.mean
+    inv_var = torch.exp(-2 * dist.log_std)  # (k, 4)
+    c = dist.shared_log_std.exp()  # (4,)
+    weighted = z * inv_var
+    before = torch.cumsum(weighted, -2) - weighted  # Σ_{j<i} z_j / s_j²
+    precision = 1 + c * c * (torch.cumsum(inv_var, -2) - inv_var)  # P_i, (k, 4)
+    var = torch.exp(2 * dist.log_std) + c * c / precision
+    dev = z - c * c * before / precision
+    return (-0.5 * (dev * dev / var + torch.log(var)) - _HALF_LOG_2PI).sum(-1)
 
 
 def log_prob(dist: DiagonalGaussian, actions: Tensor) -> Tensor:
@@ -81,4 +133,9 @@ def log_prob(dist: DiagonalGaussian, actions: Tensor) -> Tensor:
 
 def entropy(dist: DiagonalGaussian) -> Tensor:
     """Entropy of one decision's distribution (the same for every state)."""
-    return dist.log_std.sum() + (0.5 + _HALF_LOG_2PI) * dist.log_std.numel()
+    out = dist.log_std.sum() + (0.5 + _HALF_LOG_2PI) * dist.log_std.numel()
+    if dist.shared_log_std is None:
+        return out
+    # log det(diag(s²) + c²11ᵀ) = Σ log s² + log(1 + c² Σ 1/s²), per action number
+    c2 = torch.exp(2 * dist.shared_log_std)
+    return out + 0.5 * torch.log1p(c2 * torch.exp(-2 * dist.log_std).sum(0)).sum()

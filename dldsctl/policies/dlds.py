@@ -45,8 +45,9 @@ class DLDSPolicy(KStepPolicy):
         episode_length: int,
         init_eigenvalue: float = INIT_EIGENVALUE,
         per_decision_lds: bool = False,
+        coherent: bool = False,
     ) -> None:
-        super().__init__(obs_dim, rollout, hidden_sizes, init_log_std)
+        super().__init__(obs_dim, rollout, hidden_sizes, init_log_std, coherent)
         self.units, self.residual, self.dt = units, residual, dt
         self.episode_length = episode_length
         self.per_decision_lds = per_decision_lds

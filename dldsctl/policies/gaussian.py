@@ -11,9 +11,14 @@ class GaussianMLPPolicy(KStepPolicy):
     """An MLP maps the observation straight to the means of k × 4 actions."""
 
     def __init__(
-        self, obs_dim: int, rollout: int, hidden_sizes: list[int], init_log_std: float
+        self,
+        obs_dim: int,
+        rollout: int,
+        hidden_sizes: list[int],
+        init_log_std: float,
+        coherent: bool = False,
     ) -> None:
-        super().__init__(obs_dim, rollout, hidden_sizes, init_log_std)
+        super().__init__(obs_dim, rollout, hidden_sizes, init_log_std, coherent)
         self.actor = mlp([obs_dim, *hidden_sizes, rollout * 4], out_scale=0.01)
 
     def mean_actions(self, obs: Tensor, hand: Tensor, step: Tensor) -> Tensor:

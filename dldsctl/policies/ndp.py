@@ -28,8 +28,9 @@ class NDPPolicy(KStepPolicy):
         hidden_sizes: list[int],
         init_log_std: float,
         residual: bool,
+        coherent: bool = False,
     ) -> None:
-        super().__init__(obs_dim, rollout, hidden_sizes, init_log_std)
+        super().__init__(obs_dim, rollout, hidden_sizes, init_log_std, coherent)
         self.residual = residual
         out = 3 + 3 * BASES + rollout + (rollout * 3 if residual else 0)
         self.actor = mlp([obs_dim, *hidden_sizes, out], out_scale=0.01)
