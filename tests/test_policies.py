@@ -11,7 +11,7 @@ from dldsctl.algos import REGISTRY
 from dldsctl.config import resolve_config
 from dldsctl.dmp import dmp_rollout, dmp_rollout_loop
 from dldsctl.envs import ACTION_SCALE, OBS_DIM
-from dldsctl.policies.base import DiagonalGaussian, entropy, log_prob, step_log_probs
+from dldsctl.policies.base import KStepGaussian, entropy, log_prob, step_log_probs
 from dldsctl.policies.dlds import GOAL_SCALE, unit_index
 from dldsctl.ppo import Batch, make_optimizer, ppo_update
 from dldsctl.runner import Trainer, build_policy
@@ -172,7 +172,7 @@ def test_coherent_step_log_probs_add_up_to_the_one_factor_gaussian_density():
     mean = torch.randn(8, 5, 4, generator=g)
     log_std = 0.4 * torch.randn(5, 4, generator=g)
     shared = 0.4 * torch.randn(4, generator=g)
-    dist = DiagonalGaussian(mean, log_std, shared)
+    dist = KStepGaussian(mean, log_std, shared)
     actions = dist.sample()
     reference = one_factor_gaussian(mean, log_std, shared)
     expected = sum(m.log_prob(actions[..., d]) for d, m in enumerate(reference))

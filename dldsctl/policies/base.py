@@ -25,7 +25,7 @@ INIT_SHARED_LOG_STD = 0.0
 
 
 @dataclass
-class DiagonalGaussian:
+class KStepGaussian:
     """The Gaussian over the (B, k, 4) actions of a decision (no torch.distributions object:
     its argument checks cost more than the tiny networks here). Diagonal when
     ``shared_log_std`` is None; otherwise one-factor: a = mean + c·u + s·e, u ~ N(0, 1) per
@@ -86,10 +86,8 @@ class KStepPolicy(nn.Module):
         """Mean of the k actions, (B, k, 4). ``obs`` normalised, ``hand`` raw, ``step`` (B,)."""
         raise NotImplementedError
 
-    def distribution(self, obs: Tensor, hand: Tensor, step: Tensor) -> DiagonalGaussian:
-        return DiagonalGaussian(
-            self.mean_actions(obs, hand, step), self.log_std, self.shared_log_std
-        )
+    def distribution(self, obs: Tensor, hand: Tensor, step: Tensor) -> KStepGaussian:
+        return KStepGaussian(self.mean_actions(obs, hand, step), self.log_std, self.shared_log_std)
 
     def value(self, obs: Tensor) -> Tensor:
         return self.critic(obs).squeeze(-1)
@@ -99,7 +97,7 @@ class KStepPolicy(nn.Module):
         return []
 
 
-def step_log_probs(dist: DiagonalGaussian, actions: Tensor) -> Tensor:
+def step_log_probs(dist: KStepGaussian, actions: Tensor) -> Tensor:
     """The log-probability of each of a decision's k actions given the ones before it, (B, k)
     (sums over its 4 numbers); their sum over k is the decision's log-probability."""
     if dist.shared_log_std is not None:
@@ -108,7 +106,7 @@ def step_log_probs(dist: DiagonalGaussian, actions: Tensor) -> Tensor:
     return -0.5 * (z**2).sum(-1) - (dist.log_std.sum(-1) + _HALF_LOG_2PI * z.shape[-1])
 
 
-def _one_factor_step_log_probs(dist: DiagonalGaussian, actions: Tensor) -> Tensor:
+def _one_factor_step_log_probs(dist: KStepGaussian, actions: Tensor) -> Tensor:
     """log p(a_i | a_0…a_{i−1}) of a = mean + c·u + s·e (per action number).
 
     Given the deviations z_j = a_j − mean_j of the steps before i, the shared u has precision
@@ -126,12 +124,12 @@ def _one_factor_step_log_probs(dist: DiagonalGaussian, actions: Tensor) -> Tenso
     return (-0.5 * (dev * dev / var + torch.log(var)) - _HALF_LOG_2PI).sum(-1)
 
 
-def log_prob(dist: DiagonalGaussian, actions: Tensor) -> Tensor:
+def log_prob(dist: KStepGaussian, actions: Tensor) -> Tensor:
     """One log-probability per decision: the sum over its k × 4 action numbers."""
     return step_log_probs(dist, actions).sum(-1)
 
 
-def entropy(dist: DiagonalGaussian) -> Tensor:
+def entropy(dist: KStepGaussian) -> Tensor:
     """Entropy of one decision's distribution (the same for every state)."""
     out = dist.log_std.sum() + (0.5 + _HALF_LOG_2PI) * dist.log_std.numel()
     if dist.shared_log_std is None:
