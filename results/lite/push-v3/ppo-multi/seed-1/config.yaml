@@ -28,3 +28,4 @@ eval_every: 5
 eval_episodes: 10
 credit: step
 rollout: 5
+exploration: coherent

@@ -28,6 +28,7 @@ eval_every: 5
 eval_episodes: 10
 credit: step
 rollout: 5
+exploration: coherent
 units: 1
 residual: true
 dt: 1.0

@@ -28,4 +28,5 @@ eval_every: 5
 eval_episodes: 10
 credit: step
 rollout: 5
+exploration: coherent
 residual: true
