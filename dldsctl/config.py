@@ -43,8 +43,8 @@ def with_added_keys(stored: dict[str, Any]) -> dict[str, Any]:
     """A stored config.yaml, completed with the keys it predates (``ADDED_KEYS``)."""
     from dldsctl.algos import REGISTRY
 
-    algo = REGISTRY.get(stored.get("algo", ""))
-    takes = set(BASE_DEFAULTS) | (set(algo.options) if algo is not None else set())
+    algo = stored.get("algo")
+    takes = defaults_for(algo) if algo in REGISTRY else BASE_DEFAULTS
     added = {k: v for k, v in ADDED_KEYS.items() if k not in stored and k in takes}
     return {**stored, **added}
 

@@ -204,9 +204,8 @@ def test_coherent_noise_is_shared_by_the_steps_of_one_decision_only():
 
 @pytest.mark.parametrize("algo", ["ppo-multi", "dlds", "olds", "ndp-res"])
 def test_k_step_algorithms_explore_coherently_unless_told_otherwise(algo):
-    assert policy_for(algo)[1]["exploration"] == "coherent"
-    assert policy_for(algo)[0].shared_log_std is not None
-    independent, cfg = policy_for(algo, exploration="independent")
-    assert independent.shared_log_std is None
+    coherent, cfg = policy_for(algo)
+    assert cfg["exploration"] == "coherent" and coherent.shared_log_std is not None
+    assert policy_for(algo, exploration="independent")[0].shared_log_std is None
     assert policy_for(algo, rollout=1)[0].shared_log_std is None  # nothing to share at k = 1
     assert "exploration" not in resolve_config("ppo", "reach-v3", 0, 1000, {})
