@@ -29,10 +29,19 @@ class BenchResult:
     inference_s: float
     update_s: float
     other_s: float
+    first_iteration_s: float  # holds the one-off compile when ``compile`` is on
+    later_steps_per_s: float | None  # training env-steps/s after the first iteration
 
     @property
     def ratio(self) -> float:
         return self.train_steps_per_s / self.raw_steps_per_s
+
+    @property
+    def later_ratio(self) -> float | None:
+        """The ratio without the first iteration (warm-up: compile, first allocations)."""
+        if self.later_steps_per_s is None:
+            return None
+        return self.later_steps_per_s / self.raw_steps_per_s
 
 
 def raw_throughput(task: str, num_envs: int, seed: int, steps: int, episode_length: int) -> float:
@@ -54,7 +63,8 @@ def raw_throughput(task: str, num_envs: int, seed: int, steps: int, episode_leng
 
 
 def bench(cfg: dict[str, Any], steps: int) -> BenchResult:
-    """Measure raw and training throughput of ``cfg`` (evaluation off) over ``steps`` steps."""
+    """Measure raw and training throughput of ``cfg`` (evaluation off) over ``steps`` steps,
+    overall and after the first iteration."""
     torch.set_num_threads(1)
     cfg = {**cfg, "eval_every": 0, "total_steps": steps}
     sched = Schedule.of(cfg)
@@ -68,14 +78,19 @@ def bench(cfg: dict[str, Any], steps: int) -> BenchResult:
     trainer = Trainer(cfg)
     env_s = inf_s = upd_s = 0.0
     start = time.perf_counter()
-    for _ in range(sched.iterations):
+    first = start
+    for i in range(sched.iterations):
         row = trainer.iteration()
+        if i == 0:
+            first = time.perf_counter()
         env_s += row["env_time_s"]
         inf_s += row["inference_time_s"]
         upd_s += row["update_time_s"]
     total = time.perf_counter() - start
     trainer.close()
     done = sched.steps_per_iteration * sched.iterations
+    later = done - sched.steps_per_iteration
+    end = start + total
     return BenchResult(
         task=cfg["task"],
         algo=cfg["algo"],
@@ -87,4 +102,6 @@ def bench(cfg: dict[str, Any], steps: int) -> BenchResult:
         inference_s=inf_s,
         update_s=upd_s,
         other_s=total - env_s - inf_s - upd_s,
+        first_iteration_s=first - start,
+        later_steps_per_s=later / (end - first) if later else None,
     )

@@ -300,7 +300,9 @@ def bench(
 ) -> None:
     """Training env-steps/s against raw random-action env-steps/s, measured in this process.
 
-    Prints the ratio (DESIGN.md's performance contract) and where the training time goes.
+    Prints the ratio (DESIGN.md's performance contract), the ratio without the first
+    iteration (which holds torch.compile's one-off compile under --set compile=true), and where
+    the training time goes.
     """
     from dldsctl import config as config_mod
     from dldsctl.bench import bench as run_bench
@@ -312,6 +314,7 @@ def bench(
         "raw steps/s",
         "train steps/s",
         "ratio",
+        "ratio after 1st iteration",
         "env",
         "inference",
         "update",
@@ -330,6 +333,7 @@ def bench(
             f"{r.raw_steps_per_s:.0f}",
             f"{r.train_steps_per_s:.0f}",
             f"{r.ratio:.2f}",
+            f"{r.later_ratio:.2f}" if r.later_ratio is not None else "-",
             *(f"{100 * x / total:.0f}%" for x in (r.env_s, r.inference_s, r.update_s, r.other_s)),
         )
     console.print(table)

@@ -30,13 +30,20 @@ BASE_DEFAULTS: dict[str, Any] = {
     # GAE advantage) or "decision" (Algorithm 2 as written: one advantage from GAE over
     # decisions for all k actions); no difference for k = 1
     "credit": "step",
+    # torch.compile the PPO minibatch loss (dldsctl/compiled.py): about 2x faster updates after
+    # a one-off compile in every run process; float rounding differs from the eager default
+    "compile": False,
 }
 
 CREDIT_CHOICES = ("decision", "step")
 
 #: Keys added after runs were first stored, with the value that reproduces those older runs
 #: (a policy option only for the algorithms that take it).
-ADDED_KEYS: dict[str, Any] = {"credit": "decision", "exploration": "independent"}
+ADDED_KEYS: dict[str, Any] = {
+    "credit": "decision",
+    "exploration": "independent",
+    "compile": False,
+}
 
 
 def with_added_keys(stored: dict[str, Any]) -> dict[str, Any]:
@@ -134,6 +141,7 @@ def resolve_config(
 ) -> dict[str, Any]:
     """The fully resolved run specification, as written to config.yaml."""
     from dldsctl.algos import validate_options
+    from dldsctl.compiled import compiler_available
     from dldsctl.envs import resolve_task
 
     if steps <= 0:
@@ -162,5 +170,7 @@ def resolve_config(
             raise UsageError(f"{key} must be non-negative, got {cfg[key]}")
     if cfg["credit"] not in CREDIT_CHOICES:
         raise UsageError(f"credit must be one of {', '.join(CREDIT_CHOICES)}, got {cfg['credit']}")
+    if cfg["compile"] and not compiler_available():
+        raise UsageError("compile=true needs a C++ compiler (g++ or c++) on PATH for torch.compile")
     validate_options(cfg)
     return cfg

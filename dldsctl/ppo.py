@@ -143,6 +143,47 @@ def make_optimizer(policy: KStepPolicy, lr: float, lds_lr: float) -> FlatAdam:
     return FlatAdam(policy, lr, {"lds": (lds, lds_lr)} if lds else None, eps=1e-5)
 
 
+#: The Batch fields a minibatch loss reads, in ``minibatch_loss``'s argument order.
+LOSS_FIELDS = ("obs", "hand", "step", "actions", "log_probs", "value_obs", "returns")
+
+
+def minibatch_loss(
+    policy: KStepPolicy,
+    obs: torch.Tensor,
+    hand: torch.Tensor,
+    step: torch.Tensor,
+    actions: torch.Tensor,
+    old_log_probs: torch.Tensor,
+    value_obs: torch.Tensor,
+    returns: torch.Tensor,
+    adv: torch.Tensor,
+    mask: torch.Tensor | None,
+    clip: float,
+    value_coef: float,
+    entropy_coef: float,
+    per_step: bool,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The PPO loss of one minibatch (clipped surrogate + value loss − entropy bonus) and its
+    statistics (policy loss, value loss, entropy, approximate KL, clip fraction, no gradient)."""
+    dist = policy.distribution(obs, hand, step)
+    new_logp = step_log_probs(dist, actions) if per_step else log_prob(dist, actions)
+    log_ratio = new_logp.view(obs.shape[0], -1) - old_log_probs
+    ratio = log_ratio.exp()
+    surrogate = torch.min(ratio * adv, ratio.clamp(1 - clip, 1 + clip) * adv)
+    policy_loss = -_masked_mean(surrogate, mask)
+    value = policy.value(value_obs)
+    value_loss = 0.5 * _masked_mean((value - returns) ** 2, mask)
+    ent = entropy(dist)
+    loss = policy_loss + value_coef * value_loss
+    if entropy_coef:
+        loss = loss - entropy_coef * ent
+    with torch.no_grad():
+        approx_kl = _masked_mean((ratio - 1) - log_ratio, mask)
+        clipped = _masked_mean(((ratio - 1).abs() > clip).float(), mask)
+        stats = torch.stack([policy_loss, value_loss, ent, approx_kl, clipped])
+    return loss, stats
+
+
 def ppo_update(
     policy: KStepPolicy,
     optimizer: FlatAdam,
@@ -154,8 +195,11 @@ def ppo_update(
     entropy_coef: float,
     value_coef: float,
     generator: torch.Generator,
+    loss_fn: Callable = minibatch_loss,
 ) -> dict[str, float]:
     """Clipped-surrogate PPO epochs over shuffled minibatches; returns mean loss statistics.
+
+    ``loss_fn`` is ``minibatch_loss`` or a compiled version of it (config key ``compile``).
 
     Each epoch shuffles the whole batch once (one gather per field) and normalises the
     advantages of all its minibatches at once; the minibatches are then slices.
@@ -176,29 +220,20 @@ def ppo_update(
         for i in range(count):
             part = slice(i * mb, (i + 1) * mb)
             mask = mask_all[i] if mask_all is not None else None
-            dist = policy.distribution(
-                shuffled["obs"][part], shuffled["hand"][part], shuffled["step"][part]
+            loss, mb_stats = loss_fn(
+                policy,
+                *(shuffled[name][part] for name in LOSS_FIELDS),
+                adv_all[i],
+                mask,
+                clip,
+                value_coef,
+                entropy_coef,
+                per_step,
             )
-            actions = shuffled["actions"][part]
-            new_logp = step_log_probs(dist, actions) if per_step else log_prob(dist, actions)
-            log_ratio = new_logp.view(mb, -1) - shuffled["log_probs"][part]
-            ratio = log_ratio.exp()
-            adv = adv_all[i]
-            surrogate = torch.min(ratio * adv, ratio.clamp(1 - clip, 1 + clip) * adv)
-            policy_loss = -_masked_mean(surrogate, mask)
-            value = policy.value(shuffled["value_obs"][part])
-            value_loss = 0.5 * _masked_mean((value - shuffled["returns"][part]) ** 2, mask)
-            ent = entropy(dist)
-            loss = policy_loss + value_coef * value_loss
-            if entropy_coef:
-                loss = loss - entropy_coef * ent
             optimizer.zero_grad()
             loss.backward()
             optimizer.step(max_grad_norm)
-            with torch.no_grad():
-                approx_kl = _masked_mean((ratio - 1) - log_ratio, mask)
-                clipped = _masked_mean(((ratio - 1).abs() > clip).float(), mask)
-                stats.append(torch.stack([policy_loss, value_loss, ent, approx_kl, clipped]))
+            stats.append(mb_stats)
     names = ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")
     means = torch.stack(stats).double().mean(0).tolist()
     return dict(zip(names, means, strict=True))

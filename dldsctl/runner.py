@@ -21,9 +21,10 @@ import torch
 
 from dldsctl import store
 from dldsctl.algos import get_algorithm
+from dldsctl.compiled import compiled_minibatch_loss
 from dldsctl.envs import OBS_DIM, EnvBatch
 from dldsctl.policies.base import KStepPolicy
-from dldsctl.ppo import Batch, make_optimizer, ppo_update
+from dldsctl.ppo import Batch, make_optimizer, minibatch_loss, ppo_update
 from dldsctl.sampler import RunningNorm, collect_round
 
 
@@ -62,6 +63,7 @@ class Trainer:
         self.envs = EnvBatch(cfg["task"], cfg["num_envs"], cfg["seed"], stream=0)
         self.eval_envs: EnvBatch | None = None
         self.per_step_credit = cfg["credit"] == "step" and self.policy.rollout > 1
+        self.loss_fn = compiled_minibatch_loss() if cfg["compile"] else minibatch_loss
         self.done_iterations = 0
         self.episodes = 0
         self.wall_time = 0.0
@@ -126,6 +128,7 @@ class Trainer:
             entropy_coef=cfg["entropy_coef"],
             value_coef=cfg["value_coef"],
             generator=self.generator,
+            loss_fn=self.loss_fn,
         )
         update_time = time.perf_counter() - t_update
         train_time = time.perf_counter() - start
