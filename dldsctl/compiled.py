@@ -1,22 +1,28 @@
-"""torch.compile of the PPO minibatch loss (config key ``compile``).
+"""The PPO minibatch step as one torch.compile graph (config key ``compile``).
 
-A minibatch step of these tiny networks costs per tensor operation, not per number: about 320
-eager operations (forward and backward), some 10 µs each on one core, so the update rather than
-the env limits a k-step policy's throughput. Compiled, the loss and its backward become two
-fused C++ kernels and a step takes under half the time. The price is a compile in every run
-process (tens of seconds on a cold cache, a few with inductor's on-disk cache warm) and float
-rounding that differs from eager mode, which is why it is a config key, off by default: the
-committed results are eager runs.
+A minibatch step of these tiny networks costs per tensor operation, not per number: eager, it
+is ~320 operations (forward, backward, clip, Adam), some 10 µs each on one core, so the update
+rather than the env limits a k-step policy's throughput. Here the loss (``ppo.minibatch_loss``),
+its gradient (``torch.func.grad_and_value``), the global gradient-norm clip and the Adam update
+of ``FlatAdam`` (on its flat buffers, in place) are traced into one graph that inductor
+compiles to C++, and a step takes about a quarter of the time. The price is a compile in every
+run process (~35 s on a cold cache, a few seconds once inductor's on-disk cache holds the
+graph) and float rounding that differs from eager mode, which is why it is a config key, off by
+default: the committed results are eager runs.
 """
 
 from __future__ import annotations
 
+import math
 import shutil
-from collections.abc import Callable
 
 import torch
+from torch import Tensor, nn
+from torch.func import functional_call, grad_and_value
 
-from dldsctl.ppo import minibatch_loss
+from dldsctl.optim import FlatAdam
+from dldsctl.policies.base import KStepPolicy
+from dldsctl.ppo import LossSettings, minibatch_loss
 
 
 def compiler_available() -> bool:
@@ -24,10 +30,74 @@ def compiler_available() -> bool:
     return any(shutil.which(name) for name in ("g++", "c++"))
 
 
-def compiled_minibatch_loss() -> Callable:
-    """``minibatch_loss`` compiled for fixed shapes, with inductor's C++ wrapper (the Python
-    wrapper around the kernels costs more than the kernels at these sizes)."""
-    import torch._inductor.config as inductor_config
+class _Loss(nn.Module):
+    """``minibatch_loss`` as a module call, so ``functional_call`` can swap its parameters."""
 
-    inductor_config.cpp_wrapper = True
-    return torch.compile(minibatch_loss, dynamic=False)
+    def __init__(self, policy: KStepPolicy, settings: LossSettings) -> None:
+        super().__init__()
+        self.policy, self.settings = policy, settings
+
+    def forward(self, *tensors: Tensor | None) -> tuple[Tensor, Tensor]:
+        return minibatch_loss(self.policy, *tensors, self.settings)
+
+
+class CompiledMinibatchStep:
+    """Loss, gradient, clip to ``max_grad_norm`` and one Adam step of ``optimizer`` (the maths
+    of ``FlatAdam.step``), compiled for fixed shapes; a call returns the loss statistics."""
+
+    def __init__(
+        self,
+        policy: KStepPolicy,
+        optimizer: FlatAdam,
+        settings: LossSettings,
+        max_grad_norm: float,
+    ) -> None:
+        import torch._inductor.config as inductor_config
+
+        # at these sizes the Python wrapper around the kernels costs more than the kernels
+        inductor_config.cpp_wrapper = True
+        named = list(policy.named_parameters())
+        self._names = ["policy." + name for name, _ in named]
+        self._shapes = [p.shape for _, p in named]
+        self._sizes = [p.numel() for _, p in named]
+        self._loss = _Loss(policy, settings)
+        self._optimizer = optimizer
+        self._max_grad_norm = max_grad_norm
+        self._step = torch.compile(self._graph, dynamic=False)
+
+    def _loss_of(self, params: dict[str, Tensor], *tensors: Tensor | None) -> tuple[Tensor, Tensor]:
+        return functional_call(self._loss, params, tensors)
+
+    def _graph(
+        self,
+        flat: Tensor,
+        exp_avg: Tensor,
+        exp_avg_sq: Tensor,
+        lr: Tensor,
+        bias1: Tensor,
+        bias2_root: Tensor,
+        *tensors: Tensor | None,
+    ) -> Tensor:
+        views = flat.split(self._sizes)
+        params = {n: v.view(s) for n, v, s in zip(self._names, views, self._shapes, strict=True)}
+        grads, (_, stats) = grad_and_value(self._loss_of, has_aux=True)(params, *tensors)
+        grad = torch.cat([grads[n].reshape(-1) for n in self._names])
+        norm = torch.linalg.vector_norm(grad)
+        grad = grad * torch.clamp(self._max_grad_norm / (norm + 1e-6), max=1.0)
+        beta1, beta2 = self._optimizer.betas
+        exp_avg.lerp_(grad, 1 - beta1)
+        exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
+        denom = (exp_avg_sq.sqrt() / bias2_root).add_(self._optimizer.eps)
+        flat.sub_(exp_avg / denom * lr / bias1)
+        return stats
+
+    def __call__(self, *tensors: Tensor | None) -> Tensor:
+        """``tensors``: ``minibatch_loss``'s batch arguments (``LOSS_FIELDS``, advantages,
+        mask)."""
+        opt = self._optimizer
+        opt.steps += 1
+        beta1, beta2 = opt.betas
+        bias1 = torch.tensor(1 - beta1**opt.steps)
+        bias2_root = torch.tensor(math.sqrt(1 - beta2**opt.steps))
+        state = (opt.flat, opt.exp_avg, opt.exp_avg_sq, opt.lr)
+        return self._step(*state, bias1, bias2_root, *tensors)

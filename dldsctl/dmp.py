@@ -97,12 +97,22 @@ def dmp_coefficients(
     return table[:, 0], table[:, 1:]
 
 
-def dmp_rollout(y0: Tensor, goal: Tensor, weights: Tensor, steps: int) -> Tensor:
+def dmp_rollout(
+    y0: Tensor,
+    goal: Tensor,
+    weights: Tensor,
+    steps: int,
+    coefficients: tuple[Tensor, Tensor] | None = None,
+) -> Tensor:
     """Positions (B, steps + 1, m) of the DMP over one decision, in closed form.
 
     Equal to ``dmp_rollout_loop`` (the explicit sub-step integration) up to float rounding.
+    ``coefficients``: ``dmp_coefficients(steps, bases=…)`` when the caller holds them (a policy
+    does, so that torch.compile does not trace their NumPy integration).
     """
-    beta, phi = dmp_coefficients(steps, bases=weights.shape[-1])
+    if coefficients is None:
+        coefficients = dmp_coefficients(steps, bases=weights.shape[-1])
+    beta, phi = coefficients
     beta, phi = beta.to(y0.dtype), phi.to(y0.dtype)
     shape = beta[None, :, None] + (weights @ phi.T).transpose(-1, -2)  # (B, steps + 1, m)
     return y0[:, None] + (goal - y0)[:, None] * shape

@@ -147,6 +147,17 @@ def make_optimizer(policy: KStepPolicy, lr: float, lds_lr: float) -> FlatAdam:
 LOSS_FIELDS = ("obs", "hand", "step", "actions", "log_probs", "value_obs", "returns")
 
 
+@dataclass(frozen=True)
+class LossSettings:
+    """The constants of ``minibatch_loss``; ``per_step``: one term per applied action (step
+    credit) rather than per decision."""
+
+    clip: float
+    value_coef: float
+    entropy_coef: float
+    per_step: bool
+
+
 def minibatch_loss(
     policy: KStepPolicy,
     obs: torch.Tensor,
@@ -158,13 +169,11 @@ def minibatch_loss(
     returns: torch.Tensor,
     adv: torch.Tensor,
     mask: torch.Tensor | None,
-    clip: float,
-    value_coef: float,
-    entropy_coef: float,
-    per_step: bool,
+    settings: LossSettings,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The PPO loss of one minibatch (clipped surrogate + value loss − entropy bonus) and its
     statistics (policy loss, value loss, entropy, approximate KL, clip fraction, no gradient)."""
+    clip, per_step = settings.clip, settings.per_step
     dist = policy.distribution(obs, hand, step)
     new_logp = step_log_probs(dist, actions) if per_step else log_prob(dist, actions)
     log_ratio = new_logp.view(obs.shape[0], -1) - old_log_probs
@@ -174,9 +183,9 @@ def minibatch_loss(
     value = policy.value(value_obs)
     value_loss = 0.5 * _masked_mean((value - returns) ** 2, mask)
     ent = entropy(dist)
-    loss = policy_loss + value_coef * value_loss
-    if entropy_coef:
-        loss = loss - entropy_coef * ent
+    loss = policy_loss + settings.value_coef * value_loss
+    if settings.entropy_coef:
+        loss = loss - settings.entropy_coef * ent
     with torch.no_grad():
         approx_kl = _masked_mean((ratio - 1) - log_ratio, mask)
         clipped = _masked_mean(((ratio - 1).abs() > clip).float(), mask)
@@ -195,11 +204,12 @@ def ppo_update(
     entropy_coef: float,
     value_coef: float,
     generator: torch.Generator,
-    loss_fn: Callable = minibatch_loss,
+    compiled_step: Callable[..., torch.Tensor] | None = None,
 ) -> dict[str, float]:
     """Clipped-surrogate PPO epochs over shuffled minibatches; returns mean loss statistics.
 
-    ``loss_fn`` is ``minibatch_loss`` or a compiled version of it (config key ``compile``).
+    ``compiled_step`` (config key ``compile``, ``dldsctl.compiled``) replaces a minibatch's
+    eager loss, backward and optimiser step with one compiled call of the same maths.
 
     Each epoch shuffles the whole batch once (one gather per field) and normalises the
     advantages of all its minibatches at once; the minibatches are then slices.
@@ -207,7 +217,7 @@ def ppo_update(
     size = batch.obs.shape[0]
     mb = max(1, size // minibatches)
     count = size // mb
-    per_step = batch.log_probs.shape[1] > 1
+    settings = LossSettings(clip, value_coef, entropy_coef, batch.log_probs.shape[1] > 1)
     fields = [f for f in Batch.__dataclass_fields__ if getattr(batch, f) is not None]
     stats: list[torch.Tensor] = []
     for _ in range(epochs):
@@ -220,16 +230,11 @@ def ppo_update(
         for i in range(count):
             part = slice(i * mb, (i + 1) * mb)
             mask = mask_all[i] if mask_all is not None else None
-            loss, mb_stats = loss_fn(
-                policy,
-                *(shuffled[name][part] for name in LOSS_FIELDS),
-                adv_all[i],
-                mask,
-                clip,
-                value_coef,
-                entropy_coef,
-                per_step,
-            )
+            tensors = (*(shuffled[name][part] for name in LOSS_FIELDS), adv_all[i], mask)
+            if compiled_step is not None:
+                stats.append(compiled_step(*tensors))
+                continue
+            loss, mb_stats = minibatch_loss(policy, *tensors, settings)
             optimizer.zero_grad()
             loss.backward()
             optimizer.step(max_grad_norm)

@@ -21,10 +21,10 @@ import torch
 
 from dldsctl import store
 from dldsctl.algos import get_algorithm
-from dldsctl.compiled import compiled_minibatch_loss
+from dldsctl.compiled import CompiledMinibatchStep
 from dldsctl.envs import OBS_DIM, EnvBatch
 from dldsctl.policies.base import KStepPolicy
-from dldsctl.ppo import Batch, make_optimizer, minibatch_loss, ppo_update
+from dldsctl.ppo import Batch, LossSettings, make_optimizer, ppo_update
 from dldsctl.sampler import RunningNorm, collect_round
 
 
@@ -63,7 +63,14 @@ class Trainer:
         self.envs = EnvBatch(cfg["task"], cfg["num_envs"], cfg["seed"], stream=0)
         self.eval_envs: EnvBatch | None = None
         self.per_step_credit = cfg["credit"] == "step" and self.policy.rollout > 1
-        self.loss_fn = compiled_minibatch_loss() if cfg["compile"] else minibatch_loss
+        self.compiled_step = None
+        if cfg["compile"]:
+            settings = LossSettings(
+                cfg["clip"], cfg["value_coef"], cfg["entropy_coef"], self.per_step_credit
+            )
+            self.compiled_step = CompiledMinibatchStep(
+                self.policy, self.optimizer, settings, cfg["max_grad_norm"]
+            )
         self.done_iterations = 0
         self.episodes = 0
         self.wall_time = 0.0
@@ -128,7 +135,7 @@ class Trainer:
             entropy_coef=cfg["entropy_coef"],
             value_coef=cfg["value_coef"],
             generator=self.generator,
-            loss_fn=self.loss_fn,
+            compiled_step=self.compiled_step,
         )
         update_time = time.perf_counter() - t_update
         train_time = time.perf_counter() - start

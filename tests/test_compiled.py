@@ -1,4 +1,4 @@
-"""`compile=true`: torch.compile of the PPO minibatch loss (real Metaworld, tiny budgets)."""
+"""`compile=true`: the PPO minibatch step as one torch.compile graph (real Metaworld runs)."""
 
 import os
 
@@ -7,10 +7,10 @@ import torch
 import yaml
 from helpers import TINY, dldsctl, metrics_without_clock
 
-from dldsctl.compiled import compiled_minibatch_loss, compiler_available
+from dldsctl.compiled import CompiledMinibatchStep, compiler_available
 from dldsctl.config import resolve_config
 from dldsctl.envs import OBS_DIM
-from dldsctl.ppo import minibatch_loss
+from dldsctl.ppo import LossSettings, make_optimizer, minibatch_loss
 from dldsctl.runner import build_policy
 
 needs_compiler = pytest.mark.skipif(not compiler_available(), reason="no C++ compiler")
@@ -30,22 +30,33 @@ def _minibatch(k: int, size: int = 8) -> list[torch.Tensor]:
 
 
 @needs_compiler
-def test_the_compiled_loss_and_its_gradient_equal_the_eager_ones():
+def test_a_compiled_minibatch_step_equals_the_eager_one():
+    """Loss statistics and the parameters after two steps (gradient, clip, Adam) agree."""
     cfg = resolve_config("dlds", "reach-v3", 0, 1000, {})
-    policy = build_policy(cfg)
-    args = (*_minibatch(cfg["rollout"]), None, 0.1, 0.5, 0.0, True)
-    results = []
-    for fn in (minibatch_loss, compiled_minibatch_loss()):
-        policy.zero_grad()
-        loss, stats = fn(policy, *args)
-        loss.backward()
-        grads = torch.cat([p.grad.flatten() for p in policy.parameters()])
-        results.append((loss.detach(), stats, grads))
-    (eager_loss, eager_stats, eager_grad), (loss, stats, grad) = results
-    torch.testing.assert_close(loss, eager_loss, rtol=1e-4, atol=1e-6)
+    settings = LossSettings(cfg["clip"], cfg["value_coef"], cfg["entropy_coef"], True)
+    tensors = (*_minibatch(cfg["rollout"]), None)
+    runs = []
+    for compiled in (False, True):
+        policy = build_policy(cfg)
+        opt = make_optimizer(policy, cfg["learning_rate"], cfg["lds_learning_rate"])
+        before = opt.flat.clone()
+        step = CompiledMinibatchStep(policy, opt, settings, 0.5) if compiled else None
+        stats = []
+        for _ in range(2):
+            if step is not None:
+                stats.append(step(*tensors))
+                continue
+            loss, mb_stats = minibatch_loss(policy, *tensors, settings)
+            opt.zero_grad()
+            loss.backward()
+            opt.step(0.5)
+            stats.append(mb_stats)
+        runs.append((torch.stack(stats), opt.flat - before, opt.steps))
+    (eager_stats, eager_moved, eager_steps), (stats, moved, steps) = runs
+    assert steps == eager_steps == 2
+    assert eager_moved.abs().max() > 1e-4  # the step moved the parameters
     torch.testing.assert_close(stats, eager_stats, rtol=1e-4, atol=1e-6)
-    assert eager_grad.abs().max() > 0
-    torch.testing.assert_close(grad, eager_grad, rtol=1e-3, atol=1e-6)
+    torch.testing.assert_close(moved, eager_moved, rtol=1e-3, atol=2e-6)
 
 
 @needs_compiler

@@ -11,7 +11,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from dldsctl.dmp import BASES, dmp_rollout
+from dldsctl.dmp import BASES, dmp_coefficients, dmp_rollout
 from dldsctl.envs import ACTION_SCALE
 from dldsctl.policies.base import KStepPolicy, mlp
 from dldsctl.policies.dlds import GOAL_SCALE, RESIDUAL_SCALE
@@ -34,6 +34,10 @@ class NDPPolicy(KStepPolicy):
         self.residual = residual
         out = 3 + 3 * BASES + rollout + (rollout * 3 if residual else 0)
         self.actor = mlp([obs_dim, *hidden_sizes, out], out_scale=0.01)
+        beta, phi = dmp_coefficients(rollout, bases=BASES)
+        # not in state_dict: they follow from ``rollout``
+        self.register_buffer("dmp_beta", beta, persistent=False)
+        self.register_buffer("dmp_phi", phi, persistent=False)
 
     def mean_actions(self, obs: Tensor, hand: Tensor, step: Tensor) -> Tensor:
         out = self.actor(obs)
@@ -42,7 +46,7 @@ class NDPPolicy(KStepPolicy):
         weights = WEIGHT_SCALE * out[:, 3 : 3 + 3 * BASES].view(b, 3, BASES)
         rest = out[:, 3 + 3 * BASES :]
         grab = rest[:, :k]
-        positions = dmp_rollout(hand, goal, weights, k)
+        positions = dmp_rollout(hand, goal, weights, k, (self.dmp_beta, self.dmp_phi))
         xyz = positions[:, 1:] - positions[:, :-1]
         if self.residual:
             xyz = xyz + RESIDUAL_SCALE * rest[:, k:].view(b, k, 3)
