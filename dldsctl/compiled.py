@@ -6,7 +6,7 @@ rather than the env limits a k-step policy's throughput. Here the loss (``ppo.mi
 its gradient (``torch.func.grad_and_value``), the global gradient-norm clip and the Adam update
 of ``FlatAdam`` (on its flat buffers, in place) are traced into one graph that inductor
 compiles to C++, and a step takes about a quarter of the time. The price is a compile in every
-run process (~35 s on a cold cache, a few seconds once inductor's on-disk cache holds the
+run process (~25-35 s on a cold cache, a few seconds once inductor's on-disk cache holds the
 graph) and float rounding that differs from eager mode, which is why it is a config key, off by
 default: the committed results are eager runs.
 """
@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import math
 import shutil
+import sysconfig
+from pathlib import Path
 
 import torch
 from torch import Tensor, nn
@@ -26,8 +28,10 @@ from dldsctl.ppo import LossSettings, minibatch_loss
 
 
 def compiler_available() -> bool:
-    """Whether torch.compile's CPU backend (inductor) finds a C++ compiler."""
-    return any(shutil.which(name) for name in ("g++", "c++"))
+    """Whether torch.compile's CPU backend (inductor) can build its kernels here: a C++
+    compiler on PATH and Python's C headers (its C++ wrapper includes Python.h)."""
+    headers = Path(sysconfig.get_paths()["include"]) / "Python.h"
+    return any(shutil.which(name) for name in ("g++", "c++")) and headers.exists()
 
 
 class _Loss(nn.Module):

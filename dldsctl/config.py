@@ -30,8 +30,8 @@ BASE_DEFAULTS: dict[str, Any] = {
     # GAE advantage) or "decision" (Algorithm 2 as written: one advantage from GAE over
     # decisions for all k actions); no difference for k = 1
     "credit": "step",
-    # torch.compile the PPO minibatch loss (dldsctl/compiled.py): about 2x faster updates after
-    # a one-off compile in every run process; float rounding differs from the eager default
+    # the PPO minibatch step as one torch.compile graph (dldsctl/compiled.py): ~4x faster
+    # updates after a one-off compile in every run process; float rounding differs from eager
     "compile": False,
 }
 
@@ -171,6 +171,9 @@ def resolve_config(
     if cfg["credit"] not in CREDIT_CHOICES:
         raise UsageError(f"credit must be one of {', '.join(CREDIT_CHOICES)}, got {cfg['credit']}")
     if cfg["compile"] and not compiler_available():
-        raise UsageError("compile=true needs a C++ compiler (g++ or c++) on PATH for torch.compile")
+        raise UsageError(
+            "compile=true needs a C++ compiler (g++ or c++) on PATH and Python's C headers "
+            "(Python.h) for torch.compile"
+        )
     validate_options(cfg)
     return cfg

@@ -60,15 +60,16 @@ def test_a_compiled_minibatch_step_equals_the_eager_one():
 
 
 @needs_compiler
-def test_a_compiled_run_is_deterministic_across_processes(tmp_path):
-    for name in ("a", "b"):
-        res = dldsctl(
-            "run",
-            *("--algo", "dlds", "--task", "reach-v2", "--seed", "1", "--steps", "1000"),
-            *("--set", "compile=true", "--results", str(tmp_path / name)),
-            *TINY,
-        )
-        assert res.returncode == 0, res.stderr
+def test_a_compiled_run_is_deterministic_across_processes_and_resumes(tmp_path):
+    """Run a: 2 iterations in one process; run b: 1 iteration, then resumed to 2."""
+    for name, budgets in (("a", ["1000"]), ("b", ["500", "1000"])):
+        for steps in budgets:
+            res = dldsctl(
+                *("run", "--algo", "dlds", "--task", "reach-v2", "--seed", "1", "--steps", steps),
+                *("--set", "compile=true", "--results", str(tmp_path / name)),
+                *TINY,
+            )
+            assert res.returncode == 0, res.stderr
     a, b = (next((tmp_path / n).rglob("metrics.csv")) for n in ("a", "b"))
     assert "compile=true" in str(a)
     assert yaml.safe_load((a.parent / "config.yaml").read_text())["compile"] is True
