@@ -29,8 +29,8 @@ class BenchResult:
     inference_s: float
     update_s: float
     other_s: float
-    first_iteration_s: float  # holds the one-off compile when ``compile`` is on
-    later_steps_per_s: float | None  # training env-steps/s after the first iteration
+    later_steps_per_s: float | None  # training env-steps/s after the first iteration (which
+    # holds the one-off compile when ``compile`` is on)
 
     @property
     def ratio(self) -> float:
@@ -90,7 +90,6 @@ def bench(cfg: dict[str, Any], steps: int) -> BenchResult:
     trainer.close()
     done = sched.steps_per_iteration * sched.iterations
     later = done - sched.steps_per_iteration
-    end = start + total
     return BenchResult(
         task=cfg["task"],
         algo=cfg["algo"],
@@ -102,6 +101,5 @@ def bench(cfg: dict[str, Any], steps: int) -> BenchResult:
         inference_s=inf_s,
         update_s=upd_s,
         other_s=total - env_s - inf_s - upd_s,
-        first_iteration_s=first - start,
-        later_steps_per_s=later / (end - first) if later else None,
+        later_steps_per_s=later / (start + total - first) if later else None,
     )

@@ -13,7 +13,6 @@ default: the committed results are eager runs.
 
 from __future__ import annotations
 
-import math
 import shutil
 import sysconfig
 from pathlib import Path
@@ -46,8 +45,8 @@ class _Loss(nn.Module):
 
 
 class CompiledMinibatchStep:
-    """Loss, gradient, clip to ``max_grad_norm`` and one Adam step of ``optimizer`` (the maths
-    of ``FlatAdam.step``), compiled for fixed shapes; a call returns the loss statistics."""
+    """Loss, gradient and ``optimizer.traced_step`` (clip to ``max_grad_norm``, one Adam step),
+    compiled for fixed shapes; a call returns the loss statistics."""
 
     def __init__(
         self,
@@ -72,36 +71,15 @@ class CompiledMinibatchStep:
     def _loss_of(self, params: dict[str, Tensor], *tensors: Tensor | None) -> tuple[Tensor, Tensor]:
         return functional_call(self._loss, params, tensors)
 
-    def _graph(
-        self,
-        flat: Tensor,
-        exp_avg: Tensor,
-        exp_avg_sq: Tensor,
-        lr: Tensor,
-        bias1: Tensor,
-        bias2_root: Tensor,
-        *tensors: Tensor | None,
-    ) -> Tensor:
-        views = flat.split(self._sizes)
+    def _graph(self, bias1: Tensor, bias2_root: Tensor, *tensors: Tensor | None) -> Tensor:
+        views = self._optimizer.flat.split(self._sizes)
         params = {n: v.view(s) for n, v, s in zip(self._names, views, self._shapes, strict=True)}
         grads, (_, stats) = grad_and_value(self._loss_of, has_aux=True)(params, *tensors)
         grad = torch.cat([grads[n].reshape(-1) for n in self._names])
-        norm = torch.linalg.vector_norm(grad)
-        grad = grad * torch.clamp(self._max_grad_norm / (norm + 1e-6), max=1.0)
-        beta1, beta2 = self._optimizer.betas
-        exp_avg.lerp_(grad, 1 - beta1)
-        exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
-        denom = (exp_avg_sq.sqrt() / bias2_root).add_(self._optimizer.eps)
-        flat.sub_(exp_avg / denom * lr / bias1)
+        self._optimizer.traced_step(grad, bias1, bias2_root, self._max_grad_norm)
         return stats
 
     def __call__(self, *tensors: Tensor | None) -> Tensor:
         """``tensors``: ``minibatch_loss``'s batch arguments (``LOSS_FIELDS``, advantages,
         mask)."""
-        opt = self._optimizer
-        opt.steps += 1
-        beta1, beta2 = opt.betas
-        bias1 = torch.tensor(1 - beta1**opt.steps)
-        bias2_root = torch.tensor(math.sqrt(1 - beta2**opt.steps))
-        state = (opt.flat, opt.exp_avg, opt.exp_avg_sq, opt.lr)
-        return self._step(*state, bias1, bias2_root, *tensors)
+        return self._step(*self._optimizer.bias_corrections(), *tensors)

@@ -77,6 +77,30 @@ class FlatAdam:
         denom = (self.exp_avg_sq.sqrt() / math.sqrt(bias2)).add_(self.eps)
         self.flat.addcmul_(self.exp_avg / denom, self.lr, value=-1.0 / bias1)
 
+    def bias_corrections(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """Count a step for ``traced_step``: 1 − β₁ᵗ and √(1 − β₂ᵗ) as tensors."""
+        self.steps += 1
+        beta1, beta2 = self.betas
+        bias1 = torch.tensor(1 - beta1**self.steps)
+        return bias1, torch.tensor(math.sqrt(1 - beta2**self.steps))
+
+    def traced_step(
+        self,
+        grad: torch.Tensor,
+        bias1: torch.Tensor,
+        bias2_root: torch.Tensor,
+        max_grad_norm: float,
+    ) -> None:
+        """``step`` for a flat gradient computed elsewhere (``torch.func`` in a compiled graph),
+        with the bias corrections as tensors, so that one graph serves every step."""
+        norm = torch.linalg.vector_norm(grad)
+        grad = grad * torch.clamp(max_grad_norm / (norm + 1e-6), max=1.0)
+        beta1, beta2 = self.betas
+        self.exp_avg.lerp_(grad, 1 - beta1)
+        self.exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
+        denom = (self.exp_avg_sq.sqrt() / bias2_root).add_(self.eps)
+        self.flat.sub_(self.exp_avg / denom * self.lr / bias1)
+
     def state_dict(self) -> dict[str, Any]:
         return {
             "steps": self.steps,

@@ -10,23 +10,24 @@ from helpers import TINY, dldsctl, metrics_without_clock
 from dldsctl.compiled import CompiledMinibatchStep, compiler_available
 from dldsctl.config import resolve_config
 from dldsctl.envs import OBS_DIM
-from dldsctl.ppo import LossSettings, make_optimizer, minibatch_loss
+from dldsctl.ppo import Batch, LossSettings, make_optimizer, ppo_update
 from dldsctl.runner import build_policy
 
 needs_compiler = pytest.mark.skipif(not compiler_available(), reason="no C++ compiler")
 
 
-def _minibatch(k: int, size: int = 8) -> list[torch.Tensor]:
+def _batch(k: int, size: int = 8) -> Batch:
     gen = torch.Generator().manual_seed(0)
-    obs = torch.randn(size, OBS_DIM, generator=gen)
-    hand = torch.randn(size, 3, generator=gen) * 0.1
-    step = torch.arange(size, dtype=torch.float32) * 10
-    actions = torch.randn(size, k, 4, generator=gen)
-    old = torch.randn(size, k, generator=gen) - 5
-    value_obs = torch.randn(size, k, OBS_DIM, generator=gen)
-    returns = torch.randn(size, k, generator=gen)
-    adv = torch.randn(size, k, generator=gen)
-    return [obs, hand, step, actions, old, value_obs, returns, adv]
+    return Batch(
+        obs=torch.randn(size, OBS_DIM, generator=gen),
+        hand=torch.randn(size, 3, generator=gen) * 0.1,
+        step=torch.arange(size, dtype=torch.float32) * 10,
+        actions=torch.randn(size, k, 4, generator=gen),
+        log_probs=torch.randn(size, k, generator=gen) - 5,
+        advantages=torch.randn(size, k, generator=gen),
+        returns=torch.randn(size, k, generator=gen),
+        value_obs=torch.randn(size, k, OBS_DIM, generator=gen),
+    )
 
 
 @needs_compiler
@@ -34,24 +35,28 @@ def test_a_compiled_minibatch_step_equals_the_eager_one():
     """Loss statistics and the parameters after two steps (gradient, clip, Adam) agree."""
     cfg = resolve_config("dlds", "reach-v3", 0, 1000, {})
     settings = LossSettings(cfg["clip"], cfg["value_coef"], cfg["entropy_coef"], True)
-    tensors = (*_minibatch(cfg["rollout"]), None)
+    batch = _batch(cfg["rollout"])
     runs = []
     for compiled in (False, True):
         policy = build_policy(cfg)
         opt = make_optimizer(policy, cfg["learning_rate"], cfg["lds_learning_rate"])
         before = opt.flat.clone()
         step = CompiledMinibatchStep(policy, opt, settings, 0.5) if compiled else None
-        stats = []
-        for _ in range(2):
-            if step is not None:
-                stats.append(step(*tensors))
-                continue
-            loss, mb_stats = minibatch_loss(policy, *tensors, settings)
-            opt.zero_grad()
-            loss.backward()
-            opt.step(0.5)
-            stats.append(mb_stats)
-        runs.append((torch.stack(stats), opt.flat - before, opt.steps))
+        # 2 epochs of one minibatch: two optimiser steps
+        stats = ppo_update(
+            policy,
+            opt,
+            batch,
+            epochs=2,
+            minibatches=1,
+            clip=settings.clip,
+            max_grad_norm=0.5,
+            entropy_coef=settings.entropy_coef,
+            value_coef=settings.value_coef,
+            generator=torch.Generator().manual_seed(0),
+            compiled_step=step,
+        )
+        runs.append((torch.tensor(list(stats.values())), opt.flat - before, opt.steps))
     (eager_stats, eager_moved, eager_steps), (stats, moved, steps) = runs
     assert steps == eager_steps == 2
     assert eager_moved.abs().max() > 1e-4  # the step moved the parameters
