@@ -13,8 +13,9 @@ from typing import Any
 import numpy as np
 import torch
 
+from dldsctl.config import Schedule
 from dldsctl.envs import ACTION_DIM, EnvBatch
-from dldsctl.runner import Schedule, Trainer
+from dldsctl.runner import Trainer
 
 
 @dataclass

@@ -16,14 +16,33 @@ from dldsctl.errors import UsageError, ensure_writable_dir
 
 
 class _Group(typer.core.TyperGroup):
-    """Turns UsageError anywhere below into one line on stderr and exit code 2."""
+    """Turns UsageError anywhere below into one line on stderr and exit code 2, and Ctrl-C
+    into one line and exit code 130 (runs are left partial, to resume)."""
 
     def invoke(self, ctx):  # type: ignore[no-untyped-def]
+        from dldsctl.executor import Interrupted
+
         try:
             return super().invoke(ctx)
         except UsageError as exc:
-            err_console.print(f"[red]error:[/red] {exc}", highlight=False, soft_wrap=True)
+            _one_line(str(exc))
             raise typer.Exit(2) from None
+        except Interrupted as exc:
+            partial = sum(o.status == "interrupted" for o in exc.outcomes)
+            _one_line(
+                f"interrupted: {partial} run(s) left partial; the same command resumes them",
+                "stopped:",
+            )
+            raise typer.Exit(130) from None
+        except KeyboardInterrupt:
+            _one_line("interrupted", "stopped:")
+            raise typer.Exit(130) from None
+
+
+def _one_line(message: str, label: str = "error:") -> None:
+    """``message`` as one line on stderr, after a red ``label``."""
+    text = " ".join(message.split())
+    err_console.print(f"[red]{label}[/red] {text}", highlight=False, soft_wrap=True)
 
 
 err_console = Console(stderr=True)
@@ -66,7 +85,7 @@ def demo(
         console.print(f"'{t.requested}' is an alias of Metaworld 3's '{t.name}'")
     if episodes > 1 and out.suffix != ".npz":
         out = out.with_suffix(".npz")
-    _check_writable(out.parent)
+    ensure_writable_dir(out.parent, "output directory ")
     demos = record_expert(t.name, seed, episodes, max_steps, stop_at_success)
     for i, d in enumerate(demos):
         status = (
@@ -84,16 +103,6 @@ def demo(
 
         np.savez(out, **{f"episode_{i}": d.positions for i, d in enumerate(demos)})
     console.print(f"wrote {out}")
-
-
-def _check_writable(directory: Path) -> None:
-    import os
-
-    probe = directory
-    while not probe.exists():
-        probe = probe.parent
-    if not probe.is_dir() or not os.access(probe, os.W_OK):
-        raise UsageError(f"cannot write to {directory}")
 
 
 @app.command()
@@ -127,7 +136,7 @@ def extract(
     torch.set_num_threads(1)
     y = load_demo(demo_file)
     out_dir = out if out is not None else demo_file.parent
-    _check_writable(out_dir)
+    ensure_writable_dir(out_dir, "output directory ")
     ex = run_extract(y, str(demo_file), units=units, segment=segment, steps=steps, lr=lr)
     table = Table(title=f"dLDS units of {demo_file} (T={len(y)}, fitted in {ex.seconds:.2f} s)")
     for col in (
@@ -182,15 +191,13 @@ def _execute(job_list, jobs: int | None, backend: str, scheduler: str | None, sh
 
     from dldsctl import executor
 
+    if backend not in ("local", "dask"):
+        raise UsageError(f"--backend must be local or dask, got '{backend}'")
     if backend == "local":
         n_jobs = jobs if jobs is not None else min(len(job_list), os.cpu_count() or 1)
         if n_jobs < 1:
             raise UsageError(f"--jobs must be at least 1, got {n_jobs}")
-        return executor.execute(
-            job_list, lambda todo, report: executor.submit_local(todo, report, n_jobs), console
-        )
-    if backend != "dask":
-        raise UsageError(f"--backend must be local or dask, got '{backend}'")
+        return executor.execute(job_list, executor.LocalBackend(n_jobs), console)
     from dldsctl import cluster
 
     client = cluster.connect(scheduler)
@@ -200,10 +207,7 @@ def _execute(job_list, jobs: int | None, backend: str, scheduler: str | None, sh
         )
         progress = executor.progress_from_store if shared else cluster.progress_via(client)
         return executor.execute(
-            job_list,
-            lambda todo, report: cluster.submit_dask(todo, report, client, shared=shared),
-            console,
-            progress,
+            job_list, cluster.DaskBackend(client, shared=shared), console, progress
         )
     finally:
         client.close()
@@ -230,7 +234,9 @@ def run(
         list[str] | None,
         typer.Option("--set", help="Override a config key: key=value (repeatable)."),
     ] = None,
-    device: Annotated[str, typer.Option(help="cpu or cuda.")] = "cpu",
+    device: Annotated[
+        str | None, typer.Option(help="cpu or cuda [default: cpu; with --from, the stored one].")
+    ] = None,
     from_: Annotated[
         Path | None, typer.Option("--from", help="Re-run a stored run's config.yaml exactly.")
     ] = None,
@@ -248,17 +254,21 @@ def run(
     from dldsctl import executor, store
     from dldsctl.envs import resolve_task
 
-    _check_device(device)
     if from_ is not None:
         if not (from_ / "config.yaml").is_file():
             raise UsageError(f"--from {from_}: no config.yaml there")
-        stored = store.read_config(from_)
-        if steps is not None:
-            stored["total_steps"] = steps
         if steps is not None and steps <= 0:
             raise UsageError(f"--steps must be positive, got {steps}")
-        cfgs = [stored]
+        stored = store.read_config(from_)
+        stored.update(
+            {k: v for k, v in (("total_steps", steps), ("device", device)) if v is not None}
+        )
+        cfg = config_mod.check_config(stored, f"{from_ / 'config.yaml'}: ", rebuild_variant=True)
+        _check_device(cfg["device"])
+        cfgs = [cfg]
     else:
+        device = device or "cpu"
+        _check_device(device)
         if algo is None or task is None:
             raise UsageError("run needs --algo and --task (or --from RUN_DIR)")
         if seeds is not None and seed:
@@ -278,8 +288,19 @@ def run(
         ]
     ensure_writable_dir(results, "results directory ")
     job_list = [executor.Job(c, store.run_dir(results, c)) for c in cfgs]
-    outcomes = _execute(job_list, jobs, backend, scheduler, shared_results)
+    _finish(_execute(job_list, jobs, backend, scheduler, shared_results))
+
+
+def _finish(outcomes) -> None:
+    """The summary table; exit 2 if the store refused a run, 1 if a run failed."""
+    from dldsctl import executor
+
     console.print(executor.summary_table(outcomes))
+    refused = [o for o in outcomes if o.status == "refused"]
+    for o in refused:
+        err_console.print(f"[red]error:[/red] {o.message}", highlight=False, soft_wrap=True)
+    if refused:
+        raise typer.Exit(2)
     if any(o.status == "failed" for o in outcomes):
         raise typer.Exit(1)
 
@@ -418,12 +439,8 @@ def reproduce(
     ensure_writable_dir(results, "results directory ")
     job_list = [executor.Job(cfg, d) for cfg, d in runs]
     outcomes = _execute(job_list, jobs, backend, scheduler, shared_results)
-    console.print(executor.summary_table(outcomes))
-    paths, _ = draw(figure, profile, results, results / "figures")
-    for p in paths:
-        console.print(f"wrote {p}")
-    if any(o.status == "failed" for o in outcomes):
-        raise typer.Exit(1)
+    _print_drawing(draw(figure, profile, results, results / "figures"))
+    _finish(outcomes)
 
 
 @app.command()
@@ -448,35 +465,36 @@ def plot(
     from dldsctl.figures import draw, runs_of
 
     figure = _figure(target, profile, spec)
-    paths, missing = draw(figure, profile, results, out or results / "figures")
+    drawing = draw(figure, profile, results, out or results / "figures")
     total = len(runs_of(figure, profile, results))
-    if not paths:
-        raise UsageError(_missing_message(missing, target, profile, total))
-    for p in paths:
+    if not drawing.paths:
+        raise UsageError(_missing_message(drawing.missing, target, profile, total))
+    _print_drawing(drawing)
+    if drawing.missing:
+        message = _missing_message(drawing.missing, target, profile, total)
+        console.print(f"[yellow]{message}[/yellow]")
+
+
+def _print_drawing(drawing) -> None:
+    for p in drawing.paths:
         console.print(f"wrote {p}")
-    if missing:
-        console.print(f"[yellow]{_missing_message(missing, target, profile, total)}[/yellow]")
+    for line in drawing.warnings:
+        _one_line(line, "[yellow]warning:[/yellow]")
 
 
 def _plot_lds(run_dir: Path, out: Path | None) -> Path:
     import torch
 
+    from dldsctl.evaluation import load_trained
     from dldsctl.plots import plot_lds_units
-    from dldsctl.runner import build_policy, load_checkpoint
 
-    state = load_checkpoint(run_dir) if run_dir.is_dir() else None
-    if state is None:
-        raise UsageError(f"{run_dir}: no checkpoint.pt (not a run directory?)")
-    cfg = state["config"]
-    policy = build_policy(cfg)
-    policy.load_state_dict(state["policy"])
+    cfg, policy, _ = load_trained(run_dir)
     if not policy.lds_parameters():
         raise UsageError(f"{run_dir}: a '{cfg['algo']}' run has no global dLDS units to draw")
     with torch.no_grad():
         r = policy.lds_matrices().double().numpy()
     eig = [sorted(np.linalg.eigvals(rj).real) for rj in r]
-    target = (out or run_dir) / "lds.png"
-    target.parent.mkdir(parents=True, exist_ok=True)
+    target = ensure_writable_dir(out or run_dir, "output directory ") / "lds.png"
     title = f"{cfg['task']} {cfg['variant']} seed {cfg['seed']}: learned dLDS units (x–y plane)"
     plot_lds_units(r, eig, target, title)
     return target
@@ -492,10 +510,11 @@ def status(
     """Each run of a figure: done / partial (iterations, last success) / failed / missing, ETA."""
     from dldsctl import experiments
     from dldsctl.figures import runs_of
-    from dldsctl.results import run_summary
+    from dldsctl.results import holes_warning, run_summary
 
     names = [fig] if fig else experiments.figure_names(experiments.load(spec))
     seen = set()
+    warnings = []
     table = Table(title=f"runs of {', '.join(names)} ({profile})")
     for col in ("task", "variant", "seed", "state", "iterations", "last success", "ETA", "error"):
         table.add_column(col)
@@ -512,6 +531,10 @@ def status(
                 continue
             seen.add(r.directory)
             s = run_summary(r.directory)
+            if s["holes"]:
+                warnings.append(
+                    holes_warning(r.directory, "success_rate", s["holes"], "shown as nan")
+                )
             eta = f"{s['eta_s'] / 60:.0f} min" if s["eta_s"] is not None else ""
             table.add_row(
                 r.task,
@@ -524,6 +547,8 @@ def status(
                 s["error"],
             )
     console.print(table)
+    for line in warnings:
+        _one_line(line, "[yellow]warning:[/yellow]")
 
 
 @app.command("table")
@@ -540,7 +565,8 @@ def table_(
     from dldsctl.figures import final_table
 
     figure = _figure(fig, profile, spec)
-    rows = final_table(figure, profile, results)
+    warnings: list[str] = []
+    rows = final_table(figure, profile, results, warnings)
     if not any(r["seeds"] for r in rows):
         raise UsageError(
             f"no finished runs of {fig} ({profile}) under {results}; "
@@ -566,8 +592,9 @@ def table_(
         )
     text = "\n".join(lines)
     console.print(text, markup=False, highlight=False)
-    folder = out or results / "figures"
-    folder.mkdir(parents=True, exist_ok=True)
+    for line in warnings:
+        _one_line(line, "[yellow]warning:[/yellow]")
+    folder = ensure_writable_dir(out or results / "figures", "output directory ")
     (folder / f"{fig}-{profile}-table.md").write_text(text + "\n")
     keys = [
         "task",
@@ -597,7 +624,7 @@ def render(
     """Record the trained policy with MuJoCo's offscreen renderer (MUJOCO_GL=egl by default)."""
     from dldsctl.render import render_run
 
-    _check_writable(out.parent)
+    ensure_writable_dir(out.parent, "output directory ")
     n, successes = render_run(run_dir, episodes, out, every)
     console.print(f"wrote {out}: {n} frames, success per episode: {successes}")
 
@@ -618,6 +645,39 @@ def evaluate(
     console.print(
         f"{run_dir}: success {result.success_rate:.2f} over {result.episodes} deterministic "
         f"episodes, mean return {result.mean_return:.1f}"
+    )
+
+
+@app.command("convert-checkpoint")
+def convert_checkpoint(
+    paths: Annotated[
+        list[Path], typer.Argument(help="Run directories, or folders to search for them.")
+    ],
+) -> None:
+    """Rewrite checkpoints of an older dldsctl (NumPy arrays inside) as tensors only.
+
+    dldsctl reads checkpoints with torch's restricted unpickler, which refuses the NumPy arrays
+    that older checkpoints hold. This converts them once, in place; it admits NumPy's array
+    constructors and nothing else while reading, so a checkpoint that holds any other object
+    is refused here too. The numbers in the file do not change.
+    """
+    from dldsctl import checkpoint
+
+    found = []
+    for path in paths:
+        if not path.exists():
+            raise UsageError(f"{path}: no such file or directory")
+        found += (
+            [path]
+            if (path / checkpoint.FILE).is_file()
+            else sorted(p.parent for p in path.rglob(checkpoint.FILE))
+        )
+    if not found:
+        raise UsageError(f"no {checkpoint.FILE} under {', '.join(map(str, paths))}")
+    converted = sum(checkpoint.convert(d) for d in found)
+    console.print(
+        f"converted {converted} checkpoint(s); {len(found) - converted} already in the "
+        "tensor-only format"
     )
 
 
@@ -652,6 +712,23 @@ def list_(
 
 
 def main() -> None:
-    """Entry point of the `dldsctl` console script."""
+    """Entry point of the `dldsctl` console script.
+
+    Every error a user can cause ends as one line on stderr: UsageError and click's own usage
+    errors with exit code 2, Ctrl-C with exit code 130 (runs left partial, to resume).
+    """
+    from typer.exceptions import TyperException
+
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
-    app()
+    try:
+        code = app(standalone_mode=False)
+    except TyperException as exc:  # click's usage errors: unknown option, missing argument, …
+        ctx = getattr(exc, "ctx", None)
+        hint = f" (see: {ctx.command_path} --help)" if ctx is not None else ""
+        if exc.format_message():  # empty for a bare `dldsctl`, which prints its help
+            _one_line(f"{exc.format_message()}{hint}")
+        code = getattr(exc, "exit_code", 2)
+    except typer.Abort:
+        _one_line("interrupted", "stopped:")
+        code = 130
+    sys.exit(code if isinstance(code, int) else 0)

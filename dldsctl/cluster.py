@@ -97,16 +97,36 @@ def write_back(directory: Path, files: dict[str, bytes]) -> None:
             (directory / name).unlink(missing_ok=True)
 
 
+class DaskBackend:
+    """Runs as futures on a dask.distributed cluster (``submit_dask``); Ctrl-C cancels them.
+
+    ``remote`` replaces the function that runs on the worker (tests use it to misbehave).
+    """
+
+    def __init__(self, client, shared: bool = False, remote: Callable | None = None) -> None:
+        self.client, self.shared, self.remote = client, shared, remote
+        self.futures: list = []
+        self.stopping = False
+
+    def submit(self, jobs: list[Job], report: Callable[[Outcome], None]) -> None:
+        submit_dask(jobs, report, self.client, self.shared, self.remote, self.futures)
+
+    def interrupt(self, force: bool) -> None:
+        self.stopping = True
+        self.client.cancel(list(self.futures), force=True)
+
+
 def submit_dask(
     jobs: list[Job],
     report: Callable[[Outcome], None],
     client,
     shared: bool = False,
     remote: Callable | None = None,
+    submitted: list | None = None,
 ) -> None:
     """Submit every job as a future and report outcomes as they complete.
 
-    ``remote`` replaces the function that runs on the worker (tests use it to misbehave).
+    ``submitted`` receives the futures as they are made (so that they can be cancelled).
     """
     from distributed import Variable, as_completed
 
@@ -125,8 +145,13 @@ def submit_dask(
             }
             fut = client.submit(remote or run_remote, job.cfg, files, key, pure=False, key=key)
         futures[fut] = job
+        if submitted is not None:
+            submitted.append(fut)
     for fut in as_completed(list(futures)):
         job = futures[fut]
+        if fut.cancelled():
+            report(Outcome(job.name, "interrupted", "cancelled by Ctrl-C"))
+            continue
         try:
             outcome, files = fut.result()
         except Exception as exc:  # KilledWorker, deserialisation errors, …

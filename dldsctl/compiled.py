@@ -13,10 +13,6 @@ default: the committed results are eager runs.
 
 from __future__ import annotations
 
-import shutil
-import sysconfig
-from pathlib import Path
-
 import torch
 from torch import Tensor, nn
 from torch.func import functional_call, grad_and_value
@@ -24,13 +20,6 @@ from torch.func import functional_call, grad_and_value
 from dldsctl.optim import FlatAdam
 from dldsctl.policies.base import KStepPolicy
 from dldsctl.ppo import LossSettings, minibatch_loss
-
-
-def compiler_available() -> bool:
-    """Whether torch.compile's CPU backend (inductor) can build its kernels here: a C++
-    compiler on PATH and Python's C headers (its C++ wrapper includes Python.h)."""
-    headers = Path(sysconfig.get_paths()["include"]) / "Python.h"
-    return any(shutil.which(name) for name in ("g++", "c++")) and headers.exists()
 
 
 class _Loss(nn.Module):

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
 from typing import Any
 
-from dldsctl.errors import UsageError
+from dldsctl.errors import UsageError, closest
 
 #: Keys every algorithm takes, with the paper's Appendix C values as defaults.
 BASE_DEFAULTS: dict[str, Any] = {
@@ -117,6 +119,28 @@ def variant_name(algo: str, overrides: dict[str, Any], defaults: dict[str, Any])
     return "_".join(parts)
 
 
+@dataclass
+class Schedule:
+    """How a budget of env steps splits into iterations of whole episodes."""
+
+    rounds: int  # episodes per env per iteration
+    steps_per_iteration: int
+    iterations: int
+
+    @staticmethod
+    def of(cfg: dict[str, Any]) -> Schedule:
+        per_round = cfg["num_envs"] * cfg["episode_length"]
+        rounds = max(1, math.ceil(cfg["batch_size"] / per_round))
+        steps = rounds * per_round
+        return Schedule(rounds, steps, max(1, math.ceil(cfg["total_steps"] / steps)))
+
+    def evaluates_at(self, iteration: int, cfg: dict[str, Any]) -> bool:
+        """Whether ``iteration`` is evaluated: every ``eval_every`` iterations and at the last."""
+        every, episodes = cfg["eval_every"], cfg["eval_episodes"]
+        last = iteration == self.iterations
+        return bool(episodes and every and (iteration % every == 0 or last))
+
+
 #: Budget of `dldsctl run` when --steps is not given: a few minutes on 2 cores.
 DEFAULT_STEPS = 50_000
 #: Metaworld refuses to step past 500 steps per episode.
@@ -130,6 +154,26 @@ def defaults_for(algo: str) -> dict[str, Any]:
     return {**BASE_DEFAULTS, **get_algorithm(algo).options}
 
 
+#: Keys that say which run a config is (beside the training keys), with their types.
+IDENTITY_KEYS: dict[str, type] = {
+    "algo": str,
+    "task": str,
+    "task_requested": str,
+    "seed": int,
+    "total_steps": int,
+    "experiment": str,
+    "variant": str,
+    "device": str,
+}
+DEVICES = ("cpu", "cuda")
+
+
+def variant_of(cfg: dict[str, Any]) -> str:
+    """The variant name a config's own keys give (its non-default training keys, sorted)."""
+    defaults = defaults_for(cfg["algo"])
+    return variant_name(cfg["algo"], {k: cfg[k] for k in defaults if k in cfg}, defaults)
+
+
 def resolve_config(
     algo: str,
     task: str,
@@ -139,13 +183,9 @@ def resolve_config(
     experiment: str = "default",
     device: str = "cpu",
 ) -> dict[str, Any]:
-    """The fully resolved run specification, as written to config.yaml."""
-    from dldsctl.algos import validate_options
-    from dldsctl.compiled import compiler_available
+    """The fully resolved run specification, as written to config.yaml (checked)."""
     from dldsctl.envs import resolve_task
 
-    if steps <= 0:
-        raise UsageError(f"--steps must be positive, got {steps}")
     t = resolve_task(task)
     defaults = defaults_for(algo)
     cfg: dict[str, Any] = {
@@ -160,20 +200,118 @@ def resolve_config(
         **defaults,
         **overrides,
     }
+    return check_config(cfg)
+
+
+def check_config(cfg: Any, where: str = "", rebuild_variant: bool = False) -> dict[str, Any]:
+    """Every check of a run configuration, in one place for the command line, ``run --from``,
+    experiments.yaml and checkpoints: the keys, their types and their ranges.
+
+    ``rebuild_variant`` replaces a stored ``variant`` by the one the config's keys give, so
+    that a config file cannot name its own directory. Returns ``cfg``; raises UsageError
+    (prefixed by ``where``) naming the first bad key.
+    """
+    from dldsctl.algos import REGISTRY, validate_options
+    from dldsctl.envs import resolve_task
+    from dldsctl.store import check_name
+    from dldsctl.toolchain import compiler_available
+
+    def fail(message: str) -> UsageError:
+        return UsageError(f"{where}{message}")
+
+    if not isinstance(cfg, dict):
+        raise fail(f"a run configuration must be a mapping, got {type(cfg).__name__}")
+    algo = cfg.get("algo")
+    if algo not in REGISTRY:
+        raise fail(f"unknown algorithm '{algo}'{closest(str(algo), list(REGISTRY))}")
+    defaults = defaults_for(algo)
+    expected = {**IDENTITY_KEYS, **{k: type(v) for k, v in defaults.items()}}
+    for key in cfg:
+        if key not in expected:
+            raise fail(f"unknown key '{key}' for algorithm '{algo}'")
+    for key, kind in expected.items():
+        if key not in cfg:
+            raise fail(f"missing key '{key}'")
+        if not _has_type(cfg[key], kind):
+            raise fail(f"{key} must be {_KIND_NAMES.get(kind, kind.__name__)}, got {cfg[key]!r}")
+    if rebuild_variant:
+        cfg["variant"] = variant_of(cfg)
+    try:
+        if resolve_task(cfg["task"]).name != cfg["task"]:
+            raise fail(f"task must be a Metaworld 3 name, got '{cfg['task']}'")
+        check_name(cfg["experiment"], "experiment")
+        check_name(cfg["variant"], "variant")
+        for key, low in (("seed", 0), ("total_steps", 1)):
+            if cfg[key] < low:
+                raise fail(f"{key} must be at least {low}, got {cfg[key]}")
+        if cfg["device"] not in DEVICES:
+            raise fail(f"device must be one of {', '.join(DEVICES)}, got '{cfg['device']}'")
+        _check_ranges(cfg)
+        validate_options(cfg)
+    except UsageError as exc:
+        if where and str(exc).startswith(where):
+            raise
+        raise fail(str(exc)) from None
+    if cfg["compile"] and not compiler_available():
+        raise fail(
+            "compile=true needs a C++ compiler (g++ or c++) on PATH and Python's C headers "
+            "(Python.h) for torch.compile"
+        )
+    return cfg
+
+
+_KIND_NAMES = {
+    bool: "true or false",
+    int: "an integer",
+    float: "a number",
+    str: "a string",
+    list: "a list of integers like 64,64",
+}
+
+
+def _has_type(value: Any, kind: type) -> bool:
+    if kind is bool:
+        return isinstance(value, bool)
+    if isinstance(value, bool):
+        return False
+    if kind is float:
+        return isinstance(value, int | float)
+    if kind is list:
+        return isinstance(value, list) and all(
+            isinstance(v, int) and not isinstance(v, bool) for v in value
+        )
+    return isinstance(value, kind)
+
+
+def _check_ranges(cfg: dict[str, Any]) -> None:
+    """The ranges of the training keys; UsageError naming the key."""
+    for key in ("learning_rate", "lds_learning_rate", "clip", "max_grad_norm"):
+        if not (math.isfinite(cfg[key]) and cfg[key] > 0):
+            raise UsageError(f"{key} must be a positive number, got {cfg[key]}")
+    for key in ("entropy_coef", "value_coef"):
+        if not (math.isfinite(cfg[key]) and cfg[key] >= 0):
+            raise UsageError(f"{key} must be a non-negative number, got {cfg[key]}")
+    if not math.isfinite(cfg["init_log_std"]):
+        raise UsageError(f"init_log_std must be a finite number, got {cfg['init_log_std']}")
+    if not 0 < cfg["gamma"] <= 1:
+        raise UsageError(f"gamma must be in (0, 1], got {cfg['gamma']}")
+    if not 0 <= cfg["gae_lambda"] <= 1:
+        raise UsageError(f"gae_lambda must be in [0, 1], got {cfg['gae_lambda']}")
+    if any(width < 1 for width in cfg["hidden_sizes"]):
+        raise UsageError(f"hidden_sizes must be positive widths, got {cfg['hidden_sizes']}")
     for key in ("batch_size", "num_envs", "episode_length", "epochs", "minibatches"):
         if cfg[key] < 1:
             raise UsageError(f"{key} must be at least 1, got {cfg[key]}")
     if cfg["episode_length"] > MAX_EPISODE_LENGTH:
         raise UsageError(f"episode_length must be at most {MAX_EPISODE_LENGTH} (Metaworld's limit)")
+    one_round = cfg["num_envs"] * cfg["episode_length"]
+    if cfg["batch_size"] < one_round:
+        raise UsageError(
+            f"batch_size {cfg['batch_size']} is below one round of num_envs × episode_length = "
+            f"{one_round} env steps (an iteration collects whole episodes of every env)"
+        )
     for key in ("eval_every", "eval_episodes"):
         if cfg[key] < 0:
             raise UsageError(f"{key} must be non-negative, got {cfg[key]}")
     if cfg["credit"] not in CREDIT_CHOICES:
         raise UsageError(f"credit must be one of {', '.join(CREDIT_CHOICES)}, got {cfg['credit']}")
-    if cfg["compile"] and not compiler_available():
-        raise UsageError(
-            "compile=true needs a C++ compiler (g++ or c++) on PATH and Python's C headers "
-            "(Python.h) for torch.compile"
-        )
-    validate_options(cfg)
-    return cfg

@@ -16,12 +16,18 @@ def closest(name: str, choices: list[str], n: int = 3) -> str:
     return f" (did you mean {', '.join(near)}?)" if near else ""
 
 
-def ensure_writable_dir(directory: Path, what: str = "") -> None:
-    """Create ``directory`` if needed and prove it writable; UsageError otherwise."""
+def ensure_writable_dir(directory: Path, what: str = "") -> Path:
+    """Create ``directory`` if needed and prove it writable; UsageError otherwise.
+
+    The probe is a temporary file of a name no other process shares, so two commands writing
+    into one directory at once do not trip over each other's probe.
+    """
+    import tempfile
+
     try:
         directory.mkdir(parents=True, exist_ok=True)
-        probe = directory / ".write-test"
-        probe.touch()
-        probe.unlink()
+        with tempfile.NamedTemporaryFile(dir=directory, prefix=".write-test-"):
+            pass
     except OSError as exc:
         raise UsageError(f"cannot write to {what}{directory}: {exc.strerror or exc}") from None
+    return directory

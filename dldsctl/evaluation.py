@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from dldsctl.envs import EnvBatch
+from dldsctl.envs import OBS_DIM, EnvBatch
 from dldsctl.errors import UsageError
 from dldsctl.policies.base import KStepPolicy
 from dldsctl.sampler import Round, RunningNorm, collect_round
@@ -22,19 +22,25 @@ def load_trained(run_dir: Path) -> tuple[dict[str, Any], KStepPolicy, RunningNor
     """The config, policy and observation normaliser of a run's latest checkpoint."""
     import torch
 
-    from dldsctl.runner import build_policy, load_checkpoint
+    from dldsctl import checkpoint
+    from dldsctl.config import check_config, with_added_keys
+    from dldsctl.runner import build_policy
 
-    state = load_checkpoint(run_dir) if run_dir.is_dir() else None
+    state = checkpoint.load(run_dir) if run_dir.is_dir() else None
     if state is None:
         raise UsageError(f"{run_dir}: no checkpoint.pt (not a run directory?)")
-    cfg = state["config"]
+    path = run_dir / checkpoint.FILE
+    cfg = check_config(with_added_keys(state["config"]), f"{path}: its config: ")
     torch.set_num_threads(1)
     policy = build_policy(cfg)
-    policy.load_state_dict(state["policy"])
-    norm = None
-    if state["norm"] is not None:
-        norm = RunningNorm(len(state["norm"]["mean"]))
-        norm.load_state_dict(state["norm"])
+    norm = RunningNorm(OBS_DIM) if state["norm"] is not None else None
+    try:
+        policy.load_state_dict(state["policy"])
+        if norm is not None:
+            norm.load_state_dict(state["norm"])
+    except (RuntimeError, KeyError, TypeError, ValueError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise checkpoint.CheckpointError(f"{path}: does not fit its own config ({first})") from None
     return cfg, policy, norm
 
 

@@ -7,18 +7,24 @@ to its workers.
 
 from __future__ import annotations
 
+import contextlib
+import json
+import signal
+import subprocess
+import sys
 import threading
 import traceback
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from dldsctl import store
+from dldsctl.errors import UsageError
 
 
 @dataclass
@@ -35,7 +41,7 @@ class Job:
 @dataclass
 class Outcome:
     name: str
-    status: str  # done / skipped / locked / failed
+    status: str  # done / skipped / locked / refused / failed / interrupted
     message: str = ""
     last: dict[str, Any] | None = None
     pid: int | None = None  # the process that ran it
@@ -68,8 +74,16 @@ def _stop_when_orphaned(on_iteration=None):
     return check
 
 
-def run_job(cfg: dict[str, Any], directory: Path, on_iteration=None) -> Outcome:
-    """Run one job in this process: lock, train (or resume), record any failure in error.log."""
+def run_job(
+    cfg: dict[str, Any],
+    directory: Path,
+    on_iteration: Callable[[dict[str, Any]], None] | None = None,
+) -> Outcome:
+    """Run one job in this process: lock, train (or resume), record any failure in error.log.
+
+    Ctrl-C (KeyboardInterrupt) leaves the run partial, not failed: the iteration in progress is
+    dropped and the run resumes from its last checkpoint.
+    """
     import os
 
     import torch
@@ -91,6 +105,8 @@ def run_job(cfg: dict[str, Any], directory: Path, on_iteration=None) -> Outcome:
                 )
         last = train(cfg, directory, _stop_when_orphaned(on_iteration))
         return Outcome(name, "done", last=last, pid=os.getpid())
+    except KeyboardInterrupt:
+        return Outcome(name, "interrupted", "stopped by Ctrl-C; resumes", pid=os.getpid())
     except BaseException as exc:  # noqa: BLE001 - a run's failure must never reach the others
         (directory / "error.log").write_text(traceback.format_exc())
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
@@ -99,13 +115,35 @@ def run_job(cfg: dict[str, Any], directory: Path, on_iteration=None) -> Outcome:
         lock.release()
 
 
+def refusal(job: Job) -> str | None:
+    """Why a run's directory cannot be resumed as it is (a one-line message), or None.
+
+    Reads the checkpoint as training would (tensors only, never code) and checks that
+    metrics.csv holds every row the checkpoint covers, before any run starts.
+    """
+    from dldsctl.runner import load_resumable
+
+    d = job.directory
+    try:
+        if (d / "config.yaml").exists():
+            store.read_config(d)
+        load_resumable(d)
+    except UsageError as exc:
+        return str(exc)
+    return None
+
+
 def plan(jobs: Iterable[Job]) -> tuple[list[Job], list[Outcome]]:
-    """Split jobs into those to run and those already finished or locked."""
+    """Split jobs into those to run and those already finished, locked or refused."""
     todo, skipped = [], []
     for job in jobs:
         d = job.directory
         if (d / "done").exists() and (d / "config.yaml").exists():
-            stored = store.read_config(d)
+            try:
+                stored = store.read_config(d)
+            except UsageError as exc:
+                skipped.append(Outcome(job.name, "refused", str(exc)))
+                continue
             if stored.get("total_steps", 0) >= job.cfg["total_steps"] and _same_run(
                 stored, job.cfg
             ):
@@ -119,26 +157,98 @@ def plan(jobs: Iterable[Job]) -> tuple[list[Job], list[Outcome]]:
                 Outcome(job.name, "locked", "another dldsctl process is writing this run")
             )
             continue
+        reason = refusal(job)
+        if reason is not None:
+            skipped.append(Outcome(job.name, "refused", reason))
+            continue
         todo.append(job)
     return todo, skipped
 
 
-Submit = Callable[[list[Job], Callable[[Outcome], None]], None]
+class Backend(Protocol):
+    """Where runs execute: ``submit`` runs them and reports each outcome as it completes;
+    ``interrupt`` (called from the main thread on Ctrl-C) makes ``submit`` return soon,
+    ``force`` on a second Ctrl-C."""
+
+    def submit(self, jobs: list[Job], report: Callable[[Outcome], None]) -> None: ...
+
+    def interrupt(self, force: bool) -> None: ...
 
 
-def submit_local(jobs: list[Job], report: Callable[[Outcome], None], n_jobs: int) -> None:
-    """Run jobs in joblib worker processes; ``report`` receives each outcome as it completes."""
-    from joblib import Parallel, delayed
+#: The last line a worker process prints: this marker and its Outcome as JSON.
+OUTCOME_MARKER = "dldsctl-outcome "
 
-    if n_jobs == 1:
-        for job in jobs:
-            report(run_job(job.cfg, job.directory))
-        return
-    results = Parallel(n_jobs=n_jobs, return_as="generator_unordered")(
-        delayed(run_job)(job.cfg, job.directory) for job in jobs
-    )
-    for outcome in results:
-        report(outcome)
+
+class LocalBackend:
+    """Every run in a process of its own (``python -m dldsctl.worker``), at most ``n_jobs`` at
+    once, dispatched by joblib's threading backend.
+
+    A run whose process dies (a segfault, SIGKILL, out of memory) fails alone: the others go
+    on. Worker processes run in their own session, so Ctrl-C reaches them once, forwarded by
+    ``interrupt``.
+    """
+
+    def __init__(self, n_jobs: int) -> None:
+        self.n_jobs = n_jobs
+        self.stopping = threading.Event()
+        self.lock = threading.Lock()
+        self.children: dict[str, subprocess.Popen] = {}
+
+    def submit(self, jobs: list[Job], report: Callable[[Outcome], None]) -> None:
+        from joblib import Parallel, delayed
+
+        outcomes = Parallel(n_jobs=self.n_jobs, backend="threading", return_as="generator")(
+            delayed(self.run_in_process)(job) for job in jobs
+        )
+        for outcome in outcomes:
+            report(outcome)
+
+    def run_in_process(self, job: Job) -> Outcome:
+        with self.lock:
+            if self.stopping.is_set():
+                return Outcome(job.name, "interrupted", "not started")
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "dldsctl.worker"],
+                stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+                start_new_session=True,
+            )
+            self.children[job.name] = proc
+        request = json.dumps({"cfg": job.cfg, "directory": str(job.directory)})
+        out, err = proc.communicate(request)
+        with self.lock:
+            del self.children[job.name]
+        for line in reversed(out.splitlines()):
+            if line.startswith(OUTCOME_MARKER):
+                return Outcome(**json.loads(line[len(OUTCOME_MARKER) :]))
+        if self.stopping.is_set():
+            return Outcome(job.name, "interrupted", "stopped by Ctrl-C; resumes", pid=proc.pid)
+        how = (
+            f"its process was killed by {signal.Signals(-proc.returncode).name}"
+            if proc.returncode < 0
+            else f"its process exited with code {proc.returncode}"
+        )
+        log = job.directory / "error.log"
+        if job.directory.is_dir():
+            log.write_text(f"{how} before it reported back\n{err[-20000:]}")
+        return Outcome(job.name, "failed", how, pid=proc.pid)
+
+    def interrupt(self, force: bool) -> None:
+        with self.lock:
+            self.stopping.set()
+            for proc in self.children.values():
+                with contextlib.suppress(ProcessLookupError):
+                    proc.send_signal(signal.SIGKILL if force else signal.SIGINT)
+
+
+class Interrupted(Exception):
+    """Ctrl-C stopped the runs; ``outcomes`` says where each one stands."""
+
+    def __init__(self, outcomes: list[Outcome]) -> None:
+        super().__init__("interrupted")
+        self.outcomes = outcomes
 
 
 def progress_fields(last: dict[str, Any] | None) -> dict[str, Any]:
@@ -161,16 +271,20 @@ def progress_from_store(job: Job) -> dict[str, Any] | None:
 
 def execute(
     jobs: list[Job],
-    submit: Submit,
+    backend: Backend,
     console: Console,
     progress_of: Callable[[Job], dict[str, Any] | None] = progress_from_store,
 ) -> list[Outcome]:
-    """Run ``jobs`` through ``submit`` with one progress line per run; returns every outcome."""
-    from dldsctl.runner import Schedule
+    """Run ``jobs`` on ``backend`` with one progress line per run; returns every outcome.
+
+    Ctrl-C stops every run at a clean point (a second Ctrl-C at once) and raises Interrupted.
+    """
+    from dldsctl.config import Schedule
 
     todo, outcomes = plan(jobs)
     for o in outcomes:
-        console.print(f"[dim]{o.name}: {o.message}, skipped[/dim]")
+        if o.status != "refused":
+            console.print(f"[dim]{o.name}: {o.message}, skipped[/dim]")
     if not todo:
         return outcomes
     finished: list[Outcome] = []
@@ -178,7 +292,7 @@ def execute(
 
     def worker() -> None:
         try:
-            submit(todo, finished.append)
+            backend.submit(todo, finished.append)
         except BaseException as exc:  # noqa: BLE001 - reported below, others kept
             error.append(exc)
 
@@ -204,24 +318,52 @@ def execute(
             )
         thread = threading.Thread(target=worker, daemon=True)
         thread.start()
-        while thread.is_alive():
-            thread.join(0.5)
-            for job in todo:
-                fields = progress_fields(progress_of(job))
-                progress.update(ids[job.name], completed=fields["it"], **fields)
+        try:
+            while thread.is_alive():
+                thread.join(0.5)
+                for job in todo:
+                    fields = progress_fields(progress_of(job))
+                    progress.update(ids[job.name], completed=fields["it"], **fields)
+        except KeyboardInterrupt:
+            _stop(backend, thread)
+            interrupted = True
+        else:
+            interrupted = False
     done_names = {o.name for o in finished}
     for job in todo:
         if job.name not in done_names:
             reason = f"{type(error[0]).__name__}: {error[0]}" if error else "did not report back"
-            finished.append(Outcome(job.name, "failed", reason))
+            finished.append(Outcome(job.name, "interrupted" if interrupted else "failed", reason))
+    if interrupted:
+        raise Interrupted(outcomes + finished)
     return outcomes + finished
+
+
+def _stop(backend: Backend, thread: threading.Thread) -> None:
+    """After Ctrl-C: ask every run to stop and wait for them; a second Ctrl-C forces it.
+    Once they have stopped, further Ctrl-C is ignored while the command reports and exits."""
+    backend.interrupt(force=False)
+    while thread.is_alive():
+        try:
+            thread.join(0.2)
+        except KeyboardInterrupt:
+            backend.interrupt(force=True)
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def summary_table(outcomes: list[Outcome]) -> Table:
     table = Table(title="runs")
     for col in ("run", "status", "iterations", "env steps", "success", "eval success", "note"):
         table.add_column(col)
-    style = {"done": "green", "skipped": "dim", "locked": "yellow", "failed": "red"}
+    style = {
+        "done": "green",
+        "skipped": "dim",
+        "locked": "yellow",
+        "failed": "red",
+        "refused": "red",
+        "interrupted": "yellow",
+    }
     for o in sorted(outcomes, key=lambda o: o.name):
         last = o.last or {}
         table.add_row(

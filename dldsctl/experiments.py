@@ -95,6 +95,7 @@ def resolve_figure(
     """Validate figure ``name`` and resolve it for ``profile``."""
     from dldsctl.algos import REGISTRY
     from dldsctl.config import defaults_for, parse_value
+    from dldsctl.store import check_name
 
     where = str(path)
     profiles = _expect(f"{where}: profiles", _field(where, doc, "profiles"), dict, "a mapping")
@@ -103,6 +104,10 @@ def resolve_figure(
         raise UsageError(f"{where}: no figure '{name}'{closest(name, list(figures))}")
     if profile not in profiles:
         raise UsageError(f"{where}: no profile '{profile}'{closest(profile, list(profiles))}")
+    try:
+        check_name(profile, "profile")  # the experiment folder of the profile's runs
+    except UsageError as exc:
+        raise SpecError(f"{where}: profiles: {exc}") from None
     fw = f"{where}: {name}"
     fig = _expect(fw, figures[name], dict, "a mapping")
     metric = _expect(f"{fw}.metric", _field(fw, fig, "metric"), str, "a string")

@@ -83,7 +83,9 @@ def extract(
             seg = y[a : b + 1]
             x, d = seg[:-1] - seg[-1], seg[1:] - seg[:-1]
             closed.append(np.linalg.lstsq(x, d, rcond=None)[0].T)  # minimum-norm fallback
-    return Extraction(demo=demo, y=y, units=fits, least_squares=closed, seconds=seconds)
+    ex = Extraction(demo=demo, y=y, units=fits, least_squares=closed, seconds=seconds)
+    check_finite(ex)
+    return ex
 
 
 def _eig_list(r: np.ndarray) -> list:
@@ -126,19 +128,43 @@ def to_json(ex: Extraction) -> dict:
     }
 
 
-def write_fit(ex: Extraction, out: Path) -> list[Path]:
-    """Write fit.json, fit.npz and fit.png into ``out``; returns the paths written."""
-    from dldsctl.plots import plot_extraction
+def check_finite(ex: Extraction) -> None:
+    """UsageError when the fit produced NaN or infinite numbers (nothing is written then)."""
+    numbers = [ex.total_one_step_mse()] + [ex.rollout_mse(j) for j in range(len(ex.units))]
+    for u in ex.units:
+        numbers += [*u.r.ravel(), *u.q.ravel(), *u.lam.ravel(), *u.goal, u.one_step_mse]
+    if not np.all(np.isfinite(numbers)):
+        scale = float(np.abs(ex.y).max())
+        raise UsageError(
+            f"{ex.demo}: the fit gave NaN or infinite numbers (the demo's values reach "
+            f"{scale:.3g}; dLDS expects positions in metres, of order 1)"
+        )
 
-    ensure_writable_dir(out)
-    paths = [out / "fit.json", out / "fit.npz", out / "fit.png"]
-    paths[0].write_text(json.dumps(to_json(ex), indent=2))
+
+def write_fit(ex: Extraction, out: Path) -> list[Path]:
+    """Write fit.json, fit.npz and fit.png into ``out``; returns the paths written.
+
+    Everything is computed (and checked finite) before the first file is written, so a
+    failure leaves no partial set of files behind.
+    """
+    import io
+
+    from dldsctl.plots import plot_extraction
+    from dldsctl.store import write_atomic
+
+    document = json.dumps(to_json(ex), indent=2, allow_nan=False).encode()
+    arrays = io.BytesIO()
     np.savez(
-        paths[1],
+        arrays,
         Q=np.stack([u.q for u in ex.units]),
         Lambda=np.stack([u.lam for u in ex.units]),
         R=np.stack([u.r for u in ex.units]),
         segments=np.array([[u.start, u.end] for u in ex.units]),
     )
-    plot_extraction(ex, paths[2])
+    picture = io.BytesIO()
+    plot_extraction(ex, picture)
+    ensure_writable_dir(out, "output directory ")
+    paths = [out / "fit.json", out / "fit.npz", out / "fit.png"]
+    for path, data in zip(paths, (document, arrays.getvalue(), picture.getvalue()), strict=True):
+        write_atomic(path, data)
     return paths

@@ -10,6 +10,7 @@ import numpy as np
 
 from dldsctl import results as res
 from dldsctl import store
+from dldsctl.errors import ensure_writable_dir
 from dldsctl.experiments import Figure
 
 
@@ -36,22 +37,41 @@ def missing_runs(refs: list[RunRef]) -> list[RunRef]:
     return [r for r in refs if res.load_metrics(r.directory) is None]
 
 
-def draw(figure: Figure, profile: str, results: Path, out: Path) -> tuple[list[Path], list[RunRef]]:
-    """Plot what exists; returns the files written and the runs that have no metrics yet."""
+@dataclass
+class Drawing:
+    """What ``draw`` made: the files, the runs without metrics, and one warning line per run
+    whose plotted metric has holes (left out of its curve)."""
+
+    paths: list[Path]
+    missing: list[RunRef]
+    warnings: list[str]
+
+
+def draw(figure: Figure, profile: str, results: Path, out: Path) -> Drawing:
+    """Plot what exists (into ``out``, created if need be)."""
     from dldsctl.plots import plot_figure
 
     refs = runs_of(figure, profile, results)
     panels: dict[str, list] = {}
     rows = []
+    warnings = []
     for task in figure.tasks:
         for v in figure.variants:
-            frames = [
-                f
-                for r in refs
-                if r.task == task
-                and r.variant == v.name
-                and (f := res.load_metrics(r.directory)) is not None
-            ]
+            frames = []
+            for r in refs:
+                if r.task != task or r.variant != v.name:
+                    continue
+                frame = res.load_metrics(r.directory)
+                if frame is None:
+                    continue
+                frames.append(frame)
+                holes = res.metric_holes(r.directory, frame, figure.metric)
+                if holes:
+                    warnings.append(
+                        res.holes_warning(
+                            r.directory, figure.metric, holes, "those points are left out"
+                        )
+                    )
             c = res.curve(frames, figure.metric)
             if c is None:
                 continue
@@ -73,8 +93,8 @@ def draw(figure: Figure, profile: str, results: Path, out: Path) -> tuple[list[P
                 )
     missing = missing_runs(refs)
     if not panels:
-        return [], missing
-    out.mkdir(parents=True, exist_ok=True)
+        return Drawing([], missing, warnings)
+    ensure_writable_dir(out, "output directory ")
     stem = out / f"{figure.name}-{profile}"
     paths = plot_figure(figure.title, figure.metric, panels, stem)
     sidecar = stem.with_suffix(".csv")
@@ -95,11 +115,17 @@ def draw(figure: Figure, profile: str, results: Path, out: Path) -> tuple[list[P
             ]
         )
         w.writerows(rows)
-    return [*paths, sidecar], missing
+    return Drawing([*paths, sidecar], missing, warnings)
 
 
-def final_table(figure: Figure, profile: str, results: Path) -> list[dict]:
-    """Final success rate (or metric) per task and variant: mean and IQM with 95% CIs."""
+def final_table(
+    figure: Figure, profile: str, results: Path, warnings: list[str] | None = None
+) -> list[dict]:
+    """Final success rate (or metric) per task and variant: mean and IQM with 95% CIs.
+
+    ``warnings`` receives one line per run whose final value comes from an earlier row than
+    its last because the cells after it are empty or NaN.
+    """
     out = []
     for task in figure.tasks:
         for v in figure.variants:
@@ -107,8 +133,13 @@ def final_table(figure: Figure, profile: str, results: Path) -> list[dict]:
             for seed in range(figure.seeds):
                 d = results / profile / task / v.name / f"seed-{seed}"
                 frame = res.load_metrics(d)
-                if frame is not None and store.run_state(d) == "done":
-                    values.append(res.final_value(frame, figure.metric))
+                if frame is None or store.run_state(d) != "done":
+                    continue
+                value, warning = res.final_value(d, frame, figure.metric)
+                if warning and warnings is not None:
+                    warnings.append(warning)
+                if value is not None:
+                    values.append(value)
             if not values:
                 out.append({"task": task, "variant": v.label, "seeds": 0})
                 continue

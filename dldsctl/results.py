@@ -10,6 +10,7 @@ import pandas as pd
 from scipy import stats
 
 from dldsctl import store
+from dldsctl.errors import UsageError
 
 BOOTSTRAP_RESAMPLES = 2000
 
@@ -20,6 +21,39 @@ def load_metrics(directory: Path) -> pd.DataFrame | None:
         return None
     frame = pd.read_csv(path)
     return frame if len(frame) else None
+
+
+#: Columns filled only at the iterations that evaluate (``eval_every`` and the last).
+EVAL_COLUMNS = ("eval_success_rate", "eval_return")
+
+
+def metric_holes(directory: Path, frame: pd.DataFrame, metric: str) -> list[int]:
+    """Iterations whose ``metric`` cell is empty or NaN although the run writes one there.
+
+    Training columns are written at every iteration; the evaluation columns where the run's
+    config.yaml schedules an evaluation (not checked for a run without a readable config).
+    """
+    missing = frame[metric].isna()
+    if metric in EVAL_COLUMNS:
+        from dldsctl.config import Schedule
+
+        try:
+            cfg = store.read_config(directory)
+            schedule = Schedule.of(cfg)
+            expected = frame["iteration"].map(lambda i: schedule.evaluates_at(int(i), cfg))
+        except (UsageError, KeyError, TypeError, ValueError):
+            return []
+        missing &= expected.astype(bool)
+    return [int(i) for i in frame.loc[missing, "iteration"]]
+
+
+def holes_warning(directory: Path, metric: str, holes: list[int], consequence: str) -> str:
+    """One line: which iterations of which file lack ``metric``, and what that does."""
+    shown = ", ".join(map(str, holes[:8])) + (", …" if len(holes) > 8 else "")
+    return (
+        f"{directory / 'metrics.csv'}: {metric} is empty or NaN at iteration(s) {shown}; "
+        f"{consequence}"
+    )
 
 
 def bootstrap_ci(
@@ -89,18 +123,41 @@ def curve(frames: list[pd.DataFrame], metric: str) -> Curve | None:
     return Curve(grid, values.mean(0), low, high, values.shape[0])
 
 
-def final_value(frame: pd.DataFrame, metric: str) -> float:
-    """The run's final value: for success rates the last deterministic evaluation if any."""
-    if metric == "success_rate" and frame["eval_success_rate"].notna().any():
-        return float(frame["eval_success_rate"].dropna().iloc[-1])
-    return float(frame[metric].dropna().iloc[-1])
+def final_column(directory: Path, frame: pd.DataFrame, metric: str) -> str:
+    """The column a run's final value comes from: for success rates the deterministic
+    evaluation, if the run has one or its config schedules one."""
+    if metric != "success_rate":
+        return metric
+    if frame["eval_success_rate"].notna().any():
+        return "eval_success_rate"
+    try:
+        cfg = store.read_config(directory)
+        evaluates = bool(cfg["eval_every"] and cfg["eval_episodes"])
+    except (UsageError, KeyError):
+        evaluates = False
+    return "eval_success_rate" if evaluates else metric
+
+
+def final_value(directory: Path, frame: pd.DataFrame, metric: str) -> tuple[float | None, str]:
+    """The run's final value (None if it has none) and a warning line ("" if all is well):
+    the last filled cell of ``final_column``, named when cells after it are empty or NaN."""
+    column = final_column(directory, frame, metric)
+    filled = frame.loc[frame[column].notna()]
+    last = filled["iteration"].max() if len(filled) else 0
+    holes = [h for h in metric_holes(directory, frame, column) if h > last]
+    if not len(filled):
+        return None, holes_warning(directory, column, holes, "the run is left out of the table")
+    warning = holes_warning(directory, column, holes, "the table uses the last value before them")
+    return float(filled[column].iloc[-1]), warning if holes else ""
 
 
 def run_summary(directory: Path) -> dict:
-    """State, iterations, last success rate, ETA and error line of one run directory."""
+    """State, iterations, last success rate, ETA, error line and the iterations whose success
+    rate is missing (``holes``) of one run directory."""
     state = store.run_state(directory)
-    out = {"state": state, "iterations": 0, "success": None, "eta_s": None, "error": ""}
+    out: dict = {"state": state, "iterations": 0, "success": None, "eta_s": None, "error": ""}
     frame = load_metrics(directory)
+    out["holes"] = metric_holes(directory, frame, "success_rate") if frame is not None else []
     if frame is not None:
         out["iterations"] = int(frame["iteration"].iloc[-1])
         out["success"] = float(frame["success_rate"].iloc[-1])

@@ -9,39 +9,25 @@ number, so the resumed CSV equals that of an uninterrupted run (wall-clock colum
 
 from __future__ import annotations
 
-import io
 import math
+import signal
 import time
-from dataclasses import dataclass
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from dldsctl import store
+from dldsctl import checkpoint, store
 from dldsctl.algos import get_algorithm
 from dldsctl.compiled import CompiledMinibatchStep
+from dldsctl.config import Schedule
 from dldsctl.envs import OBS_DIM, EnvBatch
 from dldsctl.policies.base import KStepPolicy
 from dldsctl.ppo import Batch, LossSettings, make_optimizer, ppo_update
 from dldsctl.sampler import RunningNorm, collect_round
-
-
-@dataclass
-class Schedule:
-    """How a budget of env steps splits into iterations of whole episodes."""
-
-    rounds: int  # episodes per env per iteration
-    steps_per_iteration: int
-    iterations: int
-
-    @staticmethod
-    def of(cfg: dict[str, Any]) -> Schedule:
-        per_round = cfg["num_envs"] * cfg["episode_length"]
-        rounds = max(1, math.ceil(cfg["batch_size"] / per_round))
-        steps = rounds * per_round
-        return Schedule(rounds, steps, max(1, math.ceil(cfg["total_steps"] / steps)))
 
 
 def build_policy(cfg: dict[str, Any]) -> KStepPolicy:
@@ -165,9 +151,7 @@ class Trainer:
 
     def evaluates_at(self, iteration: int) -> bool:
         """Whether ``iteration`` is evaluated: every ``eval_every`` iterations and at the last."""
-        every, episodes = self.cfg["eval_every"], self.cfg["eval_episodes"]
-        last = iteration == self.schedule.iterations
-        return bool(episodes and every and (iteration % every == 0 or last))
+        return self.schedule.evaluates_at(iteration, self.cfg)
 
     def maybe_evaluate(self) -> tuple[float | str, float | str]:
         """Deterministic episodes on a separate env stream every ``eval_every`` iterations."""
@@ -206,40 +190,83 @@ class Trainer:
             self.eval_envs.close()
 
 
-def save_checkpoint(directory: Path, trainer: Trainer) -> None:
-    buf = io.BytesIO()
-    torch.save(trainer.state_dict(), buf)
-    store.write_atomic(directory / "checkpoint.pt", buf.getvalue())
+class DivergedError(RuntimeError):
+    """Training produced a non-finite loss or parameter: the run stops before acting on it."""
 
 
-def load_checkpoint(directory: Path) -> dict[str, Any] | None:
-    path = directory / "checkpoint.pt"
-    if not path.exists():
-        return None
-    return torch.load(path, weights_only=False)
+def check_finite(trainer: Trainer, row: dict[str, Any]) -> None:
+    """Stop a run whose losses or parameters turned NaN or infinite (before MuJoCo sees the
+    actions of such a policy and before such a state is checkpointed)."""
+    bad = [k for k in ("policy_loss", "value_loss") if not math.isfinite(row[k])]
+    if not bad and not bool(torch.isfinite(trainer.optimizer.flat).all()):
+        bad = ["parameters"]
+    if bad:
+        raise DivergedError(
+            f"training diverged at iteration {row['iteration']}: {' and '.join(bad)} "
+            f"non-finite (NaN or inf); stopped before writing that iteration "
+            f"(try a smaller learning_rate)"
+        )
 
 
-def train(cfg: dict[str, Any], directory: Path, on_iteration=None) -> dict[str, Any]:
+def load_resumable(
+    directory: Path,
+) -> tuple[dict[str, Any] | None, list[dict[str, str]]]:
+    """The checkpoint of ``directory`` and the metrics rows it covers, both checked.
+
+    Raises CheckpointError / StoreError (one line naming the file) when the run cannot resume.
+    """
+    state = checkpoint.load(directory)
+    done = state["iteration"] if state is not None else 0
+    return state, store.rows_to_resume(directory, done)
+
+
+@contextmanager
+def interrupts_deferred() -> Iterator[None]:
+    """Hold Ctrl-C back while the run's files are written: a SIGINT that arrives inside the
+    block raises KeyboardInterrupt after it, so metrics.csv and checkpoint.pt agree. (Signal
+    handlers belong to the main thread; in any other thread this does nothing.)"""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: pending.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if pending:
+        raise KeyboardInterrupt
+
+
+def train(
+    cfg: dict[str, Any],
+    directory: Path,
+    on_iteration: Callable[[dict[str, Any]], None] | None = None,
+) -> dict[str, Any]:
     """Run (or resume) ``cfg`` in ``directory`` until its budget; returns the last CSV row."""
     torch.set_num_threads(1)
+    state, kept = load_resumable(directory)
     directory.mkdir(parents=True, exist_ok=True)
     store.write_config(directory, cfg)
     trainer = Trainer(cfg)
-    state = load_checkpoint(directory)
     if state is not None:
         trainer.load_state_dict(state)
     done = trainer.done_iterations
     # a row that was the last of a smaller budget may have been evaluated for that reason only
     stale_eval = 0 < done < trainer.schedule.iterations and not trainer.evaluates_at(done)
-    store.truncate_metrics(directory, done, blank_last_eval=stale_eval)
+    store.rewrite_metrics(directory, kept, blank_last_eval=stale_eval)
     (directory / "error.log").unlink(missing_ok=True)
     (directory / "done").unlink(missing_ok=True)
     row: dict[str, Any] = {}
     try:
         while trainer.done_iterations < trainer.schedule.iterations:
             row = trainer.iteration()
-            store.append_metrics(directory, row)
-            save_checkpoint(directory, trainer)
+            check_finite(trainer, row)
+            with interrupts_deferred():
+                store.append_metrics(directory, row)
+                checkpoint.save(directory, trainer.state_dict())
             if on_iteration is not None:
                 on_iteration(row)
     finally:

@@ -39,11 +39,18 @@ class RunningNorm:
     def __call__(self, x: np.ndarray) -> np.ndarray:
         return np.clip((x - self.mean) / np.sqrt(self.var + 1e-8), -10.0, 10.0)
 
-    def state_dict(self) -> dict:
-        return {"mean": self.mean.copy(), "var": self.var.copy(), "count": self.count}
+    def state_dict(self) -> dict[str, torch.Tensor | float]:
+        """Tensors (float64, exact) and a float, so that a checkpoint holds no NumPy objects."""
+        return {
+            "mean": torch.from_numpy(self.mean.copy()),
+            "var": torch.from_numpy(self.var.copy()),
+            "count": float(self.count),
+        }
 
-    def load_state_dict(self, state: dict) -> None:
-        self.mean, self.var, self.count = state["mean"], state["var"], state["count"]
+    def load_state_dict(self, state: dict[str, torch.Tensor | float]) -> None:
+        self.mean = np.asarray(state["mean"], dtype=np.float64).copy()
+        self.var = np.asarray(state["var"], dtype=np.float64).copy()
+        self.count = float(state["count"])
 
 
 @dataclass

@@ -17,6 +17,7 @@ from typing import Any
 import yaml
 
 from dldsctl.config import with_added_keys
+from dldsctl.errors import UsageError
 
 METRIC_COLUMNS = [
     "iteration",
@@ -48,8 +49,32 @@ WALL_CLOCK_COLUMNS = [
 ]
 
 
+class StoreError(UsageError):
+    """A run directory whose files cannot be used as they are: one line naming the file."""
+
+
+def check_name(value: Any, what: str) -> str:
+    """``value`` as one safe path component of the store; UsageError otherwise.
+
+    Experiment, task and variant names come from users and from files (config.yaml,
+    experiments.yaml): each must stay one folder below its parent, so it may not be empty,
+    contain a separator or a NUL, be ``.``/``..`` or start with a dot (the store's own hidden
+    lock and temporary files).
+    """
+    if not isinstance(value, str) or not value:
+        raise UsageError(f"{what} must be a non-empty name, got {value!r}")
+    if "/" in value or "\\" in value or "\0" in value or value.startswith("."):
+        raise UsageError(f"{what} '{value}' is not a plain folder name (no '/', no leading '.')")
+    return value
+
+
 def run_dir(results: Path, cfg: dict[str, Any]) -> Path:
-    return results / cfg["experiment"] / cfg["task"] / cfg["variant"] / f"seed-{cfg['seed']}"
+    """``results/<experiment>/<task>/<variant>/seed-<n>``: every component a checked name."""
+    seed = cfg["seed"]
+    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+        raise UsageError(f"seed must be a non-negative integer, got {seed!r}")
+    parts = [check_name(cfg[key], key) for key in ("experiment", "task", "variant")]
+    return results.joinpath(*parts, f"seed-{seed}")
 
 
 def write_atomic(path: Path, data: bytes) -> None:
@@ -67,32 +92,79 @@ def write_config(directory: Path, cfg: dict[str, Any]) -> None:
 
 
 def read_config(directory: Path) -> dict[str, Any]:
-    """A run's config.yaml, completed with any keys added since it was written."""
-    return with_added_keys(yaml.safe_load((directory / "config.yaml").read_text()))
+    """A run's config.yaml, completed with any keys added since it was written.
+
+    StoreError (one line naming the file) when it is unreadable, malformed or not a mapping;
+    its keys are checked by ``config.check_config``.
+    """
+    path = directory / "config.yaml"
+    try:
+        stored = yaml.safe_load(path.read_text())
+    except (OSError, UnicodeDecodeError) as exc:
+        raise StoreError(f"{path}: cannot be read ({exc})") from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        line = f" (line {mark.line + 1})" if mark is not None else ""
+        raise StoreError(f"{path}: malformed YAML{line}: {getattr(exc, 'problem', exc)}") from None
+    if not isinstance(stored, dict):
+        raise StoreError(f"{path}: expected a mapping of config keys, got {type(stored).__name__}")
+    return with_added_keys(stored)
 
 
 def read_metrics_rows(directory: Path) -> list[dict[str, str]]:
+    """The complete rows of metrics.csv (a row torn by a crash, with cells missing, is not)."""
     path = directory / "metrics.csv"
     if not path.exists():
         return []
     with open(path, newline="") as f:
-        return list(csv.DictReader(f))
+        return [row for row in csv.DictReader(f) if None not in row.values() and None not in row]
 
 
 #: Columns of the periodic deterministic evaluation.
 EVAL_COLUMNS = ["eval_success_rate", "eval_return"]
 
 
-def truncate_metrics(directory: Path, rows: int, blank_last_eval: bool = False) -> None:
-    """Keep the header and the first ``rows`` rows (those covered by the checkpoint).
+def rows_to_resume(directory: Path, iteration: int) -> list[dict[str, str]]:
+    """The rows 1…``iteration`` of metrics.csv, which a checkpoint at ``iteration`` covers.
+
+    Rows after them (written before a crash hit the checkpoint) and a torn last row (a crash in
+    mid-line) are dropped and made again; a file that lacks any covered row, or whose header or
+    numbering is not dldsctl's, is refused with a StoreError naming it.
+    """
+    path = directory / "metrics.csv"
+    if iteration == 0:
+        return []
+    fix = f"cannot resume the run (delete {directory} to start it over)"
+    if not path.is_file():
+        raise StoreError(f"{path}: missing, but checkpoint.pt covers {iteration} iterations; {fix}")
+    text = path.read_text()
+    lines = text.split("\n")
+    lines.pop()  # the empty string after the final newline, or a torn last row
+    if not lines or lines[0].split(",") != METRIC_COLUMNS:
+        raise StoreError(f"{path}: not a dldsctl metrics file (its header differs); {fix}")
+    rows = list(csv.DictReader(io.StringIO("\n".join(lines) + "\n")))
+    for number, row in enumerate(rows[:iteration], start=1):
+        if None in row.values() or None in row or row["iteration"] != str(number):
+            raise StoreError(f"{path}: row {number} is damaged; {fix}")
+    if len(rows) < iteration:
+        raise StoreError(
+            f"{path}: holds {len(rows)} complete row(s), but checkpoint.pt covers {iteration} "
+            f"iterations; {fix}"
+        )
+    return rows[:iteration]
+
+
+def rewrite_metrics(
+    directory: Path, kept: list[dict[str, str]], blank_last_eval: bool = False
+) -> None:
+    """Replace metrics.csv by the header and ``kept`` (those rows the checkpoint covers).
 
     ``blank_last_eval`` empties the evaluation of the last kept row: a run extended to a larger
     budget evaluated there only because it was its last iteration then.
     """
     path = directory / "metrics.csv"
-    if not path.exists():
+    if not path.exists() and not kept:
         return
-    kept = read_metrics_rows(directory)[:rows]
     if blank_last_eval and kept:
         kept[-1].update({column: "" for column in EVAL_COLUMNS})
     buf = io.StringIO()

@@ -84,7 +84,7 @@ def run_on(address: str, jobs, **kwargs):
     try:
         return executor.execute(
             jobs,
-            lambda todo, report: cluster.submit_dask(todo, report, client, **kwargs),
+            cluster.DaskBackend(client, **kwargs),
             Console(quiet=True),
             cluster.progress_via(client),
         )
@@ -152,7 +152,7 @@ def test_a_worker_killed_mid_run_still_yields_a_complete_run(scheduler, tmp_path
     try:
         outcomes = executor.execute(
             jobs,
-            lambda todo, report: cluster.submit_dask(todo, report, client),
+            cluster.DaskBackend(client),
             Console(quiet=True),
             progress,
         )

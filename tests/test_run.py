@@ -89,16 +89,17 @@ def test_a_killed_run_resumes_to_the_identical_csv(tmp_path):
     assert len(metrics_without_clock(csv_path)) == 5
 
 
-def test_one_failing_run_keeps_the_others(tmp_path):
+def test_a_run_with_a_damaged_checkpoint_is_refused_and_the_others_run(tmp_path):
     variant = TINY_PPO
     broken = tmp_path / "default" / "reach-v3" / variant / "seed-1"
     broken.mkdir(parents=True)
     (broken / "checkpoint.pt").write_bytes(b"not a checkpoint")  # a corrupted checkpoint
     res = tiny_run(tmp_path, "--algo ppo --task reach-v2 --seeds 2 --steps 500")
-    assert res.returncode == 1
-    assert "failed" in res.stdout
-    assert "Traceback" in (broken / "error.log").read_text()
-    assert not (broken / "done").exists()
+    assert res.returncode == 2
+    assert "refused" in res.stdout
+    errors = [ln for ln in res.stderr.splitlines() if ln.strip()]
+    assert len(errors) == 1 and "seed-1/checkpoint.pt: cannot be read" in errors[0]
+    assert sorted(p.name for p in broken.iterdir()) == ["checkpoint.pt"]  # left as it was
     assert (broken.parent / "seed-0" / "done").exists()
 
 

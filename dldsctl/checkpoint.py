@@ -1,0 +1,156 @@
+"""checkpoint.pt: a run's resumable state as tensors and plain containers, never code.
+
+A checkpoint is written with ``torch.save`` and read with ``torch.load(weights_only=True)``:
+torch's restricted unpickler rebuilds tensors, numbers, strings, lists and dicts and refuses
+every other global, so a checkpoint from somebody else's results store cannot run code here.
+Checkpoints written before this format held the observation normaliser as NumPy arrays;
+``convert`` rewrites them once (an explicit command, ``dldsctl convert-checkpoint``), reading
+them with NumPy's array constructors as the only extra globals, so converting runs no code
+either.
+"""
+
+from __future__ import annotations
+
+import io
+import pickle
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from dldsctl.errors import UsageError
+
+FILE = "checkpoint.pt"
+#: What a checkpoint holds, with the type each entry must have.
+FIELDS: dict[str, type | tuple[type, ...]] = {
+    "policy": dict,
+    "optimizer": dict,
+    "norm": (dict, type(None)),
+    "torch_rng": torch.Tensor,
+    "generator": torch.Tensor,
+    "iteration": int,
+    "episodes": int,
+    "wall_time": float,
+    "config": dict,
+}
+#: The only globals the conversion of an old checkpoint admits: NumPy float arrays.
+_NUMPY_ARRAY_GLOBALS = [
+    (getattr(np, "_core", None) or np.core).multiarray._reconstruct,
+    np.ndarray,
+    np.dtype,
+    np.dtypes.Float64DType,
+]
+
+
+class CheckpointError(UsageError):
+    """A checkpoint that cannot be used: one line naming the file."""
+
+
+def save(directory: Path, state: dict[str, Any]) -> None:
+    """Write ``state`` atomically to ``directory/checkpoint.pt``."""
+    from dldsctl.store import write_atomic
+
+    _check_fields(directory / FILE, state)
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    write_atomic(directory / FILE, buf.getvalue())
+
+
+def load(directory: Path) -> dict[str, Any] | None:
+    """The checkpoint of a run directory (None when it has none), read without running code."""
+    path = directory / FILE
+    if not path.is_file():
+        return None
+    try:
+        state = torch.load(path, weights_only=True, map_location="cpu")
+    except pickle.UnpicklingError as exc:
+        unsafe = _unsafe_globals(path)
+        if unsafe is None:
+            raise CheckpointError(f"{path}: cannot be read (damaged or not a checkpoint)") from None
+        if unsafe and unsafe <= _OLD_FORMAT_GLOBALS:
+            raise CheckpointError(
+                f"{path}: written by an older dldsctl (NumPy arrays inside); convert it once "
+                f"with: dldsctl convert-checkpoint {directory}"
+            ) from None
+        named = ", ".join(sorted(unsafe)) if unsafe else _first_line(exc)
+        raise CheckpointError(
+            f"{path}: refused: it holds objects other than tensors and plain containers ({named})"
+        ) from None
+    except Exception as exc:  # noqa: BLE001 - truncated, not a zip, not torch's format
+        raise CheckpointError(
+            f"{path}: cannot be read ({type(exc).__name__}: {_first_line(exc)})"
+        ) from None
+    _check_fields(path, state)
+    return state
+
+
+def convert(directory: Path) -> bool:
+    """Rewrite an old-format checkpoint in the tensor format; False when it already is one.
+
+    The old file is read with NumPy's array constructors as the only globals beyond torch's
+    own, so a checkpoint that holds anything else is refused as ``load`` refuses it.
+    """
+    path = directory / FILE
+    if not path.is_file():
+        raise CheckpointError(f"{directory}: no {FILE} to convert")
+    try:
+        load(directory)
+        return False
+    except CheckpointError:
+        if not (_unsafe_globals(path) or set()) <= _OLD_FORMAT_GLOBALS:
+            raise
+    with torch.serialization.safe_globals(_NUMPY_ARRAY_GLOBALS):
+        try:
+            state = torch.load(path, weights_only=True, map_location="cpu")
+        except Exception as exc:  # noqa: BLE001 - anything beyond float arrays
+            raise CheckpointError(
+                f"{path}: refused: not an older dldsctl checkpoint ({_first_line(exc)})"
+            ) from None
+    norm = state.get("norm")
+    if isinstance(norm, dict):
+        state["norm"] = {
+            "mean": _as_tensor(path, norm.get("mean")),
+            "var": _as_tensor(path, norm.get("var")),
+            "count": float(norm.get("count", 0.0)),
+        }
+    save(directory, state)
+    return True
+
+
+def _as_tensor(path: Path, array: Any) -> torch.Tensor:
+    if not isinstance(array, np.ndarray) or array.dtype != np.float64:
+        raise CheckpointError(f"{path}: the normaliser holds no float64 array; refused")
+    return torch.from_numpy(array.copy())
+
+
+#: The globals of an older dldsctl checkpoint (NumPy 1 and 2 spell the first differently).
+_OLD_FORMAT_GLOBALS = {f"{g.__module__}.{g.__qualname__}" for g in _NUMPY_ARRAY_GLOBALS} | {
+    "numpy.core.multiarray._reconstruct",
+    "numpy._core.multiarray._reconstruct",
+}
+
+
+def _unsafe_globals(path: Path) -> set[str] | None:
+    """The globals a checkpoint names beyond torch's safe ones (read from the pickle's
+    opcodes, nothing executed); None when the file is not a readable torch checkpoint."""
+    try:
+        return set(torch.serialization.get_unsafe_globals_in_checkpoint(path))
+    except Exception:  # noqa: BLE001 - not a readable checkpoint at all
+        return None
+
+
+def _check_fields(path: Path, state: Any) -> None:
+    if not isinstance(state, dict):
+        raise CheckpointError(f"{path}: not a dldsctl checkpoint (no mapping inside)")
+    for key, kind in FIELDS.items():
+        if key not in state:
+            raise CheckpointError(f"{path}: not a dldsctl checkpoint (no '{key}')")
+        value = state[key]
+        if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
+            raise CheckpointError(f"{path}: '{key}' has the wrong type ({type(value).__name__})")
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0][:200] if text else type(exc).__name__
