@@ -254,11 +254,11 @@ def run(
     from dldsctl import executor, store
     from dldsctl.envs import resolve_task
 
+    if steps is not None and steps <= 0:
+        raise UsageError(f"--steps must be positive, got {steps}")
     if from_ is not None:
         if not (from_ / "config.yaml").is_file():
             raise UsageError(f"--from {from_}: no config.yaml there")
-        if steps is not None and steps <= 0:
-            raise UsageError(f"--steps must be positive, got {steps}")
         stored = store.read_config(from_)
         stored.update(
             {k: v for k, v in (("total_steps", steps), ("device", device)) if v is not None}

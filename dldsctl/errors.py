@@ -10,6 +10,11 @@ class UsageError(Exception):
     """Bad input from the user: printed as one line on stderr, exit code 2, no traceback."""
 
 
+class DivergedError(RuntimeError):
+    """Training produced a non-finite loss, parameter or action: the run stops before MuJoCo
+    or the checkpoint sees it (its error.log says where)."""
+
+
 def closest(name: str, choices: list[str], n: int = 3) -> str:
     """A 'did you mean …' suffix naming the choices closest to ``name``."""
     near = difflib.get_close_matches(name, choices, n=n, cutoff=0.4)

@@ -25,6 +25,7 @@ from dldsctl.algos import get_algorithm
 from dldsctl.compiled import CompiledMinibatchStep
 from dldsctl.config import Schedule
 from dldsctl.envs import OBS_DIM, EnvBatch
+from dldsctl.errors import DivergedError
 from dldsctl.policies.base import KStepPolicy
 from dldsctl.ppo import Batch, LossSettings, make_optimizer, ppo_update
 from dldsctl.sampler import RunningNorm, collect_round
@@ -125,6 +126,7 @@ class Trainer:
         )
         update_time = time.perf_counter() - t_update
         train_time = time.perf_counter() - start
+        self.check_finite(stats, it + 1)
         self.done_iterations += 1
         self.episodes += sched.rounds * cfg["num_envs"]
         eval_success, eval_return = self.maybe_evaluate()
@@ -148,6 +150,20 @@ class Trainer:
             "inference_time_s": round(sum(r.timing["inference"] for r in rounds), 4),
             "update_time_s": round(update_time, 4),
         }
+
+    def check_finite(self, stats: dict[str, float], iteration: int) -> None:
+        """Stop a run whose losses or parameters turned NaN or infinite, before MuJoCo sees
+        the actions of such a policy (in the evaluation or the next iteration) and before
+        such a state is checkpointed."""
+        bad = [k for k in ("policy_loss", "value_loss") if not math.isfinite(stats[k])]
+        if not bad and not bool(torch.isfinite(self.optimizer.flat).all()):
+            bad = ["parameters"]
+        if bad:
+            raise DivergedError(
+                f"training diverged at iteration {iteration}: {' and '.join(bad)} non-finite "
+                "(NaN or inf); stopped before writing that iteration (try a smaller "
+                "learning_rate)"
+            )
 
     def evaluates_at(self, iteration: int) -> bool:
         """Whether ``iteration`` is evaluated: every ``eval_every`` iterations and at the last."""
@@ -188,24 +204,6 @@ class Trainer:
         self.envs.close()
         if self.eval_envs is not None:
             self.eval_envs.close()
-
-
-class DivergedError(RuntimeError):
-    """Training produced a non-finite loss or parameter: the run stops before acting on it."""
-
-
-def check_finite(trainer: Trainer, row: dict[str, Any]) -> None:
-    """Stop a run whose losses or parameters turned NaN or infinite (before MuJoCo sees the
-    actions of such a policy and before such a state is checkpointed)."""
-    bad = [k for k in ("policy_loss", "value_loss") if not math.isfinite(row[k])]
-    if not bad and not bool(torch.isfinite(trainer.optimizer.flat).all()):
-        bad = ["parameters"]
-    if bad:
-        raise DivergedError(
-            f"training diverged at iteration {row['iteration']}: {' and '.join(bad)} "
-            f"non-finite (NaN or inf); stopped before writing that iteration "
-            f"(try a smaller learning_rate)"
-        )
 
 
 def load_resumable(
@@ -263,7 +261,6 @@ def train(
     try:
         while trainer.done_iterations < trainer.schedule.iterations:
             row = trainer.iteration()
-            check_finite(trainer, row)
             with interrupts_deferred():
                 store.append_metrics(directory, row)
                 checkpoint.save(directory, trainer.state_dict())

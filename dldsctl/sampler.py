@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from dldsctl.envs import HAND, EnvBatch
+from dldsctl.errors import DivergedError
 from dldsctl.policies.base import KStepPolicy, step_log_probs
 
 
@@ -123,6 +124,11 @@ def collect_round(
             logp = step_log_probs(dist, act_t).numpy()
             val = policy.value(obs_t).numpy()
         act = act_t.numpy()
+        if not np.isfinite(act).all():
+            raise DivergedError(
+                f"the policy's actions at episode step {t} are NaN or infinite; "
+                "not sent to MuJoCo (try a smaller learning_rate)"
+            )
         env_actions = np.clip(act, -1.0, 1.0).astype(np.float64)
         t2 = time.perf_counter()
         infer_time += t2 - t1

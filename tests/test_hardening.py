@@ -228,10 +228,12 @@ def test_the_same_checks_serve_run_from_and_experiments_yaml(finished, tmp_path)
 
 
 def test_a_diverging_run_stops_with_a_clear_error_and_a_finite_checkpoint(tmp_path):
-    res = tiny_run(tmp_path, "--algo ppo --task reach --steps 1500 --set learning_rate=1e30")
+    args = ("--algo", "ppo", "--task", "reach", "--steps", "1500", "--results", "r", *TINY)
+    res = dldsctl("run", *args, "--set", "learning_rate=1e30", cwd=tmp_path)
     assert res.returncode == 1
     log = next(tmp_path.rglob("error.log")).read_text()
     assert "training diverged at iteration" in log and "non-finite" in log
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()  # MuJoCo never saw a NaN action
     run = next(tmp_path.rglob("error.log")).parent
     assert not (run / "done").exists()
     state = checkpoint.load(run)
