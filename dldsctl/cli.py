@@ -298,7 +298,7 @@ def _finish(outcomes) -> None:
     console.print(executor.summary_table(outcomes))
     refused = [o for o in outcomes if o.status == "refused"]
     for o in refused:
-        err_console.print(f"[red]error:[/red] {o.message}", highlight=False, soft_wrap=True)
+        _one_line(o.message)
     if refused:
         raise typer.Exit(2)
     if any(o.status == "failed" for o in outcomes):
