@@ -20,7 +20,7 @@ class _Group(typer.core.TyperGroup):
     into one line and exit code 130 (runs are left partial, to resume)."""
 
     def invoke(self, ctx):  # type: ignore[no-untyped-def]
-        from dldsctl.executor import Interrupted
+        from dldsctl.runs.executor import Interrupted
 
         try:
             return super().invoke(ctx)
@@ -77,8 +77,8 @@ def demo(
     with --no-stop-at-success). With --episodes 1 the
     file is a .npy of shape (T, 3); with more, an .npz holding episode_0, episode_1, … .
     """
-    from dldsctl.demos import record_expert
-    from dldsctl.envs import resolve_task
+    from dldsctl.env.metaworld import resolve_task
+    from dldsctl.lfd.demos import record_expert
 
     t = resolve_task(task)
     if t.is_alias:
@@ -129,9 +129,9 @@ def extract(
     """
     import torch
 
-    from dldsctl.demos import load_demo
-    from dldsctl.extraction import extract as run_extract
-    from dldsctl.extraction import write_fit
+    from dldsctl.lfd.demos import load_demo
+    from dldsctl.lfd.fitting import extract as run_extract
+    from dldsctl.lfd.fitting import write_fit
 
     torch.set_num_threads(1)
     y = load_demo(demo_file)
@@ -149,7 +149,7 @@ def extract(
         "LS stable",
     ):
         table.add_column(col)
-    from dldsctl.lds import is_stable
+    from dldsctl.maths.lds import is_stable
 
     for j, u in enumerate(ex.units):
         table.add_row(
@@ -189,7 +189,7 @@ def _execute(job_list, jobs: int | None, backend: str, scheduler: str | None, sh
     """Run jobs on the chosen backend with progress lines and return their outcomes."""
     import os
 
-    from dldsctl import executor
+    from dldsctl.runs import executor
 
     if backend not in ("local", "dask"):
         raise UsageError(f"--backend must be local or dask, got '{backend}'")
@@ -198,7 +198,7 @@ def _execute(job_list, jobs: int | None, backend: str, scheduler: str | None, sh
         if n_jobs < 1:
             raise UsageError(f"--jobs must be at least 1, got {n_jobs}")
         return executor.execute(job_list, executor.LocalBackend(n_jobs), console)
-    from dldsctl import cluster
+    from dldsctl.runs import cluster
 
     client = cluster.connect(scheduler)
     try:
@@ -250,9 +250,9 @@ def run(
     never stops the others (its traceback is in its error.log; the exit code is then 1).
     """
 
-    from dldsctl import config as config_mod
-    from dldsctl import executor, store
-    from dldsctl.envs import resolve_task
+    from dldsctl.env.metaworld import resolve_task
+    from dldsctl.runs import config as config_mod
+    from dldsctl.runs import executor, store
 
     if steps is not None and steps <= 0:
         raise UsageError(f"--steps must be positive, got {steps}")
@@ -293,7 +293,7 @@ def run(
 
 def _finish(outcomes) -> None:
     """The summary table; exit 2 if the store refused a run, 1 if a run failed."""
-    from dldsctl import executor
+    from dldsctl.runs import executor
 
     console.print(executor.summary_table(outcomes))
     refused = [o for o in outcomes if o.status == "refused"]
@@ -325,8 +325,8 @@ def bench(
     iteration (which holds torch.compile's one-off compile under --set compile=true), and where
     the training time goes.
     """
-    from dldsctl import config as config_mod
-    from dldsctl.bench import bench as run_bench
+    from dldsctl.runs import config as config_mod
+    from dldsctl.training.bench import bench as run_bench
 
     table = Table(title=f"throughput on {task} (one process, 1 thread)")
     for col in (
@@ -363,8 +363,8 @@ def bench(
 
         import torch
 
-        from dldsctl.demos import load_demo
-        from dldsctl.extraction import extract as run_extract
+        from dldsctl.lfd.demos import load_demo
+        from dldsctl.lfd.fitting import extract as run_extract
 
         torch.set_num_threads(1)
         y = load_demo(extract_demo)
@@ -372,7 +372,7 @@ def bench(
         start = time.perf_counter()
         ex = run_extract(y, str(extract_demo), 1, "equal", 200, 1.0)
         seconds = time.perf_counter() - start
-        from dldsctl.lds import is_stable
+        from dldsctl.maths.lds import is_stable
 
         ls = ex.least_squares_mse(0)
         mse = ex.units[0].one_step_mse
@@ -384,7 +384,7 @@ def bench(
 
 
 def _figure(fig: str, profile: str, spec: Path):
-    from dldsctl import experiments
+    from dldsctl.figures import spec as experiments
 
     doc = experiments.load(spec)
     return experiments.resolve_figure(doc, fig, profile, spec)
@@ -423,8 +423,9 @@ def reproduce(
     shared_results: SharedOpt = False,
 ) -> None:
     """Run every run a figure still lacks (resuming partial ones), then plot it."""
-    from dldsctl import executor, experiments, store
-    from dldsctl.figures import draw
+    from dldsctl.figures import spec as experiments
+    from dldsctl.figures.recipes import draw
+    from dldsctl.runs import executor, store
 
     figure = _figure(fig, profile, spec)
     runs = experiments.expand(figure, profile, results)
@@ -462,7 +463,7 @@ def plot(
         path = _plot_lds(run_dir, out)
         console.print(f"wrote {path}")
         return
-    from dldsctl.figures import draw, runs_of
+    from dldsctl.figures.recipes import draw, runs_of
 
     figure = _figure(target, profile, spec)
     drawing = draw(figure, profile, results, out or results / "figures")
@@ -485,8 +486,8 @@ def _print_drawing(drawing) -> None:
 def _plot_lds(run_dir: Path, out: Path | None) -> Path:
     import torch
 
-    from dldsctl.evaluation import load_trained
-    from dldsctl.plots import plot_lds_units
+    from dldsctl.figures.plots import plot_lds_units
+    from dldsctl.runs.trained import load_trained
 
     cfg, policy, _ = load_trained(run_dir)
     if not policy.lds_parameters():
@@ -508,9 +509,9 @@ def status(
     spec: SpecOpt = Path("experiments.yaml"),
 ) -> None:
     """Each run of a figure: done / partial (iterations, last success) / failed / missing, ETA."""
-    from dldsctl import experiments
-    from dldsctl.figures import runs_of
-    from dldsctl.results import holes_warning, run_summary
+    from dldsctl.figures import spec as experiments
+    from dldsctl.figures.aggregate import holes_warning, run_summary
+    from dldsctl.figures.recipes import runs_of
 
     names = [fig] if fig else experiments.figure_names(experiments.load(spec))
     seen = set()
@@ -562,7 +563,7 @@ def table_(
     """Final success rate per task and variant (mean, IQM, 95% bootstrap CIs) as Markdown + CSV."""
     import csv
 
-    from dldsctl.figures import final_table
+    from dldsctl.figures.recipes import final_table
 
     figure = _figure(fig, profile, spec)
     warnings: list[str] = []
@@ -622,7 +623,7 @@ def render(
     every: Annotated[int, typer.Option(min=1, help="Keep one frame every N env steps.")] = 2,
 ) -> None:
     """Record the trained policy with MuJoCo's offscreen renderer (MUJOCO_GL=egl by default)."""
-    from dldsctl.render import render_run
+    from dldsctl.runs.render import render_run
 
     ensure_writable_dir(out.parent, "output directory ")
     n, successes = render_run(run_dir, episodes, out, every)
@@ -639,7 +640,7 @@ def evaluate(
 
     The periodic evaluation in metrics.csv uses 10 episodes; this gives a tighter number.
     """
-    from dldsctl.evaluation import evaluate_run
+    from dldsctl.runs.trained import evaluate_run
 
     result = evaluate_run(run_dir, episodes, seed)
     console.print(
@@ -661,7 +662,7 @@ def convert_checkpoint(
     constructors and nothing else while reading, so a checkpoint that holds any other object
     is refused here too. The numbers in the file do not change.
     """
-    from dldsctl import checkpoint
+    from dldsctl.runs import checkpoint
 
     found = []
     for path in paths:
@@ -687,14 +688,14 @@ def list_(
 ) -> None:
     """List the registered algorithms or the Metaworld tasks (the paper's seven marked)."""
     if what == "figures":
-        from dldsctl import experiments
+        from dldsctl.figures import spec as experiments
 
         doc = experiments.load(Path("experiments.yaml"))
         for name in experiments.figure_names(doc):
             console.print(f"{name}: {doc['figures'][name].get('title', '')}")
         return
     if what == "algos":
-        from dldsctl.algos import REGISTRY
+        from dldsctl.training.algos import REGISTRY
 
         table = Table("algorithm", "options (defaults)", "description")
         for a in REGISTRY.values():
@@ -702,7 +703,7 @@ def list_(
             table.add_row(a.name, opts, a.summary)
         console.print(table)
     elif what == "tasks":
-        from dldsctl.envs import PAPER_TASKS, all_tasks
+        from dldsctl.env.metaworld import PAPER_TASKS, all_tasks
 
         for name in all_tasks():
             mark = "  [bold](paper)[/bold]" if name in PAPER_TASKS else ""

@@ -8,7 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from dldsctl.store import WALL_CLOCK_COLUMNS
+from dldsctl.runs.store import WALL_CLOCK_COLUMNS
 
 #: Two iterations of 500 env steps (5 envs × one 100-step episode), a 2-episode evaluation.
 #: The variant directory that TINY's overrides give the ppo algorithm.

@@ -7,12 +7,12 @@ import torch
 import yaml
 from helpers import TINY, dldsctl, metrics_without_clock
 
-from dldsctl.compiled import CompiledMinibatchStep
-from dldsctl.config import resolve_config
-from dldsctl.envs import OBS_DIM
-from dldsctl.ppo import Batch, LossSettings, make_optimizer, ppo_update
-from dldsctl.runner import build_policy
+from dldsctl.env.metaworld import OBS_DIM
+from dldsctl.runs.config import resolve_config
 from dldsctl.toolchain import compiler_available
+from dldsctl.training.compiled import CompiledMinibatchStep
+from dldsctl.training.ppo import Batch, LossSettings, make_optimizer, ppo_update
+from dldsctl.training.trainer import build_policy
 
 needs_compiler = pytest.mark.skipif(not compiler_available(), reason="no C++ compiler")
 

@@ -13,10 +13,10 @@ import pytest
 from helpers import TINY, TINY_PPO, dldsctl, metrics_without_clock, tiny_run
 from rich.console import Console
 
-from dldsctl import cluster, executor
-from dldsctl.config import resolve_config
 from dldsctl.errors import UsageError
-from dldsctl.store import run_dir
+from dldsctl.runs import cluster, executor
+from dldsctl.runs.config import resolve_config
+from dldsctl.runs.store import run_dir
 
 DASK = str(Path(sys.executable).with_name("dask"))
 SMALL = {"batch_size": 500, "num_envs": 5, "eval_episodes": 2, "eval_every": 1}

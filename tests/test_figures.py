@@ -9,9 +9,9 @@ import yaml
 from scipy import stats
 from typer.testing import CliRunner
 
-from dldsctl import store
 from dldsctl.cli import app
-from dldsctl.config import resolve_config
+from dldsctl.runs import store
+from dldsctl.runs.config import resolve_config
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEC = ROOT / "experiments.yaml"
@@ -125,7 +125,7 @@ def test_every_figure_is_declared_and_fig2_lite_dry_run_lists_its_runs(tmp_path)
 
 
 def test_shared_runs_have_one_directory(tmp_path):
-    from dldsctl import experiments
+    from dldsctl.figures import spec as experiments
 
     doc = experiments.load(SPEC)
     fig2 = experiments.resolve_figure(doc, "fig2", "lite", SPEC)

@@ -22,8 +22,8 @@ import torch
 import yaml
 from helpers import TINY, TINY_PPO, dldsctl, metrics_without_clock, tiny_run
 
-from dldsctl import checkpoint, store
 from dldsctl.errors import UsageError, ensure_writable_dir
+from dldsctl.runs import checkpoint, store
 
 ROOT = Path(__file__).resolve().parents[1]
 

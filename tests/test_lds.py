@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from dldsctl import lds
+from dldsctl.maths import lds
 
 finite = st.floats(-50, 50, allow_nan=False, allow_infinity=False)
 

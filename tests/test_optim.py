@@ -6,7 +6,7 @@ import pytest
 import torch
 from torch import nn
 
-from dldsctl.optim import FlatAdam
+from dldsctl.training.optim import FlatAdam
 
 
 def two_modules() -> tuple[nn.Module, nn.Module]:

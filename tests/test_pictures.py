@@ -6,9 +6,9 @@ from PIL import Image
 from typer.testing import CliRunner
 
 from dldsctl.cli import app
-from dldsctl.config import resolve_config
-from dldsctl.runner import train
-from dldsctl.store import run_dir
+from dldsctl.runs.config import resolve_config
+from dldsctl.runs.store import run_dir
+from dldsctl.training.trainer import train
 
 runner = CliRunner()
 
@@ -47,7 +47,7 @@ def test_render_records_an_upright_gif(dlds_run, tmp_path):
 
 
 def test_evaluate_reports_deterministic_success_of_the_checkpoint(dlds_run):
-    from dldsctl.evaluation import evaluate_run
+    from dldsctl.runs.trained import evaluate_run
 
     r = runner.invoke(app, ["evaluate", str(dlds_run), "--episodes", "3"])
     assert r.exit_code == 0, r.output

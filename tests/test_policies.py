@@ -6,15 +6,15 @@ import numpy as np
 import pytest
 import torch
 
-from dldsctl import lds
-from dldsctl.algos import REGISTRY
-from dldsctl.config import resolve_config
-from dldsctl.dmp import dmp_rollout, dmp_rollout_loop
-from dldsctl.envs import ACTION_SCALE, OBS_DIM
-from dldsctl.policies.base import KStepGaussian, entropy, log_prob, step_log_probs
-from dldsctl.policies.dlds import GOAL_SCALE, unit_index
-from dldsctl.ppo import Batch, make_optimizer, ppo_update
-from dldsctl.runner import Trainer, build_policy
+from dldsctl.env.metaworld import ACTION_SCALE, OBS_DIM
+from dldsctl.maths import lds
+from dldsctl.maths.dmp import dmp_rollout, dmp_rollout_loop
+from dldsctl.runs.config import resolve_config
+from dldsctl.training.algos import REGISTRY
+from dldsctl.training.policies.base import KStepGaussian, entropy, log_prob, step_log_probs
+from dldsctl.training.policies.dlds import GOAL_SCALE, unit_index
+from dldsctl.training.ppo import Batch, make_optimizer, ppo_update
+from dldsctl.training.trainer import Trainer, build_policy
 
 
 def policy_for(algo: str, **overrides):

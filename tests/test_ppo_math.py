@@ -3,11 +3,11 @@
 import numpy as np
 import torch
 
-from dldsctl.config import resolve_config
-from dldsctl.envs import EnvBatch
-from dldsctl.ppo import Batch, decision_advantages
-from dldsctl.runner import build_policy
-from dldsctl.sampler import Round, collect_round
+from dldsctl.env.metaworld import EnvBatch
+from dldsctl.runs.config import resolve_config
+from dldsctl.training.ppo import Batch, decision_advantages
+from dldsctl.training.sampler import Round, collect_round
+from dldsctl.training.trainer import build_policy
 
 
 def test_gae_over_decisions_with_a_truncated_last_decision():

@@ -11,7 +11,7 @@ import pytest
 import yaml
 from helpers import TINY, TINY_PPO, dldsctl, metrics_without_clock, tiny_run
 
-from dldsctl.store import METRIC_COLUMNS, RunLock
+from dldsctl.runs.store import METRIC_COLUMNS, RunLock
 
 
 def test_run_writes_the_run_store_and_skips_when_done(tmp_path):
@@ -144,8 +144,8 @@ def test_from_reruns_a_stored_config_exactly(tmp_path):
 
 
 def test_a_config_stored_before_the_credit_or_exploration_key_reads_as_then(tmp_path):
-    from dldsctl.config import resolve_config
-    from dldsctl.store import read_config, write_config
+    from dldsctl.runs.config import resolve_config
+    from dldsctl.runs.store import read_config, write_config
 
     cfg = resolve_config("dlds", "reach-v3", 0, 1000, {"credit": "step"})
     write_config(tmp_path, cfg)

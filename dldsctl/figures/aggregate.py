@@ -9,8 +9,8 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from dldsctl import store
 from dldsctl.errors import UsageError
+from dldsctl.runs import store
 
 BOOTSTRAP_RESAMPLES = 2000
 
@@ -35,7 +35,7 @@ def metric_holes(directory: Path, frame: pd.DataFrame, metric: str) -> list[int]
     """
     missing = frame[metric].isna()
     if metric in EVAL_COLUMNS:
-        from dldsctl.config import Schedule
+        from dldsctl.runs.config import Schedule
 
         try:
             cfg = store.read_config(directory)

@@ -16,8 +16,8 @@ from typing import Any
 
 import yaml
 
-from dldsctl.config import with_added_keys
 from dldsctl.errors import UsageError
+from dldsctl.runs.config import with_added_keys
 
 METRIC_COLUMNS = [
     "iteration",

@@ -13,9 +13,9 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from dldsctl import lds
-from dldsctl.envs import ACTION_SCALE
-from dldsctl.policies.base import KStepPolicy, mlp
+from dldsctl.env.metaworld import ACTION_SCALE
+from dldsctl.maths import lds
+from dldsctl.training.policies.base import KStepPolicy, mlp
 
 #: Goals are predicted relative to y_t, in metres per unit of network output.
 GOAL_SCALE = 0.3

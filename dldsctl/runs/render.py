@@ -15,8 +15,8 @@ def render_run(
     os.environ.setdefault("MUJOCO_GL", "egl")
     from PIL import Image
 
-    from dldsctl.envs import EnvBatch
-    from dldsctl.evaluation import deterministic_round, load_trained
+    from dldsctl.env.metaworld import EnvBatch
+    from dldsctl.runs.trained import deterministic_round, load_trained
 
     cfg, policy, norm = load_trained(run_dir)
     envs = EnvBatch(cfg["task"], 1, cfg["seed"], stream=2, render_size=size)

@@ -8,10 +8,10 @@ from pathlib import Path
 
 import numpy as np
 
-from dldsctl import results as res
-from dldsctl import store
 from dldsctl.errors import ensure_writable_dir
-from dldsctl.experiments import Figure
+from dldsctl.figures import aggregate as res
+from dldsctl.figures.spec import Figure
+from dldsctl.runs import store
 
 
 @dataclass
@@ -49,7 +49,7 @@ class Drawing:
 
 def draw(figure: Figure, profile: str, results: Path, out: Path) -> Drawing:
     """Plot what exists (into ``out``, created if need be)."""
-    from dldsctl.plots import plot_figure
+    from dldsctl.figures.plots import plot_figure
 
     refs = runs_of(figure, profile, results)
     panels: dict[str, list] = {}

@@ -49,7 +49,7 @@ class CheckpointError(UsageError):
 
 def save(directory: Path, state: dict[str, Any]) -> None:
     """Write ``state`` atomically to ``directory/checkpoint.pt``."""
-    from dldsctl.store import write_atomic
+    from dldsctl.runs.store import write_atomic
 
     _check_fields(directory / FILE, state)
     buf = io.BytesIO()

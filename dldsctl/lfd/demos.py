@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dldsctl.envs import HAND, EnvBatch, expert_policy
+from dldsctl.env.metaworld import HAND, EnvBatch, expert_policy
 from dldsctl.errors import UsageError
 
 

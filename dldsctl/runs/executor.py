@@ -23,8 +23,8 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from dldsctl import store
 from dldsctl.errors import UsageError
+from dldsctl.runs import store
 
 
 @dataclass
@@ -88,7 +88,7 @@ def run_job(
 
     import torch
 
-    from dldsctl.runner import train
+    from dldsctl.training.trainer import train
 
     torch.set_num_threads(1)
     name = Job(cfg, directory).name
@@ -121,7 +121,7 @@ def refusal(job: Job) -> str | None:
     Reads the checkpoint as training would (tensors only, never code) and checks that
     metrics.csv holds every row the checkpoint covers, before any run starts.
     """
-    from dldsctl.runner import load_resumable
+    from dldsctl.training.trainer import load_resumable
 
     d = job.directory
     try:
@@ -180,7 +180,7 @@ OUTCOME_MARKER = "dldsctl-outcome "
 
 
 class LocalBackend:
-    """Every run in a process of its own (``python -m dldsctl.worker``), at most ``n_jobs`` at
+    """Every run in a process of its own (``python -m dldsctl.runs.worker``), at most ``n_jobs`` at
     once, dispatched by joblib's threading backend.
 
     A run whose process dies (a segfault, SIGKILL, out of memory) fails alone: the others go
@@ -208,7 +208,7 @@ class LocalBackend:
             if self.stopping.is_set():
                 return Outcome(job.name, "interrupted", "not started")
             proc = subprocess.Popen(
-                [sys.executable, "-m", "dldsctl.worker"],
+                [sys.executable, "-m", "dldsctl.runs.worker"],
                 stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE,
                 stderr=subprocess.PIPE,
@@ -279,7 +279,7 @@ def execute(
 
     Ctrl-C stops every run at a clean point (a second Ctrl-C at once) and raises Interrupted.
     """
-    from dldsctl.config import Schedule
+    from dldsctl.runs.config import Schedule
 
     todo, outcomes = plan(jobs)
     for o in outcomes:

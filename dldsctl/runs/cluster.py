@@ -20,9 +20,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from dldsctl import store
 from dldsctl.errors import UsageError
-from dldsctl.executor import Job, Outcome, run_job
+from dldsctl.runs import store
+from dldsctl.runs.executor import Job, Outcome, run_job
 
 #: The files a run returns to the client, ``done`` last so that it is written last.
 RUN_FILES = ("config.yaml", "metrics.csv", "checkpoint.pt", "error.log", "done")

@@ -16,9 +16,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from dldsctl.optim import FlatAdam
-from dldsctl.policies.base import KStepPolicy, entropy, log_prob, step_log_probs
-from dldsctl.sampler import Round
+from dldsctl.training.optim import FlatAdam
+from dldsctl.training.policies.base import KStepPolicy, entropy, log_prob, step_log_probs
+from dldsctl.training.sampler import Round
 
 
 def decision_advantages(
@@ -208,7 +208,7 @@ def ppo_update(
 ) -> dict[str, float]:
     """Clipped-surrogate PPO epochs over shuffled minibatches; returns mean loss statistics.
 
-    ``compiled_step`` (config key ``compile``, ``dldsctl.compiled``) replaces a minibatch's
+    ``compiled_step`` (config key ``compile``, ``dldsctl.training.compiled``) replaces a minibatch's
     eager loss, backward and optimiser step with one compiled call of the same maths.
 
     Each epoch shuffles the whole batch once (one gather per field) and normalises the

@@ -50,7 +50,7 @@ ADDED_KEYS: dict[str, Any] = {
 
 def with_added_keys(stored: dict[str, Any]) -> dict[str, Any]:
     """A stored config.yaml, completed with the keys it predates (``ADDED_KEYS``)."""
-    from dldsctl.algos import REGISTRY
+    from dldsctl.training.algos import REGISTRY
 
     algo = stored.get("algo")
     takes = defaults_for(algo) if algo in REGISTRY else BASE_DEFAULTS
@@ -91,7 +91,7 @@ def parse_overrides(pairs: list[str], defaults: dict[str, Any], algo: str) -> di
             raise UsageError(f"--set expects key=value, got '{pair}'")
         key, text = (s.strip() for s in pair.split("=", 1))
         if key not in defaults:
-            from dldsctl.algos import POLICY_OPTION_KEYS
+            from dldsctl.training.algos import POLICY_OPTION_KEYS
 
             if key in POLICY_OPTION_KEYS:
                 raise UsageError(f"--set {key}: option does not apply to algorithm '{algo}'")
@@ -149,7 +149,7 @@ MAX_EPISODE_LENGTH = 500
 
 def defaults_for(algo: str) -> dict[str, Any]:
     """Every settable key of ``algo`` with its default: the base keys plus its policy options."""
-    from dldsctl.algos import get_algorithm
+    from dldsctl.training.algos import get_algorithm
 
     return {**BASE_DEFAULTS, **get_algorithm(algo).options}
 
@@ -184,7 +184,7 @@ def resolve_config(
     device: str = "cpu",
 ) -> dict[str, Any]:
     """The fully resolved run specification, as written to config.yaml (checked)."""
-    from dldsctl.envs import resolve_task
+    from dldsctl.env.metaworld import resolve_task
 
     t = resolve_task(task)
     defaults = defaults_for(algo)
@@ -211,10 +211,10 @@ def check_config(cfg: Any, where: str = "", rebuild_variant: bool = False) -> di
     that a config file cannot name its own directory. Returns ``cfg``; raises UsageError
     (prefixed by ``where``) naming the first bad key.
     """
-    from dldsctl.algos import REGISTRY, validate_options
-    from dldsctl.envs import resolve_task
-    from dldsctl.store import check_name
+    from dldsctl.env.metaworld import resolve_task
+    from dldsctl.runs.store import check_name
     from dldsctl.toolchain import compiler_available
+    from dldsctl.training.algos import REGISTRY, validate_options
 
     def fail(message: str) -> UsageError:
         return UsageError(f"{where}{message}")

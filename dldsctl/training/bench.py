@@ -13,9 +13,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from dldsctl.config import Schedule
-from dldsctl.envs import ACTION_DIM, EnvBatch
-from dldsctl.runner import Trainer
+from dldsctl.env.metaworld import ACTION_DIM, EnvBatch
+from dldsctl.runs.config import Schedule
+from dldsctl.training.trainer import Trainer
 
 
 @dataclass

@@ -11,10 +11,10 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from dldsctl.dmp import BASES, dmp_coefficients, dmp_rollout
-from dldsctl.envs import ACTION_SCALE
-from dldsctl.policies.base import KStepPolicy, mlp
-from dldsctl.policies.dlds import GOAL_SCALE, RESIDUAL_SCALE
+from dldsctl.env.metaworld import ACTION_SCALE
+from dldsctl.maths.dmp import BASES, dmp_coefficients, dmp_rollout
+from dldsctl.training.policies.base import KStepPolicy, mlp
+from dldsctl.training.policies.dlds import GOAL_SCALE, RESIDUAL_SCALE
 
 #: The NDP release scales the network's DMP outputs up by 100.
 WEIGHT_SCALE = 100.0

@@ -1,4 +1,4 @@
-"""``python -m dldsctl.worker``: one run in a process of its own, for the local backend.
+"""``python -m dldsctl.runs.worker``: one run in a process of its own, for the local backend.
 
 Reads ``{"cfg": …, "directory": …}`` as JSON on stdin, trains (or resumes) the run with
 ``executor.run_job`` and prints its Outcome as the last line of stdout, after
@@ -16,7 +16,7 @@ from pathlib import Path
 
 
 def main() -> None:
-    from dldsctl.executor import OUTCOME_MARKER, run_job
+    from dldsctl.runs.executor import OUTCOME_MARKER, run_job
 
     request = json.loads(sys.stdin.read())
     outcome = run_job(request["cfg"], Path(request["directory"]))

@@ -23,7 +23,7 @@ class Variant:
 
     @property
     def name(self) -> str:
-        from dldsctl.config import defaults_for, variant_name
+        from dldsctl.runs.config import defaults_for, variant_name
 
         return variant_name(self.algo, self.overrides, defaults_for(self.algo))
 
@@ -58,7 +58,7 @@ def _field(where: str, mapping: dict, key: str) -> Any:
 
 
 def _tasks(where: str, raw: Any) -> list[str]:
-    from dldsctl.envs import resolve_task
+    from dldsctl.env.metaworld import resolve_task
 
     _expect(where, raw, list, "a list of task names")
     tasks = []
@@ -93,9 +93,9 @@ def resolve_figure(
     doc: dict[str, Any], name: str, profile: str, path: Path = DEFAULT_FILE
 ) -> Figure:
     """Validate figure ``name`` and resolve it for ``profile``."""
-    from dldsctl.algos import REGISTRY
-    from dldsctl.config import defaults_for, parse_value
-    from dldsctl.store import check_name
+    from dldsctl.runs.config import defaults_for, parse_value
+    from dldsctl.runs.store import check_name
+    from dldsctl.training.algos import REGISTRY
 
     where = str(path)
     profiles = _expect(f"{where}: profiles", _field(where, doc, "profiles"), dict, "a mapping")
@@ -156,8 +156,8 @@ def resolve_figure(
 
 def expand(figure: Figure, profile: str, results: Path) -> list[tuple[dict[str, Any], Path]]:
     """Every run of the figure as (resolved config, run directory)."""
-    from dldsctl.config import resolve_config
-    from dldsctl.store import run_dir
+    from dldsctl.runs.config import resolve_config
+    from dldsctl.runs.store import run_dir
 
     runs = []
     for task in figure.tasks:

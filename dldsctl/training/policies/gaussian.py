@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from torch import Tensor
 
-from dldsctl.policies.base import KStepPolicy, mlp
+from dldsctl.training.policies.base import KStepPolicy, mlp
 
 
 class GaussianMLPPolicy(KStepPolicy):

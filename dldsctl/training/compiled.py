@@ -17,9 +17,9 @@ import torch
 from torch import Tensor, nn
 from torch.func import functional_call, grad_and_value
 
-from dldsctl.optim import FlatAdam
-from dldsctl.policies.base import KStepPolicy
-from dldsctl.ppo import LossSettings, minibatch_loss
+from dldsctl.training.optim import FlatAdam
+from dldsctl.training.policies.base import KStepPolicy
+from dldsctl.training.ppo import LossSettings, minibatch_loss
 
 
 class _Loss(nn.Module):

@@ -14,9 +14,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from dldsctl.envs import HAND, EnvBatch
+from dldsctl.env.metaworld import HAND, EnvBatch
 from dldsctl.errors import DivergedError
-from dldsctl.policies.base import KStepPolicy, step_log_probs
+from dldsctl.training.policies.base import KStepPolicy, step_log_probs
 
 
 class RunningNorm:

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from dldsctl.errors import UsageError, closest
-from dldsctl.policies.base import KStepPolicy
+from dldsctl.training.policies.base import KStepPolicy
 
 #: Every policy option any algorithm accepts (for "does not apply to …" messages).
 POLICY_OPTION_KEYS = ("rollout", "units", "residual", "dt", "exploration")
@@ -30,7 +30,7 @@ class Algorithm:
 
 
 def _gaussian(cfg: dict[str, Any], obs_dim: int) -> KStepPolicy:
-    from dldsctl.policies.gaussian import GaussianMLPPolicy
+    from dldsctl.training.policies.gaussian import GaussianMLPPolicy
 
     return GaussianMLPPolicy(
         obs_dim,
@@ -46,7 +46,7 @@ def _coherent(cfg: dict[str, Any]) -> bool:
 
 
 def _dlds(cfg: dict[str, Any], obs_dim: int, per_decision: bool = False) -> KStepPolicy:
-    from dldsctl.policies.dlds import DLDSPolicy
+    from dldsctl.training.policies.dlds import DLDSPolicy
 
     return DLDSPolicy(
         obs_dim,
@@ -67,7 +67,7 @@ def _olds(cfg: dict[str, Any], obs_dim: int) -> KStepPolicy:
 
 
 def _ndp(cfg: dict[str, Any], obs_dim: int) -> KStepPolicy:
-    from dldsctl.policies.ndp import NDPPolicy
+    from dldsctl.training.policies.ndp import NDPPolicy
 
     return NDPPolicy(
         obs_dim,

@@ -20,15 +20,15 @@ from typing import Any
 import numpy as np
 import torch
 
-from dldsctl import checkpoint, store
-from dldsctl.algos import get_algorithm
-from dldsctl.compiled import CompiledMinibatchStep
-from dldsctl.config import Schedule
-from dldsctl.envs import OBS_DIM, EnvBatch
+from dldsctl.env.metaworld import OBS_DIM, EnvBatch
 from dldsctl.errors import DivergedError
-from dldsctl.policies.base import KStepPolicy
-from dldsctl.ppo import Batch, LossSettings, make_optimizer, ppo_update
-from dldsctl.sampler import RunningNorm, collect_round
+from dldsctl.runs import checkpoint, store
+from dldsctl.runs.config import Schedule
+from dldsctl.training.algos import get_algorithm
+from dldsctl.training.compiled import CompiledMinibatchStep
+from dldsctl.training.policies.base import KStepPolicy
+from dldsctl.training.ppo import Batch, LossSettings, make_optimizer, ppo_update
+from dldsctl.training.sampler import RunningNorm, collect_round
 
 
 def build_policy(cfg: dict[str, Any]) -> KStepPolicy:

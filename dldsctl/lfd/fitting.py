@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from dldsctl import lds
 from dldsctl.errors import UsageError, ensure_writable_dir
+from dldsctl.maths import lds
 
 
 @dataclass
@@ -149,8 +149,8 @@ def write_fit(ex: Extraction, out: Path) -> list[Path]:
     """
     import io
 
-    from dldsctl.plots import plot_extraction
-    from dldsctl.store import write_atomic
+    from dldsctl.figures.plots import plot_extraction
+    from dldsctl.runs.store import write_atomic
 
     document = json.dumps(to_json(ex), indent=2, allow_nan=False).encode()
     arrays = io.BytesIO()

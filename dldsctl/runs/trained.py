@@ -9,10 +9,10 @@ from typing import Any
 
 import numpy as np
 
-from dldsctl.envs import OBS_DIM, EnvBatch
+from dldsctl.env.metaworld import OBS_DIM, EnvBatch
 from dldsctl.errors import UsageError
-from dldsctl.policies.base import KStepPolicy
-from dldsctl.sampler import Round, RunningNorm, collect_round
+from dldsctl.training.policies.base import KStepPolicy
+from dldsctl.training.sampler import Round, RunningNorm, collect_round
 
 #: Env stream of ``evaluate`` (training uses 0, the periodic evaluation 1, ``render`` 2).
 EVALUATE_STREAM = 3
@@ -22,9 +22,9 @@ def load_trained(run_dir: Path) -> tuple[dict[str, Any], KStepPolicy, RunningNor
     """The config, policy and observation normaliser of a run's latest checkpoint."""
     import torch
 
-    from dldsctl import checkpoint
-    from dldsctl.config import check_config, with_added_keys
-    from dldsctl.runner import build_policy
+    from dldsctl.runs import checkpoint
+    from dldsctl.runs.config import check_config, with_added_keys
+    from dldsctl.training.trainer import build_policy
 
     state = checkpoint.load(run_dir) if run_dir.is_dir() else None
     if state is None:

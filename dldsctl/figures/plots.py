@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 if TYPE_CHECKING:
-    from dldsctl.extraction import Extraction
+    from dldsctl.lfd.fitting import Extraction
 
 
 def plot_extraction(ex: Extraction, path: Path | BinaryIO) -> None:
@@ -105,7 +105,7 @@ def plot_lds_units(r: object, eigenvalues: object, path: Path, title: str) -> No
     eigenvalues and a few integrated trajectories."""
     import numpy as np
 
-    from dldsctl.lds import open_loop_rollout
+    from dldsctl.maths.lds import open_loop_rollout
 
     n = r.shape[0]
     fig, axes = plt.subplots(1, n, figsize=(3.8 * n, 3.8), squeeze=False)
