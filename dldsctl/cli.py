@@ -1,18 +1,24 @@
-"""The `dldsctl` command line: parses, validates and prints; the work happens in the library."""
+"""The `dldsctl` command line: options, validation and printing; the work is in the library.
+
+Each command imports what it needs inside its body, so that `dldsctl --help` and a usage error
+answer at once instead of after torch, MuJoCo and matplotlib have loaded (seconds).
+"""
 
 from __future__ import annotations
 
 import logging
+import os
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
-import numpy as np
 import typer
 from rich.console import Console
 from rich.table import Table
 
-from dldsctl.errors import UsageError, ensure_writable_dir
+from dldsctl.errors import UsageError
+from dldsctl.figures import DEFAULT_FILE, DEFAULT_PROFILE
+from dldsctl.files import ensure_writable_dir
 
 
 class _Group(typer.core.TyperGroup):
@@ -39,13 +45,9 @@ class _Group(typer.core.TyperGroup):
             raise typer.Exit(130) from None
 
 
-def _one_line(message: str, label: str = "error:") -> None:
-    """``message`` as one line on stderr, after a red ``label``."""
-    text = " ".join(message.split())
-    err_console.print(f"[red]{label}[/red] {text}", highlight=False, soft_wrap=True)
-
-
 err_console = Console(stderr=True)
+# Piped output (logs, grep, tests) gets wide tables instead of elided cells.
+console = Console(width=None if sys.stdout.isatty() else 200)
 app = typer.Typer(
     cls=_Group,
     name="dldsctl",
@@ -56,10 +58,28 @@ app = typer.Typer(
     no_args_is_help=True,
     pretty_exceptions_enable=False,
 )
-# Piped output (logs, grep, tests) gets wide tables instead of elided cells.
-console = Console(width=None if sys.stdout.isatty() else 200)
 
 
+def _one_line(message: str, label: str = "error:") -> None:
+    """``message`` as one line on stderr, after a red ``label``."""
+    text = " ".join(message.split())
+    err_console.print(f"[red]{label}[/red] {text}", highlight=False, soft_wrap=True)
+
+
+def _warn(lines: list[str]) -> None:
+    for line in lines:
+        _one_line(line, "[yellow]warning:[/yellow]")
+
+
+def _note_alias(task: str) -> None:
+    from dldsctl.env.metaworld import resolve_task
+
+    t = resolve_task(task)
+    if t.is_alias:
+        console.print(f"'{t.requested}' is an alias of Metaworld 3's '{t.name}'")
+
+
+# -- learning from demonstration --------------------------------------------------------------
 @app.command()
 def demo(
     task: Annotated[str, typer.Option(help="Metaworld task, e.g. reach-v2 (alias of reach-v3).")],
@@ -74,19 +94,15 @@ def demo(
     """Record Metaworld's scripted expert; save its hand positions obs[:, 0:3] as (T, 3).
 
     Each episode stops at the expert's first success (or at --max-steps; all --max-steps steps
-    with --no-stop-at-success). With --episodes 1 the
-    file is a .npy of shape (T, 3); with more, an .npz holding episode_0, episode_1, … .
+    with --no-stop-at-success). With --episodes 1 the file is a .npy of shape (T, 3); with more,
+    an .npz holding episode_0, episode_1, … .
     """
     from dldsctl.env.metaworld import resolve_task
-    from dldsctl.lfd.demos import record_expert
+    from dldsctl.lfd.demos import record_expert, save_demos
 
-    t = resolve_task(task)
-    if t.is_alias:
-        console.print(f"'{t.requested}' is an alias of Metaworld 3's '{t.name}'")
-    if episodes > 1 and out.suffix != ".npz":
-        out = out.with_suffix(".npz")
+    _note_alias(task)
     ensure_writable_dir(out.parent, "output directory ")
-    demos = record_expert(t.name, seed, episodes, max_steps, stop_at_success)
+    demos = record_expert(resolve_task(task).name, seed, episodes, max_steps, stop_at_success)
     for i, d in enumerate(demos):
         status = (
             f"[green]succeeded at step {d.success_step}[/green]"
@@ -94,15 +110,7 @@ def demo(
             else f"[red]did not succeed in {max_steps} steps[/red]"
         )
         console.print(f"episode {i}: expert {status}; {len(d.positions)} rows")
-    if episodes == 1:
-        import numpy as np
-
-        np.save(out, demos[0].positions)
-    else:
-        import numpy as np
-
-        np.savez(out, **{f"episode_{i}": d.positions for i, d in enumerate(demos)})
-    console.print(f"wrote {out}")
+    console.print(f"wrote {save_demos(demos, out)}")
 
 
 @app.command()
@@ -130,27 +138,18 @@ def extract(
     import torch
 
     from dldsctl.lfd.demos import load_demo
-    from dldsctl.lfd.fitting import extract as run_extract
-    from dldsctl.lfd.fitting import write_fit
+    from dldsctl.lfd.fitfiles import write_fit
+    from dldsctl.lfd.fitting import extract as fit_units
+    from dldsctl.maths.lds import is_stable
 
     torch.set_num_threads(1)
     y = load_demo(demo_file)
-    out_dir = out if out is not None else demo_file.parent
-    ensure_writable_dir(out_dir, "output directory ")
-    ex = run_extract(y, str(demo_file), units=units, segment=segment, steps=steps, lr=lr)
+    out_dir = ensure_writable_dir(out if out is not None else demo_file.parent, "output directory ")
+    ex = fit_units(y, str(demo_file), units=units, segment=segment, steps=steps, lr=lr)
     table = Table(title=f"dLDS units of {demo_file} (T={len(y)}, fitted in {ex.seconds:.2f} s)")
-    for col in (
-        "unit",
-        "rows",
-        "goal",
-        "eigenvalues",
-        "one-step MSE",
-        "least-squares MSE",
-        "LS stable",
-    ):
+    for col in ("unit", "rows", "goal", "eigenvalues", "one-step MSE", "least-squares MSE"):
         table.add_column(col)
-    from dldsctl.maths.lds import is_stable
-
+    table.add_column("LS stable")
     for j, u in enumerate(ex.units):
         table.add_row(
             str(j),
@@ -166,16 +165,8 @@ def extract(
         console.print(f"wrote {path}")
 
 
-def _check_device(device: str) -> None:
-    import torch
-
-    if device not in ("cpu", "cuda"):
-        raise UsageError(f"--device must be cpu or cuda, got '{device}'")
-    if device == "cuda" and not torch.cuda.is_available():
-        raise UsageError("--device cuda: CUDA is not available on this machine")
-
-
-BackendOpt = Annotated[str, typer.Option(help="local (joblib processes) or dask (a cluster).")]
+# -- training runs ----------------------------------------------------------------------------
+BackendOpt = Annotated[str, typer.Option(help="local (a process per run) or dask (a cluster).")]
 SchedulerOpt = Annotated[
     str | None,
     typer.Option(help="Dask scheduler, tcp://HOST:PORT.", envvar="DLDSCTL_SCHEDULER"),
@@ -183,12 +174,15 @@ SchedulerOpt = Annotated[
 SharedOpt = Annotated[
     bool, typer.Option(help="Dask workers write straight into --results (mounted on every node).")
 ]
+JobsOpt = Annotated[
+    int | None,
+    typer.Option(help="Parallel processes (default: one per run, at most the CPU count)."),
+]
+ResultsOpt = Annotated[Path, typer.Option(help="Root of the run store.")]
 
 
-def _execute(job_list, jobs: int | None, backend: str, scheduler: str | None, shared: bool):
+def _execute(job_list: list, jobs: int | None, backend: str, scheduler: str | None, shared: bool):
     """Run jobs on the chosen backend with progress lines and return their outcomes."""
-    import os
-
     from dldsctl.runs import executor
 
     if backend not in ("local", "dask"):
@@ -213,6 +207,20 @@ def _execute(job_list, jobs: int | None, backend: str, scheduler: str | None, sh
         client.close()
 
 
+def _finish(outcomes: list) -> None:
+    """The summary table; exit 2 if the store refused a run, 1 if a run failed."""
+    from dldsctl.runs import executor
+
+    console.print(executor.summary_table(outcomes))
+    refused = [o for o in outcomes if o.status == "refused"]
+    for o in refused:
+        _one_line(o.message)
+    if refused:
+        raise typer.Exit(2)
+    if any(o.status == "failed" for o in outcomes):
+        raise typer.Exit(1)
+
+
 @app.command()
 def run(
     algo: Annotated[str | None, typer.Option(help="Algorithm (see `dldsctl list algos`).")] = None,
@@ -222,20 +230,14 @@ def run(
     steps: Annotated[
         int | None, typer.Option(help="Env-step budget per run [default: 50000].")
     ] = None,
-    jobs: Annotated[
-        int | None,
-        typer.Option(help="Parallel processes (default: one per run, at most the CPU count)."),
-    ] = None,
-    results: Annotated[Path, typer.Option(help="Root of the run store.")] = Path("results"),
+    jobs: JobsOpt = None,
+    results: ResultsOpt = Path("results"),
     experiment: Annotated[
         str, typer.Option(help="Experiment folder under the results root.")
     ] = "default",
     set_: Annotated[
         list[str] | None,
         typer.Option("--set", help="Override a config key: key=value (repeatable)."),
-    ] = None,
-    device: Annotated[
-        str | None, typer.Option(help="cpu or cuda [default: cpu; with --from, the stored one].")
     ] = None,
     from_: Annotated[
         Path | None, typer.Option("--from", help="Re-run a stored run's config.yaml exactly.")
@@ -248,11 +250,10 @@ def run(
 
     Finished runs are skipped, partial ones resume from their checkpoint, and one failing run
     never stops the others (its traceback is in its error.log; the exit code is then 1).
+    Ctrl-C stops every run at a clean point (exit code 130); the same command resumes them.
     """
-
-    from dldsctl.env.metaworld import resolve_task
-    from dldsctl.runs import config as config_mod
-    from dldsctl.runs import executor, store
+    from dldsctl.runs import config, executor, store
+    from dldsctl.runs.address import RunAddress
 
     if steps is not None and steps <= 0:
         raise UsageError(f"--steps must be positive, got {steps}")
@@ -260,15 +261,8 @@ def run(
         if not (from_ / "config.yaml").is_file():
             raise UsageError(f"--from {from_}: no config.yaml there")
         stored = store.read_config(from_)
-        stored.update(
-            {k: v for k, v in (("total_steps", steps), ("device", device)) if v is not None}
-        )
-        cfg = config_mod.check_config(stored, f"{from_ / 'config.yaml'}: ", rebuild_variant=True)
-        _check_device(cfg["device"])
-        cfgs = [cfg]
+        cfgs = [config.from_stored(stored, f"{from_ / 'config.yaml'}: ", steps)]
     else:
-        device = device or "cpu"
-        _check_device(device)
         if algo is None or task is None:
             raise UsageError("run needs --algo and --task (or --from RUN_DIR)")
         if seeds is not None and seed:
@@ -276,33 +270,11 @@ def run(
         if seeds is not None and seeds < 1:
             raise UsageError(f"--seeds must be at least 1, got {seeds}")
         seed_list = list(range(seeds)) if seeds is not None else (seed or [0])
-        defaults = config_mod.defaults_for(algo)
-        overrides = config_mod.parse_overrides(set_ or [], defaults, algo)
-        budget = steps if steps is not None else config_mod.DEFAULT_STEPS
-        t = resolve_task(task)
-        if t.is_alias:
-            console.print(f"'{t.requested}' is an alias of Metaworld 3's '{t.name}'")
-        cfgs = [
-            config_mod.resolve_config(algo, task, s, budget, overrides, experiment, device)
-            for s in seed_list
-        ]
+        cfgs = config.resolve_seeds(algo, task, seed_list, steps, set_ or [], experiment)
+        _note_alias(task)
     ensure_writable_dir(results, "results directory ")
-    job_list = [executor.Job(c, store.run_dir(results, c)) for c in cfgs]
+    job_list = [executor.Job(c, RunAddress.of(c).path(results)) for c in cfgs]
     _finish(_execute(job_list, jobs, backend, scheduler, shared_results))
-
-
-def _finish(outcomes) -> None:
-    """The summary table; exit 2 if the store refused a run, 1 if a run failed."""
-    from dldsctl.runs import executor
-
-    console.print(executor.summary_table(outcomes))
-    refused = [o for o in outcomes if o.status == "refused"]
-    for o in refused:
-        _one_line(o.message)
-    if refused:
-        raise typer.Exit(2)
-    if any(o.status == "failed" for o in outcomes):
-        raise typer.Exit(1)
 
 
 @app.command()
@@ -321,32 +293,21 @@ def bench(
 ) -> None:
     """Training env-steps/s against raw random-action env-steps/s, measured in this process.
 
-    Prints the ratio (DESIGN.md's performance contract), the ratio without the first
-    iteration (which holds torch.compile's one-off compile under --set compile=true), and where
-    the training time goes.
+    Prints the ratio (the performance contract of docs/performance.md), the ratio without the
+    first iteration (which holds torch.compile's one-off compile under --set compile=true), and
+    where the training time goes.
     """
-    from dldsctl.runs import config as config_mod
-    from dldsctl.training.bench import bench as run_bench
+    from dldsctl.runs.config import resolve_seeds
+    from dldsctl.training.bench import bench as measure
 
     table = Table(title=f"throughput on {task} (one process, 1 thread)")
-    for col in (
-        "algo",
-        "envs",
-        "raw steps/s",
-        "train steps/s",
-        "ratio",
-        "ratio after 1st iteration",
-        "env",
-        "inference",
-        "update",
-        "other",
-    ):
+    for col in ("algo", "envs", "raw steps/s", "train steps/s", "ratio"):
+        table.add_column(col)
+    for col in ("ratio after 1st iteration", "env", "inference", "update", "other"):
         table.add_column(col)
     for name in algo or ["ppo"]:
-        defaults = config_mod.defaults_for(name)
-        overrides = config_mod.parse_overrides(set_ or [], defaults, name)
-        cfg = config_mod.resolve_config(name, task, 0, steps, overrides, "bench")
-        r = run_bench(cfg, steps)
+        (cfg,) = resolve_seeds(name, task, [0], steps, set_ or [], "bench")
+        r = measure(cfg, steps)
         total = r.env_s + r.inference_s + r.update_s + r.other_s
         table.add_row(
             name,
@@ -359,65 +320,61 @@ def bench(
         )
     console.print(table)
     if extract_demo is not None:
-        import time
-
         import torch
 
         from dldsctl.lfd.demos import load_demo
-        from dldsctl.lfd.fitting import extract as run_extract
+        from dldsctl.lfd.fitting import time_extraction
 
         torch.set_num_threads(1)
-        y = load_demo(extract_demo)
-        run_extract(y[: min(len(y), 50)], "warm-up", 1, "equal", 50, 1.0)
-        start = time.perf_counter()
-        ex = run_extract(y, str(extract_demo), 1, "equal", 200, 1.0)
-        seconds = time.perf_counter() - start
-        from dldsctl.maths.lds import is_stable
-
-        ls = ex.least_squares_mse(0)
-        mse = ex.units[0].one_step_mse
-        stable = "stable" if is_stable(ex.least_squares[0]) else "not stable"
+        t = time_extraction(load_demo(extract_demo), str(extract_demo))
+        stable = "stable" if t.least_squares_stable else "not stable"
         console.print(
-            f"extract {extract_demo} (T={len(y)}, 1 unit): {seconds:.2f} s, one-step MSE "
-            f"{mse:.3e} = {mse / ls:.3f} × least squares ({ls:.3e}, {stable})"
+            f"extract {extract_demo} (T={t.rows}, 1 unit): {t.seconds:.2f} s, one-step MSE "
+            f"{t.one_step_mse:.3e} = {t.one_step_mse / t.least_squares_mse:.3f} × least squares "
+            f"({t.least_squares_mse:.3e}, {stable})"
         )
 
 
-def _figure(fig: str, profile: str, spec: Path):
+# -- figures ----------------------------------------------------------------------------------
+ProfileOpt = Annotated[
+    str, typer.Option(help="Profile of experiments.yaml (lite, learning, paper).")
+]
+SpecOpt = Annotated[Path, typer.Option(help="The experiments file.")]
+FigureOutOpt = Annotated[
+    Path | None, typer.Option(help="Output folder [default: <results>/figures].")
+]
+
+
+def _figure(fig: str, profile: str, spec: Path) -> Any:
     from dldsctl.figures import spec as experiments
 
-    doc = experiments.load(spec)
-    return experiments.resolve_figure(doc, fig, profile, spec)
+    return experiments.resolve_figure(experiments.load(spec), fig, profile, spec)
 
 
-def _missing_message(missing, fig: str, profile: str, total: int) -> str:
-    names = ", ".join(f"{m.task}/{m.variant}/seed-{m.seed}" for m in missing)
+def _missing_message(missing: list, fig: str, profile: str, total: int) -> str:
+    names = ", ".join(m.address.name for m in missing)
     return (
         f"{len(missing)} of {total} runs of {fig} ({profile}) are missing: {names}; "
         f"make them with: dldsctl reproduce {fig} --profile {profile}"
     )
 
 
-ProfileOpt = Annotated[str, typer.Option(help="Profile of experiments.yaml: lite or paper.")]
-SpecOpt = Annotated[Path, typer.Option(help="The experiments file.")]
-ResultsOpt = Annotated[Path, typer.Option(help="Root of the run store.")]
-FigureOutOpt = Annotated[
-    Path | None, typer.Option(help="Output folder [default: <results>/figures].")
-]
+def _print_drawing(drawing: Any) -> None:
+    for p in drawing.paths:
+        console.print(f"wrote {p}")
+    _warn(drawing.warnings)
 
 
 @app.command()
 def reproduce(
     fig: Annotated[str, typer.Argument(help="Figure of experiments.yaml, e.g. fig2.")],
-    profile: ProfileOpt = "lite",
-    jobs: Annotated[
-        int | None, typer.Option(help="Parallel processes (default: the CPU count).")
-    ] = None,
+    profile: ProfileOpt = DEFAULT_PROFILE,
+    jobs: JobsOpt = None,
     dry_run: Annotated[
         bool, typer.Option(help="List every run with its state; run nothing.")
     ] = False,
     results: ResultsOpt = Path("results"),
-    spec: SpecOpt = Path("experiments.yaml"),
+    spec: SpecOpt = DEFAULT_FILE,
     backend: BackendOpt = "local",
     scheduler: SchedulerOpt = None,
     shared_results: SharedOpt = False,
@@ -450,18 +407,19 @@ def plot(
     run_dir: Annotated[
         Path | None, typer.Argument(help="With 'lds': a dLDS run directory.")
     ] = None,
-    profile: ProfileOpt = "lite",
+    profile: ProfileOpt = DEFAULT_PROFILE,
     results: ResultsOpt = Path("results"),
     out: FigureOutOpt = None,
-    spec: SpecOpt = Path("experiments.yaml"),
+    spec: SpecOpt = DEFAULT_FILE,
 ) -> None:
     """Redraw a figure from results/ alone (mean over seeds, 95% bootstrap band), or the units
     of a dLDS run (`dldsctl plot lds RUN_DIR`)."""
     if target == "lds":
+        from dldsctl.figures.units import draw_units
+
         if run_dir is None:
             raise UsageError("plot lds needs a run directory: dldsctl plot lds RUN_DIR")
-        path = _plot_lds(run_dir, out)
-        console.print(f"wrote {path}")
+        console.print(f"wrote {draw_units(run_dir, out)}")
         return
     from dldsctl.figures.recipes import draw, runs_of
 
@@ -476,37 +434,12 @@ def plot(
         console.print(f"[yellow]{message}[/yellow]")
 
 
-def _print_drawing(drawing) -> None:
-    for p in drawing.paths:
-        console.print(f"wrote {p}")
-    for line in drawing.warnings:
-        _one_line(line, "[yellow]warning:[/yellow]")
-
-
-def _plot_lds(run_dir: Path, out: Path | None) -> Path:
-    import torch
-
-    from dldsctl.figures.plots import plot_lds_units
-    from dldsctl.runs.trained import load_trained
-
-    cfg, policy, _ = load_trained(run_dir)
-    if not policy.lds_parameters():
-        raise UsageError(f"{run_dir}: a '{cfg['algo']}' run has no global dLDS units to draw")
-    with torch.no_grad():
-        r = policy.lds_matrices().double().numpy()
-    eig = [sorted(np.linalg.eigvals(rj).real) for rj in r]
-    target = ensure_writable_dir(out or run_dir, "output directory ") / "lds.png"
-    title = f"{cfg['task']} {cfg['variant']} seed {cfg['seed']}: learned dLDS units (x–y plane)"
-    plot_lds_units(r, eig, target, title)
-    return target
-
-
 @app.command()
 def status(
     fig: Annotated[str | None, typer.Argument(help="Figure [default: every figure].")] = None,
-    profile: ProfileOpt = "lite",
+    profile: ProfileOpt = DEFAULT_PROFILE,
     results: ResultsOpt = Path("results"),
-    spec: SpecOpt = Path("experiments.yaml"),
+    spec: SpecOpt = DEFAULT_FILE,
 ) -> None:
     """Each run of a figure: done / partial (iterations, last success) / failed / missing, ETA."""
     from dldsctl.figures import spec as experiments
@@ -519,13 +452,7 @@ def status(
     table = Table(title=f"runs of {', '.join(names)} ({profile})")
     for col in ("task", "variant", "seed", "state", "iterations", "last success", "ETA", "error"):
         table.add_column(col)
-    style = {
-        "done": "green",
-        "partial": "yellow",
-        "running": "cyan",
-        "failed": "red",
-        "missing": "dim",
-    }
+    style = {"done": "green", "partial": "yellow", "running": "cyan", "failed": "red"}
     for name in names:
         for r in runs_of(_figure(name, profile, spec), profile, results):
             if r.directory in seen:
@@ -536,85 +463,39 @@ def status(
                 warnings.append(
                     holes_warning(r.directory, "success_rate", s["holes"], "shown as nan")
                 )
-            eta = f"{s['eta_s'] / 60:.0f} min" if s["eta_s"] is not None else ""
+            a = r.address
             table.add_row(
-                r.task,
-                r.variant,
-                str(r.seed),
-                f"[{style[s['state']]}]{s['state']}[/]",
+                a.task,
+                a.variant,
+                str(a.seed),
+                f"[{style.get(s['state'], 'dim')}]{s['state']}[/]",
                 str(s["iterations"]) if s["iterations"] else "",
                 f"{s['success']:.2f}" if s["success"] is not None else "",
-                eta,
+                f"{s['eta_s'] / 60:.0f} min" if s["eta_s"] is not None else "",
                 s["error"],
             )
     console.print(table)
-    for line in warnings:
-        _one_line(line, "[yellow]warning:[/yellow]")
+    _warn(warnings)
 
 
 @app.command("table")
 def table_(
     fig: Annotated[str, typer.Argument(help="Figure of experiments.yaml.")],
-    profile: ProfileOpt = "lite",
+    profile: ProfileOpt = DEFAULT_PROFILE,
     results: ResultsOpt = Path("results"),
     out: FigureOutOpt = None,
-    spec: SpecOpt = Path("experiments.yaml"),
+    spec: SpecOpt = DEFAULT_FILE,
 ) -> None:
     """Final success rate per task and variant (mean, IQM, 95% bootstrap CIs) as Markdown + CSV."""
-    import csv
+    from dldsctl.figures.recipes import tabulate
 
-    from dldsctl.figures.recipes import final_table
-
-    figure = _figure(fig, profile, spec)
-    warnings: list[str] = []
-    rows = final_table(figure, profile, results, warnings)
-    if not any(r["seeds"] for r in rows):
-        raise UsageError(
-            f"no finished runs of {fig} ({profile}) under {results}; "
-            f"make them with: dldsctl reproduce {fig} --profile {profile}"
-        )
-    metric = (
-        "final success rate" if figure.metric.endswith("success_rate") else f"final {figure.metric}"
-    )
-    lines = [
-        f"{fig} ({profile}): {metric}",
-        "",
-        "| task | variant | seeds | mean [95% CI] | IQM [95% CI] |",
-        "|---|---|---|---|---|",
-    ]
-    for r in rows:
-        if not r["seeds"]:
-            lines.append(f"| {r['task']} | {r['variant']} | 0 | – | – |")
-            continue
-        lines.append(
-            f"| {r['task']} | {r['variant']} | {r['seeds']} | {r['mean']:.2f} "
-            f"[{r['mean_low']:.2f}, {r['mean_high']:.2f}] | {r['iqm']:.2f} "
-            f"[{r['iqm_low']:.2f}, {r['iqm_high']:.2f}] |"
-        )
-    text = "\n".join(lines)
-    console.print(text, markup=False, highlight=False)
-    for line in warnings:
-        _one_line(line, "[yellow]warning:[/yellow]")
-    folder = ensure_writable_dir(out or results / "figures", "output directory ")
-    (folder / f"{fig}-{profile}-table.md").write_text(text + "\n")
-    keys = [
-        "task",
-        "variant",
-        "seeds",
-        "mean",
-        "mean_low",
-        "mean_high",
-        "iqm",
-        "iqm_low",
-        "iqm_high",
-    ]
-    with open(folder / f"{fig}-{profile}-table.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=keys, restval="")
-        w.writeheader()
-        w.writerows(rows)
-    console.print(f"wrote {folder / f'{fig}-{profile}-table.md'} and .csv")
+    made = tabulate(_figure(fig, profile, spec), profile, results, out or results / "figures")
+    console.print(made.text, markup=False, highlight=False)
+    _warn(made.warnings)
+    console.print(f"wrote {made.paths[0]} and .csv")
 
 
+# -- a trained run ----------------------------------------------------------------------------
 @app.command()
 def render(
     run_dir: Annotated[Path, typer.Argument(help="A run directory with a checkpoint.pt.")],
@@ -664,17 +545,7 @@ def convert_checkpoint(
     """
     from dldsctl.runs import checkpoint
 
-    found = []
-    for path in paths:
-        if not path.exists():
-            raise UsageError(f"{path}: no such file or directory")
-        found += (
-            [path]
-            if (path / checkpoint.FILE).is_file()
-            else sorted(p.parent for p in path.rglob(checkpoint.FILE))
-        )
-    if not found:
-        raise UsageError(f"no {checkpoint.FILE} under {', '.join(map(str, paths))}")
+    found = checkpoint.find(paths)
     converted = sum(checkpoint.convert(d) for d in found)
     console.print(
         f"converted {converted} checkpoint(s); {len(found) - converted} already in the "
@@ -682,19 +553,20 @@ def convert_checkpoint(
     )
 
 
+# -- registries -------------------------------------------------------------------------------
 @app.command("list")
 def list_(
-    what: Annotated[str, typer.Argument(help="algos, tasks or figures")],
+    what: Annotated[str, typer.Argument(help="algos, tasks, figures or keys")],
 ) -> None:
-    """List the registered algorithms or the Metaworld tasks (the paper's seven marked)."""
+    """List the algorithms, the Metaworld tasks (the paper's seven marked), the figures of
+    experiments.yaml or the config keys (with their defaults and meaning)."""
     if what == "figures":
         from dldsctl.figures import spec as experiments
 
-        doc = experiments.load(Path("experiments.yaml"))
+        doc = experiments.load(DEFAULT_FILE)
         for name in experiments.figure_names(doc):
             console.print(f"{name}: {doc['figures'][name].get('title', '')}")
-        return
-    if what == "algos":
+    elif what == "algos":
         from dldsctl.training.algos import REGISTRY
 
         table = Table("algorithm", "options (defaults)", "description")
@@ -708,8 +580,15 @@ def list_(
         for name in all_tasks():
             mark = "  [bold](paper)[/bold]" if name in PAPER_TASKS else ""
             console.print(f"{name}{mark}")
+    elif what == "keys":
+        from dldsctl.runs.config import key_table
+
+        table = Table("key", "default", "algorithms", "meaning")
+        for row in key_table():
+            table.add_row(*row)
+        console.print(table)
     else:
-        raise UsageError(f"list expects algos, tasks or figures, got '{what}'")
+        raise UsageError(f"list expects algos, tasks, figures or keys, got '{what}'")
 
 
 def main() -> None:

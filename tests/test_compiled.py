@@ -12,6 +12,7 @@ from dldsctl.runs.config import resolve_config
 from dldsctl.toolchain import compiler_available
 from dldsctl.training.compiled import CompiledMinibatchStep
 from dldsctl.training.ppo import Batch, LossSettings, make_optimizer, ppo_update
+from dldsctl.training.settings import PPOSettings
 from dldsctl.training.trainer import build_policy
 
 needs_compiler = pytest.mark.skipif(not compiler_available(), reason="no C++ compiler")
@@ -34,8 +35,9 @@ def _batch(k: int, size: int = 8) -> Batch:
 @needs_compiler
 def test_a_compiled_minibatch_step_equals_the_eager_one():
     """Loss statistics and the parameters after two steps (gradient, clip, Adam) agree."""
-    cfg = resolve_config("dlds", "reach-v3", 0, 1000, {})
-    settings = LossSettings(cfg["clip"], cfg["value_coef"], cfg["entropy_coef"], True)
+    cfg = resolve_config("dlds", "reach-v3", 0, 1000, {"epochs": 2, "minibatches": 1})
+    ppo = PPOSettings.of(cfg)  # 2 epochs of one minibatch: two optimiser steps
+    settings = LossSettings.of(ppo, per_step=True)
     batch = _batch(cfg["rollout"])
     runs = []
     for compiled in (False, True):
@@ -43,20 +45,8 @@ def test_a_compiled_minibatch_step_equals_the_eager_one():
         opt = make_optimizer(policy, cfg["learning_rate"], cfg["lds_learning_rate"])
         before = opt.flat.clone()
         step = CompiledMinibatchStep(policy, opt, settings, 0.5) if compiled else None
-        # 2 epochs of one minibatch: two optimiser steps
-        stats = ppo_update(
-            policy,
-            opt,
-            batch,
-            epochs=2,
-            minibatches=1,
-            clip=settings.clip,
-            max_grad_norm=0.5,
-            entropy_coef=settings.entropy_coef,
-            value_coef=settings.value_coef,
-            generator=torch.Generator().manual_seed(0),
-            compiled_step=step,
-        )
+        generator = torch.Generator().manual_seed(0)
+        stats = ppo_update(policy, opt, batch, ppo, settings, generator, step)
         runs.append((torch.tensor(list(stats.values())), opt.flat - before, opt.steps))
     (eager_stats, eager_moved, eager_steps), (stats, moved, steps) = runs
     assert steps == eager_steps == 2

@@ -15,8 +15,8 @@ from rich.console import Console
 
 from dldsctl.errors import UsageError
 from dldsctl.runs import cluster, executor
+from dldsctl.runs.address import RunAddress
 from dldsctl.runs.config import resolve_config
-from dldsctl.runs.store import run_dir
 
 DASK = str(Path(sys.executable).with_name("dask"))
 SMALL = {"batch_size": 500, "num_envs": 5, "eval_episodes": 2, "eval_every": 1}
@@ -75,7 +75,7 @@ def jobs_for(root: Path, seeds, steps=1000, task="reach-v3"):
     out = []
     for s in seeds:
         cfg = resolve_config("ppo", task, s, steps, SMALL)
-        out.append(executor.Job(cfg, run_dir(root, cfg)))
+        out.append(executor.Job(cfg, RunAddress.of(cfg).path(root)))
     return out
 
 

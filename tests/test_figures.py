@@ -11,6 +11,7 @@ from typer.testing import CliRunner
 
 from dldsctl.cli import app
 from dldsctl.runs import store
+from dldsctl.runs.address import RunAddress
 from dldsctl.runs.config import resolve_config
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -29,7 +30,7 @@ def write_run(
     profile: str = "lite",
 ) -> Path:
     cfg = resolve_config(algo, task, seed, 5000 * len(success), overrides or {}, experiment=profile)
-    d = store.run_dir(results, cfg)
+    d = RunAddress.of(cfg).path(results)
     d.mkdir(parents=True)
     store.write_config(d, cfg)
     for i, s in enumerate(success, start=1):

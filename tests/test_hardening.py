@@ -22,7 +22,8 @@ import torch
 import yaml
 from helpers import TINY, TINY_PPO, dldsctl, metrics_without_clock, tiny_run
 
-from dldsctl.errors import UsageError, ensure_writable_dir
+from dldsctl.errors import UsageError
+from dldsctl.files import ensure_writable_dir
 from dldsctl.runs import checkpoint, store
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -244,12 +245,15 @@ def test_a_diverging_run_stops_with_a_clear_error_and_a_finite_checkpoint(tmp_pa
 
 # -- 5 ---------------------------------------------------------------------------------------
 def start_run(results: Path, *args: str) -> subprocess.Popen:
+    """`dldsctl run` in a session of its own, with Ctrl-C's default meaning restored (a test
+    run in the background, as CI may be, inherits SIGINT ignored)."""
     return subprocess.Popen(
         [sys.executable, "-m", "dldsctl", "run", "--results", str(results), *args, *TINY],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
         start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
 
 
@@ -329,27 +333,13 @@ def test_tracebacks_become_one_line(finished, tmp_path):
     res = dldsctl("run", "--from", str(malformed), "--results", str(tmp_path / "out"))
     one_line_error(res, "config.yaml", "malformed YAML")
     assert not (tmp_path / "out").exists()
-    cuda = copy_run(finished, tmp_path / "cuda")
+    cuda = copy_run(finished, tmp_path / "cuda")  # a config of an older, CUDA-capable dldsctl
     cfg = yaml.safe_load((cuda / "config.yaml").read_text())
     (cuda / "config.yaml").write_text(yaml.safe_dump({**cfg, "device": "cuda"}))
-    if not torch.cuda.is_available():
-        res = dldsctl("run", "--from", str(cuda), "--results", str(tmp_path / "out"))
-        one_line_error(res, "CUDA is not available")
-    res = dldsctl(
-        "run",
-        "--from",
-        str(cuda),
-        "--device",
-        "cpu",
-        "--steps",
-        "500",
-        "--results",
-        str(tmp_path / "out"),
-    )
-    assert res.returncode == 0, res.stderr
-    assert (
-        yaml.safe_load(next((tmp_path / "out").rglob("config.yaml")).read_text())["device"] == "cpu"
-    )
+    res = dldsctl("run", "--from", str(cuda), "--steps", "500", "--results", str(tmp_path / "out"))
+    assert res.returncode == 0, res.stderr  # runs on the CPU: dldsctl is CPU-only now
+    assert "device" not in yaml.safe_load(next((tmp_path / "out").rglob("config.yaml")).read_text())
+    one_line_error(dldsctl("run", "--device", "cuda"), "No such option: --device")
     one_line_error(dldsctl("run", "--algo", "ppo", "--tsak", "reach"), "No such option: --tsak")
     one_line_error(dldsctl("evaluate"), "Missing argument")
 

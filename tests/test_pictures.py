@@ -6,9 +6,9 @@ from PIL import Image
 from typer.testing import CliRunner
 
 from dldsctl.cli import app
+from dldsctl.runs.address import RunAddress
 from dldsctl.runs.config import resolve_config
-from dldsctl.runs.store import run_dir
-from dldsctl.training.trainer import train
+from dldsctl.runs.stored_run import train_stored
 
 runner = CliRunner()
 
@@ -19,8 +19,8 @@ def dlds_run(tmp_path_factory):
     cfg = resolve_config(
         "dlds", "reach-v2", 0, 500, {"batch_size": 500, "num_envs": 5, "eval_every": 0}
     )
-    d = run_dir(root, cfg)
-    train(cfg, d)
+    d = RunAddress.of(cfg).path(root)
+    train_stored(cfg, d)
     return d
 
 

@@ -13,7 +13,8 @@ from dldsctl.runs.config import resolve_config
 from dldsctl.training.algos import REGISTRY
 from dldsctl.training.policies.base import KStepGaussian, entropy, log_prob, step_log_probs
 from dldsctl.training.policies.dlds import GOAL_SCALE, unit_index
-from dldsctl.training.ppo import Batch, make_optimizer, ppo_update
+from dldsctl.training.ppo import Batch, LossSettings, make_optimizer, ppo_update
+from dldsctl.training.settings import PPOSettings
 from dldsctl.training.trainer import Trainer, build_policy
 
 
@@ -73,7 +74,9 @@ def test_eigenvalues_stay_in_range_after_training_steps():
     opt = make_optimizer(policy, 3e-4, 1.0)  # an absurd LDS learning rate
     batch = fake_batch(policy)
     before = policy.lds_matrices().detach().clone()
-    ppo_update(policy, opt, batch, 3, 4, 0.1, 0.5, 0.0, 0.5, torch.Generator().manual_seed(0))
+    ppo = PPOSettings.of({**cfg, "epochs": 3, "minibatches": 4})
+    loss = LossSettings.of(ppo, per_step=False)
+    ppo_update(policy, opt, batch, ppo, loss, torch.Generator().manual_seed(0))
     r = policy.lds_matrices().detach()
     assert not torch.allclose(r, before)
     eig = torch.linalg.eigvals(r)

@@ -174,7 +174,7 @@ def test_bad_input_is_one_line_exit_2(tmp_path):
         (["--algo", "ppo", "--task", "reach-v2", "--set", "exploration=coherent"], "does not"),
         (["--algo", "ppo", "--task", "reach-v2", "--steps", "0"], "--steps"),
         (["--algo", "ppo", "--task", "reach-v2", "--seeds", "0"], "--seeds"),
-        (["--algo", "ppo", "--task", "reach-v2", "--device", "cuda"], "CUDA"),
+        (["--algo", "ppo", "--task", "reach-v2", "--backend", "slurm"], "--backend"),
         (["--algo", "ppo", "--task", "reach-v2", "--results", "/proc/nope"], "cannot write"),
     ]
     for args, message in cases:

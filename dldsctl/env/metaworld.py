@@ -28,8 +28,6 @@ PAPER_TASKS = (
     "box-close-v3",
     "bin-picking-v3",
 )
-#: Episode length used throughout the paper (Appendix C).
-EPISODE_LENGTH = 100
 #: Metres of mocap motion per unit of action (Metaworld's ``action_scale``).
 ACTION_SCALE = 0.01
 #: Observation layout: the hand position is obs[0:3].

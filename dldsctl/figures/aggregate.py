@@ -35,7 +35,7 @@ def metric_holes(directory: Path, frame: pd.DataFrame, metric: str) -> list[int]
     """
     missing = frame[metric].isna()
     if metric in EVAL_COLUMNS:
-        from dldsctl.runs.config import Schedule
+        from dldsctl.training.settings import Schedule
 
         try:
             cfg = store.read_config(directory)

@@ -8,33 +8,39 @@ from pathlib import Path
 
 import numpy as np
 
-from dldsctl.errors import ensure_writable_dir
+from dldsctl.errors import UsageError
 from dldsctl.figures import aggregate as res
-from dldsctl.figures.spec import Figure
+from dldsctl.figures.plots import plot_figure
+from dldsctl.figures.spec import Figure, Variant
+from dldsctl.files import ensure_writable_dir
 from dldsctl.runs import store
+from dldsctl.runs.address import RunAddress
 
 
-@dataclass
-class RunRef:
-    task: str
-    variant: str
-    label: str
-    seed: int
+@dataclass(frozen=True)
+class FigureRun:
+    """One run of a figure: its variant (with the label the figure gives it) and address."""
+
+    variant: Variant
+    address: RunAddress
     directory: Path
 
 
-def runs_of(figure: Figure, profile: str, results: Path) -> list[RunRef]:
-    refs = []
-    for task in figure.tasks:
-        for v in figure.variants:
-            for seed in range(figure.seeds):
-                d = results / profile / task / v.name / f"seed-{seed}"
-                refs.append(RunRef(task, v.name, v.label, seed, d))
-    return refs
+def runs_of(figure: Figure, profile: str, results: Path) -> list[FigureRun]:
+    """Every run of the figure in the store under ``results`` (from ``Figure.runs``)."""
+    return [FigureRun(v, a, a.path(results)) for v, a in figure.runs(profile)]
 
 
-def missing_runs(refs: list[RunRef]) -> list[RunRef]:
-    return [r for r in refs if res.load_metrics(r.directory) is None]
+def _by_panel(runs: list[FigureRun]) -> list[tuple[str, Variant, list[FigureRun]]]:
+    """The runs grouped by task and variant, in the figure's order: (task, variant, runs)."""
+    groups: dict[tuple[str, str], list[FigureRun]] = {}
+    for r in runs:
+        groups.setdefault((r.address.task, r.address.variant), []).append(r)
+    return [(task, group[0].variant, group) for (task, _), group in groups.items()]
+
+
+def missing_runs(runs: list[FigureRun]) -> list[FigureRun]:
+    return [r for r in runs if res.load_metrics(r.directory) is None]
 
 
 @dataclass
@@ -43,55 +49,50 @@ class Drawing:
     whose plotted metric has holes (left out of its curve)."""
 
     paths: list[Path]
-    missing: list[RunRef]
+    missing: list[FigureRun]
     warnings: list[str]
 
 
 def draw(figure: Figure, profile: str, results: Path, out: Path) -> Drawing:
     """Plot what exists (into ``out``, created if need be)."""
-    from dldsctl.figures.plots import plot_figure
-
-    refs = runs_of(figure, profile, results)
+    runs = runs_of(figure, profile, results)
     panels: dict[str, list] = {}
     rows = []
     warnings = []
-    for task in figure.tasks:
-        for v in figure.variants:
-            frames = []
-            for r in refs:
-                if r.task != task or r.variant != v.name:
-                    continue
-                frame = res.load_metrics(r.directory)
-                if frame is None:
-                    continue
-                frames.append(frame)
-                holes = res.metric_holes(r.directory, frame, figure.metric)
-                if holes:
-                    warnings.append(
-                        res.holes_warning(
-                            r.directory, figure.metric, holes, "those points are left out"
-                        )
-                    )
-            c = res.curve(frames, figure.metric)
-            if c is None:
+    for task, v, group in _by_panel(runs):
+        frames = []
+        for r in group:
+            frame = res.load_metrics(r.directory)
+            if frame is None:
                 continue
-            panels.setdefault(task, []).append((v.label, c))
-            for i in range(len(c.episodes)):
-                rows.append(
-                    [
-                        figure.name,
-                        profile,
-                        task,
-                        v.name,
-                        v.label,
-                        c.seeds,
-                        int(c.episodes[i]),
-                        c.mean[i],
-                        c.low[i],
-                        c.high[i],
-                    ]
+            frames.append(frame)
+            holes = res.metric_holes(r.directory, frame, figure.metric)
+            if holes:
+                warnings.append(
+                    res.holes_warning(
+                        r.directory, figure.metric, holes, "those points are left out"
+                    )
                 )
-    missing = missing_runs(refs)
+        c = res.curve(frames, figure.metric)
+        if c is None:
+            continue
+        panels.setdefault(task, []).append((v.label, c))
+        for i in range(len(c.episodes)):
+            rows.append(
+                [
+                    figure.name,
+                    profile,
+                    task,
+                    v.name,
+                    v.label,
+                    c.seeds,
+                    int(c.episodes[i]),
+                    c.mean[i],
+                    c.low[i],
+                    c.high[i],
+                ]
+            )
+    missing = missing_runs(runs)
     if not panels:
         return Drawing([], missing, warnings)
     ensure_writable_dir(out, "output directory ")
@@ -121,42 +122,105 @@ def draw(figure: Figure, profile: str, results: Path, out: Path) -> Drawing:
 def final_table(
     figure: Figure, profile: str, results: Path, warnings: list[str] | None = None
 ) -> list[dict]:
-    """Final success rate (or metric) per task and variant: mean and IQM with 95% CIs.
+    """Final success rate (or metric) per task and variant over its finished runs: mean and
+    IQM with 95% CIs.
 
     ``warnings`` receives one line per run whose final value comes from an earlier row than
     its last because the cells after it are empty or NaN.
     """
     out = []
-    for task in figure.tasks:
-        for v in figure.variants:
-            values = []
-            for seed in range(figure.seeds):
-                d = results / profile / task / v.name / f"seed-{seed}"
-                frame = res.load_metrics(d)
-                if frame is None or store.run_state(d) != "done":
-                    continue
-                value, warning = res.final_value(d, frame, figure.metric)
-                if warning and warnings is not None:
-                    warnings.append(warning)
-                if value is not None:
-                    values.append(value)
-            if not values:
-                out.append({"task": task, "variant": v.label, "seeds": 0})
+    for task, v, group in _by_panel(runs_of(figure, profile, results)):
+        values = []
+        for r in group:
+            frame = res.load_metrics(r.directory)
+            if frame is None or store.run_state(r.directory) != "done":
                 continue
-            arr = np.array(values)[:, None]
-            mean_lo, mean_hi = res.bootstrap_ci(arr, np.mean)
-            iqm_lo, iqm_hi = res.bootstrap_ci(arr, res.iqm)
-            out.append(
-                {
-                    "task": task,
-                    "variant": v.label,
-                    "seeds": len(values),
-                    "mean": float(arr.mean()),
-                    "mean_low": float(mean_lo[0]),
-                    "mean_high": float(mean_hi[0]),
-                    "iqm": float(res.iqm(arr)[0]),
-                    "iqm_low": float(iqm_lo[0]),
-                    "iqm_high": float(iqm_hi[0]),
-                }
-            )
+            value, warning = res.final_value(r.directory, frame, figure.metric)
+            if warning and warnings is not None:
+                warnings.append(warning)
+            if value is not None:
+                values.append(value)
+        if not values:
+            out.append({"task": task, "variant": v.label, "seeds": 0})
+            continue
+        arr = np.array(values)[:, None]
+        mean_lo, mean_hi = res.bootstrap_ci(arr, np.mean)
+        iqm_lo, iqm_hi = res.bootstrap_ci(arr, res.iqm)
+        out.append(
+            {
+                "task": task,
+                "variant": v.label,
+                "seeds": len(values),
+                "mean": float(arr.mean()),
+                "mean_low": float(mean_lo[0]),
+                "mean_high": float(mean_hi[0]),
+                "iqm": float(res.iqm(arr)[0]),
+                "iqm_low": float(iqm_lo[0]),
+                "iqm_high": float(iqm_hi[0]),
+            }
+        )
     return out
+
+
+TABLE_COLUMNS = [
+    "task",
+    "variant",
+    "seeds",
+    "mean",
+    "mean_low",
+    "mean_high",
+    "iqm",
+    "iqm_low",
+    "iqm_high",
+]
+
+
+@dataclass
+class Tabulation:
+    """What ``tabulate`` made: the Markdown text, the files and the warning lines."""
+
+    text: str
+    paths: list[Path]
+    warnings: list[str]
+
+
+def tabulate(figure: Figure, profile: str, results: Path, out: Path) -> Tabulation:
+    """``final_table`` as Markdown and CSV in ``out`` (``<fig>-<profile>-table.md/.csv``).
+
+    UsageError when the figure has no finished run yet.
+    """
+    warnings: list[str] = []
+    rows = final_table(figure, profile, results, warnings)
+    if not any(r["seeds"] for r in rows):
+        raise UsageError(
+            f"no finished runs of {figure.name} ({profile}) under {results}; "
+            f"make them with: dldsctl reproduce {figure.name} --profile {profile}"
+        )
+    metric = (
+        "final success rate" if figure.metric.endswith("success_rate") else f"final {figure.metric}"
+    )
+    lines = [
+        f"{figure.name} ({profile}): {metric}",
+        "",
+        "| task | variant | seeds | mean [95% CI] | IQM [95% CI] |",
+        "|---|---|---|---|---|",
+    ]
+    for r in rows:
+        if not r["seeds"]:
+            lines.append(f"| {r['task']} | {r['variant']} | 0 | – | – |")
+            continue
+        lines.append(
+            f"| {r['task']} | {r['variant']} | {r['seeds']} | {r['mean']:.2f} "
+            f"[{r['mean_low']:.2f}, {r['mean_high']:.2f}] | {r['iqm']:.2f} "
+            f"[{r['iqm_low']:.2f}, {r['iqm_high']:.2f}] |"
+        )
+    text = "\n".join(lines)
+    folder = ensure_writable_dir(out, "output directory ")
+    stem = folder / f"{figure.name}-{profile}-table"
+    markdown, table = stem.with_suffix(".md"), stem.with_suffix(".csv")
+    markdown.write_text(text + "\n")
+    with open(table, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=TABLE_COLUMNS, restval="")
+        w.writeheader()
+        w.writerows(rows)
+    return Tabulation(text, [markdown, table], warnings)

@@ -8,10 +8,13 @@ from typing import Any
 
 import yaml
 
+from dldsctl.env.metaworld import resolve_task
 from dldsctl.errors import UsageError, closest
+from dldsctl.figures import DEFAULT_FILE
+from dldsctl.runs.address import RunAddress, check_name
+from dldsctl.runs.config import defaults_for, parse_value, resolve_config, variant_name
+from dldsctl.training.algos import REGISTRY
 
-DEFAULT_FILE = Path("experiments.yaml")
-DEFAULT_PROFILE = "lite"
 METRICS = ("success_rate", "eval_success_rate", "average_return", "average_discounted_return")
 
 
@@ -23,8 +26,6 @@ class Variant:
 
     @property
     def name(self) -> str:
-        from dldsctl.runs.config import defaults_for, variant_name
-
         return variant_name(self.algo, self.overrides, defaults_for(self.algo))
 
 
@@ -37,6 +38,16 @@ class Figure:
     variants: list[Variant]
     seeds: int
     steps: int
+
+    def runs(self, profile: str) -> list[tuple[Variant, RunAddress]]:
+        """Every run of the figure, task × variant × seed in that order (its experiment folder
+        is the profile)."""
+        return [
+            (v, RunAddress(profile, task, v.name, seed))
+            for task in self.tasks
+            for v in self.variants
+            for seed in range(self.seeds)
+        ]
 
 
 class SpecError(UsageError):
@@ -58,8 +69,6 @@ def _field(where: str, mapping: dict, key: str) -> Any:
 
 
 def _tasks(where: str, raw: Any) -> list[str]:
-    from dldsctl.env.metaworld import resolve_task
-
     _expect(where, raw, list, "a list of task names")
     tasks = []
     for i, t in enumerate(raw):
@@ -93,9 +102,6 @@ def resolve_figure(
     doc: dict[str, Any], name: str, profile: str, path: Path = DEFAULT_FILE
 ) -> Figure:
     """Validate figure ``name`` and resolve it for ``profile``."""
-    from dldsctl.runs.config import defaults_for, parse_value
-    from dldsctl.runs.store import check_name
-    from dldsctl.training.algos import REGISTRY
 
     where = str(path)
     profiles = _expect(f"{where}: profiles", _field(where, doc, "profiles"), dict, "a mapping")
@@ -156,15 +162,10 @@ def resolve_figure(
 
 def expand(figure: Figure, profile: str, results: Path) -> list[tuple[dict[str, Any], Path]]:
     """Every run of the figure as (resolved config, run directory)."""
-    from dldsctl.runs.config import resolve_config
-    from dldsctl.runs.store import run_dir
-
-    runs = []
-    for task in figure.tasks:
-        for v in figure.variants:
-            for seed in range(figure.seeds):
-                cfg = resolve_config(
-                    v.algo, task, seed, figure.steps, v.overrides, experiment=profile
-                )
-                runs.append((cfg, run_dir(results, cfg)))
-    return runs
+    return [
+        (
+            resolve_config(v.algo, a.task, a.seed, figure.steps, v.overrides, experiment=profile),
+            a.path(results),
+        )
+        for v, a in figure.runs(profile)
+    ]

@@ -88,3 +88,14 @@ def load_demo(path: Path) -> np.ndarray:
             f"{path}: {rows} rows is too few for a {dim}-d demo (need at least {dim + 2})"
         )
     return data
+
+
+def save_demos(demos: list[Demo], out: Path) -> Path:
+    """One demo as a (T, 3) ``.npy``; several as an ``.npz`` of ``episode_0 … episode_{E-1}``
+    (``out`` takes the suffix that fits). Returns the path written."""
+    if len(demos) == 1:
+        np.save(out, demos[0].positions)
+        return out
+    out = out.with_suffix(".npz")
+    np.savez(out, **{f"episode_{i}": d.positions for i, d in enumerate(demos)})
+    return out

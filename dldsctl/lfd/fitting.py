@@ -1,16 +1,15 @@
-"""Learning from demonstration (§4.2): fit n dLDS units to a demo and write fit.json/.npz/.png."""
+"""Learning from demonstration (§4.2, Algorithm 1): fit n dLDS units to a demo, each beside the
+closed-form least squares of Eq. 6. Maths only; ``fitfiles`` writes the results."""
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 import torch
 
-from dldsctl.errors import UsageError, ensure_writable_dir
+from dldsctl.errors import UsageError
 from dldsctl.maths import lds
 
 
@@ -88,46 +87,6 @@ def extract(
     return ex
 
 
-def _eig_list(r: np.ndarray) -> list:
-    eig = np.linalg.eigvals(r)
-    if np.all(np.abs(eig.imag) < 1e-12):
-        return sorted(float(e) for e in eig.real)
-    return [[float(e.real), float(e.imag)] for e in eig]
-
-
-def to_json(ex: Extraction) -> dict:
-    """The fit.json document (see README, 'extract')."""
-    rows, dim = ex.y.shape
-    units = []
-    for j, u in enumerate(ex.units):
-        ls = ex.least_squares[j]
-        units.append(
-            {
-                "start": u.start,
-                "end": u.end,
-                "goal": u.goal.tolist(),
-                "eigenvalues": sorted(float(e) for e in u.eigenvalues),
-                "R": u.r.tolist(),
-                "one_step_mse": u.one_step_mse,
-                "rollout_mse": ex.rollout_mse(j),
-                "least_squares": {
-                    "R": ls.tolist(),
-                    "eigenvalues": _eig_list(ls),
-                    "stable": lds.is_stable(ls),
-                    "one_step_mse": ex.least_squares_mse(j),
-                },
-            }
-        )
-    return {
-        "demo": ex.demo,
-        "T": rows,
-        "dim": dim,
-        "seconds": ex.seconds,
-        "total_one_step_mse": ex.total_one_step_mse(),
-        "units": units,
-    }
-
-
 def check_finite(ex: Extraction) -> None:
     """UsageError when the fit produced NaN or infinite numbers (nothing is written then)."""
     numbers = [ex.total_one_step_mse()] + [ex.rollout_mse(j) for j in range(len(ex.units))]
@@ -141,30 +100,28 @@ def check_finite(ex: Extraction) -> None:
         )
 
 
-def write_fit(ex: Extraction, out: Path) -> list[Path]:
-    """Write fit.json, fit.npz and fit.png into ``out``; returns the paths written.
+@dataclass
+class ExtractionTiming:
+    """A one-unit extraction of a demo, timed after a warm-up (``bench --extract-demo``)."""
 
-    Everything is computed (and checked finite) before the first file is written, so a
-    failure leaves no partial set of files behind.
-    """
-    import io
+    rows: int
+    seconds: float
+    one_step_mse: float
+    least_squares_mse: float
+    least_squares_stable: bool
 
-    from dldsctl.figures.plots import plot_extraction
-    from dldsctl.runs.store import write_atomic
 
-    document = json.dumps(to_json(ex), indent=2, allow_nan=False).encode()
-    arrays = io.BytesIO()
-    np.savez(
-        arrays,
-        Q=np.stack([u.q for u in ex.units]),
-        Lambda=np.stack([u.lam for u in ex.units]),
-        R=np.stack([u.r for u in ex.units]),
-        segments=np.array([[u.start, u.end] for u in ex.units]),
+def time_extraction(y: np.ndarray, demo: str) -> ExtractionTiming:
+    """Fit one unit to ``y`` with the defaults of ``extract`` (200 L-BFGS evaluations) and
+    time it, after a short warm-up fit (torch's first calls are slow)."""
+    extract(y[: min(len(y), 50)], "warm-up", 1, "equal", 50, 1.0)
+    start = time.perf_counter()
+    ex = extract(y, demo, 1, "equal", 200, 1.0)
+    seconds = time.perf_counter() - start
+    return ExtractionTiming(
+        len(y),
+        seconds,
+        ex.units[0].one_step_mse,
+        ex.least_squares_mse(0),
+        lds.is_stable(ex.least_squares[0]),
     )
-    picture = io.BytesIO()
-    plot_extraction(ex, picture)
-    ensure_writable_dir(out, "output directory ")
-    paths = [out / "fit.json", out / "fit.npz", out / "fit.png"]
-    for path, data in zip(paths, (document, arrays.getvalue(), picture.getvalue()), strict=True):
-        write_atomic(path, data)
-    return paths

@@ -49,7 +49,7 @@ class CheckpointError(UsageError):
 
 def save(directory: Path, state: dict[str, Any]) -> None:
     """Write ``state`` atomically to ``directory/checkpoint.pt``."""
-    from dldsctl.runs.store import write_atomic
+    from dldsctl.files import write_atomic
 
     _check_fields(directory / FILE, state)
     buf = io.BytesIO()
@@ -83,6 +83,21 @@ def load(directory: Path) -> dict[str, Any] | None:
         ) from None
     _check_fields(path, state)
     return state
+
+
+def find(paths: list[Path]) -> list[Path]:
+    """The run directories with a checkpoint: each path itself, or those below it."""
+    found = []
+    for path in paths:
+        if not path.exists():
+            raise UsageError(f"{path}: no such file or directory")
+        if (path / FILE).is_file():
+            found.append(path)
+        else:
+            found += sorted(p.parent for p in path.rglob(FILE))
+    if not found:
+        raise UsageError(f"no {FILE} under {', '.join(map(str, paths))}")
+    return found
 
 
 def convert(directory: Path) -> bool:

@@ -21,7 +21,8 @@ from pathlib import Path
 from typing import Any
 
 from dldsctl.errors import UsageError
-from dldsctl.runs import store
+from dldsctl.files import write_atomic
+from dldsctl.runs.address import RunAddress
 from dldsctl.runs.executor import Job, Outcome, run_job
 
 #: The files a run returns to the client, ``done`` last so that it is written last.
@@ -31,8 +32,7 @@ ENV_SCHEDULER = "DLDSCTL_SCHEDULER"
 
 
 def run_id(job: Job) -> str:
-    c = job.cfg
-    return f"dldsctl:{c['experiment']}/{c['task']}/{c['variant']}/seed-{c['seed']}"
+    return f"dldsctl:{RunAddress.of(job.cfg).key}"
 
 
 def connect(address: str | None, timeout: float = CONNECT_TIMEOUT):
@@ -92,7 +92,7 @@ def write_back(directory: Path, files: dict[str, bytes]) -> None:
     directory.mkdir(parents=True, exist_ok=True)
     for name in RUN_FILES:
         if name in files:
-            store.write_atomic(directory / name, files[name])
+            write_atomic(directory / name, files[name])
         elif name in ("error.log", "done"):
             (directory / name).unlink(missing_ok=True)
 

@@ -1,12 +1,16 @@
-"""Run configuration: the keys of DESIGN.md, their defaults, and typed `--set key=value`."""
+"""Run configuration: the keys, their defaults (Appendix C), typed `--set key=value`, and the
+one check of a config that the command line, `run --from` and experiments.yaml share."""
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Any
 
+from dldsctl.env.metaworld import resolve_task
 from dldsctl.errors import UsageError, closest
+from dldsctl.runs.address import check_name
+from dldsctl.toolchain import compiler_available
+from dldsctl.training.algos import POLICY_OPTION_KEYS, REGISTRY, get_algorithm, validate_options
 
 #: Keys every algorithm takes, with the paper's Appendix C values as defaults.
 BASE_DEFAULTS: dict[str, Any] = {
@@ -32,12 +36,42 @@ BASE_DEFAULTS: dict[str, Any] = {
     # GAE advantage) or "decision" (Algorithm 2 as written: one advantage from GAE over
     # decisions for all k actions); no difference for k = 1
     "credit": "step",
-    # the PPO minibatch step as one torch.compile graph (dldsctl/compiled.py): ~4x faster
+    # the PPO minibatch step as one torch.compile graph (training/compiled.py): ~4x faster
     # updates after a one-off compile in every run process; float rounding differs from eager
     "compile": False,
 }
 
 CREDIT_CHOICES = ("decision", "step")
+
+#: What every config key means, one line each (``dldsctl list keys``; docs/store.md's table is
+#: checked against it and the defaults by a test).
+KEY_MEANINGS: dict[str, str] = {
+    "batch_size": "env steps per PPO iteration (rounded up to whole episodes of every env)",
+    "learning_rate": "Adam learning rate of the networks",
+    "lds_learning_rate": "Adam learning rate of the global LDS units (Q, Λ)",
+    "gamma": "discount per env step",
+    "gae_lambda": "GAE trace decay per env step",
+    "clip": "ε of PPO's clipped surrogate",
+    "epochs": "passes over each iteration's batch",
+    "minibatches": "minibatches per epoch",
+    "max_grad_norm": "global gradient-norm clip",
+    "entropy_coef": "weight of the entropy bonus",
+    "value_coef": "weight of the value loss",
+    "normalize_obs": "running mean/variance normalisation of observations (clipped to ±10)",
+    "hidden_sizes": "hidden widths of the actor and critic MLPs",
+    "init_log_std": "initial log-std of the per-step action noise",
+    "num_envs": "Metaworld envs stepped together",
+    "episode_length": "env steps per episode (at most 500)",
+    "eval_every": "iterations between deterministic evaluations (0: none)",
+    "eval_episodes": "episodes of each deterministic evaluation",
+    "credit": "step: a PPO term per applied action; decision: one per decision (Alg. 2)",
+    "compile": "the PPO minibatch step as one torch.compile graph (needs a C++ toolchain)",
+    "rollout": "k, the actions one decision applies",
+    "exploration": "coherent: one noise offset per decision shared by its k steps; independent",
+    "units": "n, the global dLDS units (unit j = ⌊t/T · n⌋, Eq. 15)",
+    "residual": "whether the policy adds a learned per-step residual",
+    "dt": "Euler step of the LDS integration (Eq. 18-19)",
+}
 
 #: Keys added after runs were first stored, with the value that reproduces those older runs
 #: (a policy option only for the algorithms that take it).
@@ -48,14 +82,18 @@ ADDED_KEYS: dict[str, Any] = {
 }
 
 
-def with_added_keys(stored: dict[str, Any]) -> dict[str, Any]:
-    """A stored config.yaml, completed with the keys it predates (``ADDED_KEYS``)."""
-    from dldsctl.training.algos import REGISTRY
+#: Keys that stored configs may hold and dldsctl no longer reads (runs are CPU-only now).
+REMOVED_KEYS = ("device",)
 
+
+def with_added_keys(stored: dict[str, Any]) -> dict[str, Any]:
+    """A stored config.yaml, completed with the keys it predates (``ADDED_KEYS``) and without
+    those dldsctl no longer reads (``REMOVED_KEYS``)."""
     algo = stored.get("algo")
     takes = defaults_for(algo) if algo in REGISTRY else BASE_DEFAULTS
     added = {k: v for k, v in ADDED_KEYS.items() if k not in stored and k in takes}
-    return {**stored, **added}
+    kept = {k: v for k, v in stored.items() if k not in REMOVED_KEYS}
+    return {**kept, **added}
 
 
 def parse_value(key: str, text: str, default: Any) -> Any:
@@ -91,8 +129,6 @@ def parse_overrides(pairs: list[str], defaults: dict[str, Any], algo: str) -> di
             raise UsageError(f"--set expects key=value, got '{pair}'")
         key, text = (s.strip() for s in pair.split("=", 1))
         if key not in defaults:
-            from dldsctl.training.algos import POLICY_OPTION_KEYS
-
             if key in POLICY_OPTION_KEYS:
                 raise UsageError(f"--set {key}: option does not apply to algorithm '{algo}'")
             raise UsageError(
@@ -119,28 +155,6 @@ def variant_name(algo: str, overrides: dict[str, Any], defaults: dict[str, Any])
     return "_".join(parts)
 
 
-@dataclass
-class Schedule:
-    """How a budget of env steps splits into iterations of whole episodes."""
-
-    rounds: int  # episodes per env per iteration
-    steps_per_iteration: int
-    iterations: int
-
-    @staticmethod
-    def of(cfg: dict[str, Any]) -> Schedule:
-        per_round = cfg["num_envs"] * cfg["episode_length"]
-        rounds = max(1, math.ceil(cfg["batch_size"] / per_round))
-        steps = rounds * per_round
-        return Schedule(rounds, steps, max(1, math.ceil(cfg["total_steps"] / steps)))
-
-    def evaluates_at(self, iteration: int, cfg: dict[str, Any]) -> bool:
-        """Whether ``iteration`` is evaluated: every ``eval_every`` iterations and at the last."""
-        every, episodes = cfg["eval_every"], cfg["eval_episodes"]
-        last = iteration == self.iterations
-        return bool(episodes and every and (iteration % every == 0 or last))
-
-
 #: Budget of `dldsctl run` when --steps is not given: a few minutes on 2 cores.
 DEFAULT_STEPS = 50_000
 #: Metaworld refuses to step past 500 steps per episode.
@@ -149,8 +163,6 @@ MAX_EPISODE_LENGTH = 500
 
 def defaults_for(algo: str) -> dict[str, Any]:
     """Every settable key of ``algo`` with its default: the base keys plus its policy options."""
-    from dldsctl.training.algos import get_algorithm
-
     return {**BASE_DEFAULTS, **get_algorithm(algo).options}
 
 
@@ -163,9 +175,7 @@ IDENTITY_KEYS: dict[str, type] = {
     "total_steps": int,
     "experiment": str,
     "variant": str,
-    "device": str,
 }
-DEVICES = ("cpu", "cuda")
 
 
 def variant_of(cfg: dict[str, Any]) -> str:
@@ -181,11 +191,8 @@ def resolve_config(
     steps: int,
     overrides: dict[str, Any],
     experiment: str = "default",
-    device: str = "cpu",
 ) -> dict[str, Any]:
     """The fully resolved run specification, as written to config.yaml (checked)."""
-    from dldsctl.env.metaworld import resolve_task
-
     t = resolve_task(task)
     defaults = defaults_for(algo)
     cfg: dict[str, Any] = {
@@ -196,7 +203,6 @@ def resolve_config(
         "total_steps": steps,
         "experiment": experiment,
         "variant": variant_name(algo, overrides, defaults),
-        "device": device,
         **defaults,
         **overrides,
     }
@@ -211,10 +217,6 @@ def check_config(cfg: Any, where: str = "", rebuild_variant: bool = False) -> di
     that a config file cannot name its own directory. Returns ``cfg``; raises UsageError
     (prefixed by ``where``) naming the first bad key.
     """
-    from dldsctl.env.metaworld import resolve_task
-    from dldsctl.runs.store import check_name
-    from dldsctl.toolchain import compiler_available
-    from dldsctl.training.algos import REGISTRY, validate_options
 
     def fail(message: str) -> UsageError:
         return UsageError(f"{where}{message}")
@@ -244,8 +246,6 @@ def check_config(cfg: Any, where: str = "", rebuild_variant: bool = False) -> di
         for key, low in (("seed", 0), ("total_steps", 1)):
             if cfg[key] < low:
                 raise fail(f"{key} must be at least {low}, got {cfg[key]}")
-        if cfg["device"] not in DEVICES:
-            raise fail(f"device must be one of {', '.join(DEVICES)}, got '{cfg['device']}'")
         _check_ranges(cfg)
         validate_options(cfg)
     except UsageError as exc:
@@ -315,3 +315,46 @@ def _check_ranges(cfg: dict[str, Any]) -> None:
             raise UsageError(f"{key} must be non-negative, got {cfg[key]}")
     if cfg["credit"] not in CREDIT_CHOICES:
         raise UsageError(f"credit must be one of {', '.join(CREDIT_CHOICES)}, got {cfg['credit']}")
+
+
+def key_table() -> list[tuple[str, str, str, str]]:
+    """Every config key: (key, default, the algorithms that take it, meaning); a policy option
+    whose default differs between algorithms lists each algorithm's."""
+    rows = [(k, format_value(v), "all", KEY_MEANINGS[k]) for k, v in BASE_DEFAULTS.items()]
+    options: dict[str, dict[str, Any]] = {}
+    for name, algorithm in REGISTRY.items():
+        for key, value in algorithm.options.items():
+            options.setdefault(key, {})[name] = value
+    for key, by_algo in options.items():
+        defaults = {format_value(v) for v in by_algo.values()}
+        if len(defaults) == 1:
+            default = defaults.pop()
+        else:
+            default = ", ".join(f"{format_value(v)} ({a})" for a, v in by_algo.items())
+        rows.append((key, default, ", ".join(by_algo), KEY_MEANINGS[key]))
+    return rows
+
+
+def resolve_seeds(
+    algo: str,
+    task: str,
+    seeds: list[int],
+    steps: int | None,
+    pairs: list[str],
+    experiment: str = "default",
+) -> list[dict[str, Any]]:
+    """The configs of ``dldsctl run --algo A --task T``: one per seed, ``--set`` pairs parsed
+    and every key checked (``steps`` None: ``DEFAULT_STEPS``)."""
+    defaults = defaults_for(algo)
+    overrides = parse_overrides(pairs, defaults, algo)
+    budget = steps if steps is not None else DEFAULT_STEPS
+    return [resolve_config(algo, task, s, budget, overrides, experiment) for s in seeds]
+
+
+def from_stored(stored: dict[str, Any], where: str, steps: int | None) -> dict[str, Any]:
+    """The config of ``run --from``: a stored config.yaml (already read), with the budget
+    ``steps`` if given, checked like any other and with its variant rebuilt from its keys."""
+    cfg = dict(stored)
+    if steps is not None:
+        cfg["total_steps"] = steps
+    return check_config(cfg, where, rebuild_variant=True)

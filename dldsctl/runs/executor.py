@@ -25,6 +25,7 @@ from rich.table import Table
 
 from dldsctl.errors import UsageError
 from dldsctl.runs import store
+from dldsctl.runs.address import RunAddress
 
 
 @dataclass
@@ -34,8 +35,7 @@ class Job:
 
     @property
     def name(self) -> str:
-        c = self.cfg
-        return f"{c['task']}/{c['variant']}/seed-{c['seed']}"
+        return RunAddress.of(self.cfg).name
 
 
 @dataclass
@@ -48,7 +48,7 @@ class Outcome:
 
 
 def _same_run(stored: dict[str, Any], cfg: dict[str, Any]) -> bool:
-    ignore = {"total_steps", "device", "task_requested"}
+    ignore = {"total_steps", "task_requested"}
     return {k: v for k, v in stored.items() if k not in ignore} == {
         k: v for k, v in cfg.items() if k not in ignore
     }
@@ -88,7 +88,7 @@ def run_job(
 
     import torch
 
-    from dldsctl.training.trainer import train
+    from dldsctl.runs.stored_run import train_stored
 
     torch.set_num_threads(1)
     name = Job(cfg, directory).name
@@ -103,7 +103,7 @@ def run_job(
                     f"{directory} holds a run with a different configuration; "
                     "use another --experiment or --results"
                 )
-        last = train(cfg, directory, _stop_when_orphaned(on_iteration))
+        last = train_stored(cfg, directory, _stop_when_orphaned(on_iteration))
         return Outcome(name, "done", last=last, pid=os.getpid())
     except KeyboardInterrupt:
         return Outcome(name, "interrupted", "stopped by Ctrl-C; resumes", pid=os.getpid())
@@ -121,7 +121,7 @@ def refusal(job: Job) -> str | None:
     Reads the checkpoint as training would (tensors only, never code) and checks that
     metrics.csv holds every row the checkpoint covers, before any run starts.
     """
-    from dldsctl.training.trainer import load_resumable
+    from dldsctl.runs.stored_run import load_resumable
 
     d = job.directory
     try:
@@ -279,7 +279,7 @@ def execute(
 
     Ctrl-C stops every run at a clean point (a second Ctrl-C at once) and raises Interrupted.
     """
-    from dldsctl.runs.config import Schedule
+    from dldsctl.training.settings import Schedule
 
     todo, outcomes = plan(jobs)
     for o in outcomes:

@@ -13,10 +13,12 @@ def render_run(
 ) -> tuple[int, list[bool]]:
     """Deterministic episodes of the run's latest checkpoint; returns (frames, successes)."""
     os.environ.setdefault("MUJOCO_GL", "egl")
+    # imported here: MuJoCo reads MUJOCO_GL when it is first imported
     from PIL import Image
 
     from dldsctl.env.metaworld import EnvBatch
-    from dldsctl.runs.trained import deterministic_round, load_trained
+    from dldsctl.runs.trained import load_trained
+    from dldsctl.training.sampler import deterministic_round
 
     cfg, policy, norm = load_trained(run_dir)
     envs = EnvBatch(cfg["task"], 1, cfg["seed"], stream=2, render_size=size)
@@ -28,7 +30,9 @@ def render_run(
             if step % every == 0:
                 frames.append(envs.render()[0][::-1])  # MuJoCo images are bottom-up
 
-        rnd = deterministic_round(envs, policy, norm, cfg, episode, after_step=grab)
+        rnd = deterministic_round(
+            envs, policy, norm, cfg["episode_length"], cfg["gamma"], episode, after_step=grab
+        )
         successes.append(bool(rnd.success[0]))
     envs.close()
     images = [Image.fromarray(f) for f in frames]

@@ -1,4 +1,4 @@
-"""The run store of DESIGN.md: results/<experiment>/<task>/<variant>/seed-<n>/.
+"""The run store: results/<experiment>/<task>/<variant>/seed-<n>/ (see docs/store.md).
 
 Files: config.yaml (resolved spec), metrics.csv (a row per iteration, flushed), checkpoint.pt
 (atomic), done (marker), error.log (traceback of a failed run); beside the run directory
@@ -17,6 +17,7 @@ from typing import Any
 import yaml
 
 from dldsctl.errors import UsageError
+from dldsctl.files import write_atomic
 from dldsctl.runs.config import with_added_keys
 
 METRIC_COLUMNS = [
@@ -51,40 +52,6 @@ WALL_CLOCK_COLUMNS = [
 
 class StoreError(UsageError):
     """A run directory whose files cannot be used as they are: one line naming the file."""
-
-
-def check_name(value: Any, what: str) -> str:
-    """``value`` as one safe path component of the store; UsageError otherwise.
-
-    Experiment, task and variant names come from users and from files (config.yaml,
-    experiments.yaml): each must stay one folder below its parent, so it may not be empty,
-    contain a separator or a NUL, be ``.``/``..`` or start with a dot (the store's own hidden
-    lock and temporary files).
-    """
-    if not isinstance(value, str) or not value:
-        raise UsageError(f"{what} must be a non-empty name, got {value!r}")
-    if "/" in value or "\\" in value or "\0" in value or value.startswith("."):
-        raise UsageError(f"{what} '{value}' is not a plain folder name (no '/', no leading '.')")
-    return value
-
-
-def run_dir(results: Path, cfg: dict[str, Any]) -> Path:
-    """``results/<experiment>/<task>/<variant>/seed-<n>``: every component a checked name."""
-    seed = cfg["seed"]
-    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
-        raise UsageError(f"seed must be a non-negative integer, got {seed!r}")
-    parts = [check_name(cfg[key], key) for key in ("experiment", "task", "variant")]
-    return results.joinpath(*parts, f"seed-{seed}")
-
-
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file and a rename."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def write_config(directory: Path, cfg: dict[str, Any]) -> None:

@@ -1,18 +1,22 @@
-"""Deterministic evaluation of a stored run's checkpoint on goal variations it never saw."""
+"""A stored run's trained policy: loaded from its checkpoint (tensors only), and evaluated
+deterministically on goal variations it never saw."""
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
 from dldsctl.env.metaworld import OBS_DIM, EnvBatch
 from dldsctl.errors import UsageError
+from dldsctl.runs import checkpoint
+from dldsctl.runs.config import check_config, with_added_keys
 from dldsctl.training.policies.base import KStepPolicy
-from dldsctl.training.sampler import Round, RunningNorm, collect_round
+from dldsctl.training.sampler import RunningNorm, deterministic_round
+from dldsctl.training.trainer import build_policy
 
 #: Env stream of ``evaluate`` (training uses 0, the periodic evaluation 1, ``render`` 2).
 EVALUATE_STREAM = 3
@@ -20,12 +24,6 @@ EVALUATE_STREAM = 3
 
 def load_trained(run_dir: Path) -> tuple[dict[str, Any], KStepPolicy, RunningNorm | None]:
     """The config, policy and observation normaliser of a run's latest checkpoint."""
-    import torch
-
-    from dldsctl.runs import checkpoint
-    from dldsctl.runs.config import check_config, with_added_keys
-    from dldsctl.training.trainer import build_policy
-
     state = checkpoint.load(run_dir) if run_dir.is_dir() else None
     if state is None:
         raise UsageError(f"{run_dir}: no checkpoint.pt (not a run directory?)")
@@ -44,28 +42,6 @@ def load_trained(run_dir: Path) -> tuple[dict[str, Any], KStepPolicy, RunningNor
     return cfg, policy, norm
 
 
-def deterministic_round(
-    envs: EnvBatch,
-    policy: KStepPolicy,
-    norm: RunningNorm | None,
-    cfg: dict[str, Any],
-    episode: int,
-    after_step: Callable[[int], None] | None = None,
-) -> Round:
-    """One episode of every env with the mean action, the normaliser frozen."""
-    return collect_round(
-        envs,
-        policy,
-        norm,
-        episode,
-        cfg["episode_length"],
-        cfg["gamma"],
-        deterministic=True,
-        update_norm=False,
-        after_step=after_step,
-    )
-
-
 @dataclass
 class Evaluation:
     episodes: int
@@ -79,7 +55,7 @@ def evaluate_run(run_dir: Path, episodes: int, seed: int, num_envs: int = 10) ->
     envs = EnvBatch(cfg["task"], min(episodes, num_envs), seed, stream=EVALUATE_STREAM)
     success, returns = [], []
     for episode in range(-(-episodes // envs.num_envs)):
-        rnd = deterministic_round(envs, policy, norm, cfg, episode)
+        rnd = deterministic_round(envs, policy, norm, cfg["episode_length"], cfg["gamma"], episode)
         success.append(rnd.success)
         returns.append(rnd.returns)
     envs.close()

@@ -1,16 +1,20 @@
-"""The algorithm registry: name → policy factory and the policy options it accepts.
+"""The algorithm registry: name → policy family, its fixed arguments and the policy options
+it accepts.
 
-Adding an algorithm is one entry here plus its policy module under ``dldsctl/policies``.
+Adding an algorithm is one entry here (plus, for a new family, a module under ``policies/``
+whose class builds itself with ``from_config``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 from dldsctl.errors import UsageError, closest
 from dldsctl.training.policies.base import KStepPolicy
+from dldsctl.training.policies.dlds import DLDSPolicy
+from dldsctl.training.policies.gaussian import GaussianMLPPolicy
+from dldsctl.training.policies.ndp import NDPPolicy
 
 #: Every policy option any algorithm accepts (for "does not apply to …" messages).
 POLICY_OPTION_KEYS = ("rollout", "units", "residual", "dt", "exploration")
@@ -23,60 +27,18 @@ EXPLORATION_CHOICES = ("independent", "coherent")
 
 @dataclass(frozen=True)
 class Algorithm:
+    """An algorithm: its policy family, the fixed arguments it gives the family, and the
+    policy options (config keys beyond the base ones) with their defaults."""
+
     name: str
     summary: str
-    build: Callable[[dict[str, Any], int], KStepPolicy]
+    family: type[KStepPolicy]
     options: dict[str, Any] = field(default_factory=dict)
+    fixed: dict[str, Any] = field(default_factory=dict)
 
-
-def _gaussian(cfg: dict[str, Any], obs_dim: int) -> KStepPolicy:
-    from dldsctl.training.policies.gaussian import GaussianMLPPolicy
-
-    return GaussianMLPPolicy(
-        obs_dim,
-        cfg.get("rollout", 1),
-        cfg["hidden_sizes"],
-        cfg["init_log_std"],
-        coherent=_coherent(cfg),
-    )
-
-
-def _coherent(cfg: dict[str, Any]) -> bool:
-    return cfg.get("exploration", "independent") == "coherent"
-
-
-def _dlds(cfg: dict[str, Any], obs_dim: int, per_decision: bool = False) -> KStepPolicy:
-    from dldsctl.training.policies.dlds import DLDSPolicy
-
-    return DLDSPolicy(
-        obs_dim,
-        cfg["rollout"],
-        cfg["hidden_sizes"],
-        cfg["init_log_std"],
-        units=cfg["units"],
-        residual=cfg["residual"],
-        dt=cfg["dt"],
-        episode_length=cfg["episode_length"],
-        per_decision_lds=per_decision,
-        coherent=_coherent(cfg),
-    )
-
-
-def _olds(cfg: dict[str, Any], obs_dim: int) -> KStepPolicy:
-    return _dlds(cfg, obs_dim, per_decision=True)
-
-
-def _ndp(cfg: dict[str, Any], obs_dim: int) -> KStepPolicy:
-    from dldsctl.training.policies.ndp import NDPPolicy
-
-    return NDPPolicy(
-        obs_dim,
-        cfg["rollout"],
-        cfg["hidden_sizes"],
-        cfg["init_log_std"],
-        residual=cfg["residual"],
-        coherent=_coherent(cfg),
-    )
+    def build(self, cfg: dict[str, Any], obs_dim: int) -> KStepPolicy:
+        """The policy of a run's config."""
+        return self.family.from_config(cfg, obs_dim, **self.fixed)
 
 
 #: Options of every k-step algorithm (k > 1 by default).
@@ -86,41 +48,46 @@ LDS_OPTIONS = {**K_STEP_OPTIONS, "units": 3, "residual": True, "dt": 1.0}
 REGISTRY: dict[str, Algorithm] = {
     a.name: a
     for a in [
-        Algorithm("ppo", "PPO with a diagonal Gaussian MLP over the 4-d action (k = 1)", _gaussian),
+        Algorithm(
+            "ppo",
+            "PPO with a diagonal Gaussian MLP over the 4-d action (k = 1)",
+            GaussianMLPPolicy,
+        ),
         Algorithm(
             "ppo-multi",
             "multi-action PPO: one decision outputs k × 4 actions (§5)",
-            _gaussian,
+            GaussianMLPPolicy,
             K_STEP_OPTIONS,
         ),
         Algorithm(
             "dlds",
             "deep sequenced dLDS policy: n global units, goals + residual (§4)",
-            _dlds,
+            DLDSPolicy,
             LDS_OPTIONS,
         ),
         Algorithm(
             "dlds-nores",
             "dLDS without the residual (ablation §5.2.3)",
-            _dlds,
+            DLDSPolicy,
             {**LDS_OPTIONS, "residual": False},
         ),
         Algorithm(
             "olds",
             "O-LDS: the network outputs Q and Λ at every decision (§5.2.1)",
-            _olds,
+            DLDSPolicy,
             LDS_OPTIONS,
+            {"per_decision_lds": True},
         ),
         Algorithm(
             "ndp",
             "Neural Dynamic Policy: a DMP per decision (Bahl et al. 2020)",
-            _ndp,
+            NDPPolicy,
             {**K_STEP_OPTIONS, "residual": False},
         ),
         Algorithm(
             "ndp-res",
             "NDP with a learned per-step residual (§5)",
-            _ndp,
+            NDPPolicy,
             {**K_STEP_OPTIONS, "residual": True},
         ),
     ]

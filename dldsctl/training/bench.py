@@ -1,7 +1,7 @@
 """Throughput in one process: raw env-steps/s with random actions vs training env-steps/s.
 
-DESIGN.md's performance contract: the ratio of the two, with the same vectorisation, and where
-the training time goes (env, inference, update).
+The performance contract of docs/performance.md: the ratio of the two, with the same
+vectorisation, and where the training time goes (env, inference, update).
 """
 
 from __future__ import annotations
@@ -14,16 +14,13 @@ import numpy as np
 import torch
 
 from dldsctl.env.metaworld import ACTION_DIM, EnvBatch
-from dldsctl.runs.config import Schedule
+from dldsctl.training.settings import Schedule
 from dldsctl.training.trainer import Trainer
 
 
 @dataclass
 class BenchResult:
-    task: str
-    algo: str
     num_envs: int
-    steps: int
     raw_steps_per_s: float
     train_steps_per_s: float
     env_s: float
@@ -92,10 +89,7 @@ def bench(cfg: dict[str, Any], steps: int) -> BenchResult:
     done = sched.steps_per_iteration * sched.iterations
     later = done - sched.steps_per_iteration
     return BenchResult(
-        task=cfg["task"],
-        algo=cfg["algo"],
         num_envs=cfg["num_envs"],
-        steps=done,
         raw_steps_per_s=raw,
         train_steps_per_s=done / total,
         env_s=env_s,

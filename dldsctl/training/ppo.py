@@ -19,6 +19,7 @@ import torch
 from dldsctl.training.optim import FlatAdam
 from dldsctl.training.policies.base import KStepPolicy, entropy, log_prob, step_log_probs
 from dldsctl.training.sampler import Round
+from dldsctl.training.settings import PPOSettings
 
 
 def decision_advantages(
@@ -157,6 +158,10 @@ class LossSettings:
     entropy_coef: float
     per_step: bool
 
+    @staticmethod
+    def of(settings: PPOSettings, per_step: bool) -> LossSettings:
+        return LossSettings(settings.clip, settings.value_coef, settings.entropy_coef, per_step)
+
 
 def minibatch_loss(
     policy: KStepPolicy,
@@ -197,12 +202,8 @@ def ppo_update(
     policy: KStepPolicy,
     optimizer: FlatAdam,
     batch: Batch,
-    epochs: int,
-    minibatches: int,
-    clip: float,
-    max_grad_norm: float,
-    entropy_coef: float,
-    value_coef: float,
+    settings: PPOSettings,
+    loss_settings: LossSettings,
     generator: torch.Generator,
     compiled_step: Callable[..., torch.Tensor] | None = None,
 ) -> dict[str, float]:
@@ -215,12 +216,11 @@ def ppo_update(
     advantages of all its minibatches at once; the minibatches are then slices.
     """
     size = batch.obs.shape[0]
-    mb = max(1, size // minibatches)
+    mb = max(1, size // settings.minibatches)
     count = size // mb
-    settings = LossSettings(clip, value_coef, entropy_coef, batch.log_probs.shape[1] > 1)
     fields = [f for f in Batch.__dataclass_fields__ if getattr(batch, f) is not None]
     stats: list[torch.Tensor] = []
-    for _ in range(epochs):
+    for _ in range(settings.epochs):
         order = torch.randperm(size, generator=generator)[: count * mb]
         shuffled = {name: getattr(batch, name)[order] for name in fields}
         mask_all = shuffled["mask"].view(count, mb, -1) if batch.mask is not None else None
@@ -234,10 +234,10 @@ def ppo_update(
             if compiled_step is not None:
                 stats.append(compiled_step(*tensors))
                 continue
-            loss, mb_stats = minibatch_loss(policy, *tensors, settings)
+            loss, mb_stats = minibatch_loss(policy, *tensors, loss_settings)
             optimizer.zero_grad()
             loss.backward()
-            optimizer.step(max_grad_norm)
+            optimizer.step(settings.max_grad_norm)
             stats.append(mb_stats)
     names = ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")
     means = torch.stack(stats).double().mean(0).tolist()

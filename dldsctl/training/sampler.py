@@ -9,6 +9,7 @@ line 12).
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -173,4 +174,27 @@ def collect_round(
         step_obs=np.stack(step_obs).astype(np.float32) if record_steps else None,
         step_rewards=np.stack(step_rewards) if record_steps else None,
         timing={"env": env_time, "inference": infer_time},
+    )
+
+
+def deterministic_round(
+    envs: EnvBatch,
+    policy: KStepPolicy,
+    norm: RunningNorm | None,
+    episode_length: int,
+    gamma: float,
+    episode: int,
+    after_step: Callable[[int], None] | None = None,
+) -> Round:
+    """One episode of every env with the mean action, the normaliser frozen."""
+    return collect_round(
+        envs,
+        policy,
+        norm,
+        episode,
+        episode_length,
+        gamma,
+        deterministic=True,
+        update_norm=False,
+        after_step=after_step,
     )

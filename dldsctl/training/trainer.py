@@ -1,20 +1,17 @@
-"""One seeded run end to end: envs + policy + PPO, metrics.csv per iteration, checkpoint, resume.
+"""The trainer: one seeded run's state in memory (envs, policy, optimiser, normaliser, RNGs),
+advanced by ``iteration()`` (Algorithm 2: collect, update, evaluate) and saved by
+``state_dict()``.
 
 Each iteration collects whole episodes (ceil(batch_size / (num_envs · episode_length)) of them
-per env), updates the policy, optionally evaluates, appends its CSV row and then writes the
-checkpoint. A resumed run truncates metrics.csv to the checkpoint's iteration and continues
-with the saved policy, optimiser, normaliser and RNG states; goals depend only on the episode
-number, so the resumed CSV equals that of an uninterrupted run (wall-clock columns aside).
+per env), updates the policy and, on its schedule, evaluates deterministically. Goals depend
+only on the episode number, so a trainer restored from its state continues exactly as an
+uninterrupted one would.
 """
 
 from __future__ import annotations
 
 import math
-import signal
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -22,13 +19,12 @@ import torch
 
 from dldsctl.env.metaworld import OBS_DIM, EnvBatch
 from dldsctl.errors import DivergedError
-from dldsctl.runs import checkpoint, store
-from dldsctl.runs.config import Schedule
 from dldsctl.training.algos import get_algorithm
 from dldsctl.training.compiled import CompiledMinibatchStep
 from dldsctl.training.policies.base import KStepPolicy
 from dldsctl.training.ppo import Batch, LossSettings, make_optimizer, ppo_update
 from dldsctl.training.sampler import RunningNorm, collect_round
+from dldsctl.training.settings import PPOSettings, Schedule
 
 
 def build_policy(cfg: dict[str, Any]) -> KStepPolicy:
@@ -42,21 +38,21 @@ class Trainer:
     def __init__(self, cfg: dict[str, Any]) -> None:
         self.cfg = cfg
         self.schedule = Schedule.of(cfg)
-        self.device = torch.device(cfg["device"])
-        self.policy = build_policy(cfg).to(self.device)
-        self.optimizer = make_optimizer(self.policy, cfg["learning_rate"], cfg["lds_learning_rate"])
+        self.settings = PPOSettings.of(cfg)
+        self.policy = build_policy(cfg)
+        self.optimizer = make_optimizer(
+            self.policy, self.settings.learning_rate, self.settings.lds_learning_rate
+        )
         self.norm = RunningNorm(OBS_DIM) if cfg["normalize_obs"] else None
         self.generator = torch.Generator().manual_seed(cfg["seed"] + 1)
         self.envs = EnvBatch(cfg["task"], cfg["num_envs"], cfg["seed"], stream=0)
         self.eval_envs: EnvBatch | None = None
-        self.per_step_credit = cfg["credit"] == "step" and self.policy.rollout > 1
+        self.per_step_credit = self.settings.credit == "step" and self.policy.rollout > 1
+        self.loss = LossSettings.of(self.settings, self.per_step_credit)
         self.compiled_step = None
-        if cfg["compile"]:
-            settings = LossSettings(
-                cfg["clip"], cfg["value_coef"], cfg["entropy_coef"], self.per_step_credit
-            )
+        if self.settings.compile:
             self.compiled_step = CompiledMinibatchStep(
-                self.policy, self.optimizer, settings, cfg["max_grad_norm"]
+                self.policy, self.optimizer, self.loss, self.settings.max_grad_norm
             )
         self.done_iterations = 0
         self.episodes = 0
@@ -90,7 +86,7 @@ class Trainer:
     def values_of(self, obs: np.ndarray) -> np.ndarray:
         """V of a batch of normalised observations (the critic, no gradient)."""
         with torch.no_grad():
-            return self.policy.value(torch.as_tensor(obs, device=self.device)).cpu().numpy()
+            return self.policy.value(torch.as_tensor(obs)).numpy()
 
     # -- training --------------------------------------------------------------------------
     def iteration(self) -> dict[str, Any]:
@@ -104,25 +100,23 @@ class Trainer:
                 self.norm,
                 episode=it * sched.rounds + r,
                 episode_length=cfg["episode_length"],
-                gamma=cfg["gamma"],
+                gamma=self.settings.gamma,
                 record_steps=self.per_step_credit,
             )
             for r in range(sched.rounds)
         ]
         t_update = time.perf_counter()
-        batch = Batch.from_rounds(rounds, cfg["gamma"], cfg["gae_lambda"], self.values_of)
+        batch = Batch.from_rounds(
+            rounds, self.settings.gamma, self.settings.gae_lambda, self.values_of
+        )
         stats = ppo_update(
             self.policy,
             self.optimizer,
             batch,
-            epochs=cfg["epochs"],
-            minibatches=cfg["minibatches"],
-            clip=cfg["clip"],
-            max_grad_norm=cfg["max_grad_norm"],
-            entropy_coef=cfg["entropy_coef"],
-            value_coef=cfg["value_coef"],
-            generator=self.generator,
-            compiled_step=self.compiled_step,
+            self.settings,
+            self.loss,
+            self.generator,
+            self.compiled_step,
         )
         update_time = time.perf_counter() - t_update
         train_time = time.perf_counter() - start
@@ -189,7 +183,7 @@ class Trainer:
                 self.norm,
                 episode=it * rounds_needed + r,
                 episode_length=cfg["episode_length"],
-                gamma=cfg["gamma"],
+                gamma=self.settings.gamma,
                 deterministic=True,
                 update_norm=False,
             )
@@ -204,70 +198,3 @@ class Trainer:
         self.envs.close()
         if self.eval_envs is not None:
             self.eval_envs.close()
-
-
-def load_resumable(
-    directory: Path,
-) -> tuple[dict[str, Any] | None, list[dict[str, str]]]:
-    """The checkpoint of ``directory`` and the metrics rows it covers, both checked.
-
-    Raises CheckpointError / StoreError (one line naming the file) when the run cannot resume.
-    """
-    state = checkpoint.load(directory)
-    done = state["iteration"] if state is not None else 0
-    return state, store.rows_to_resume(directory, done)
-
-
-@contextmanager
-def interrupts_deferred() -> Iterator[None]:
-    """Hold Ctrl-C back while the run's files are written: a SIGINT that arrives inside the
-    block raises KeyboardInterrupt after it, so metrics.csv and checkpoint.pt agree. (Signal
-    handlers belong to the main thread; in any other thread this does nothing.)"""
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    pending: list[int] = []
-    previous = signal.signal(signal.SIGINT, lambda signum, frame: pending.append(signum))
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-    if pending:
-        raise KeyboardInterrupt
-
-
-def train(
-    cfg: dict[str, Any],
-    directory: Path,
-    on_iteration: Callable[[dict[str, Any]], None] | None = None,
-) -> dict[str, Any]:
-    """Run (or resume) ``cfg`` in ``directory`` until its budget; returns the last CSV row."""
-    torch.set_num_threads(1)
-    state, kept = load_resumable(directory)
-    directory.mkdir(parents=True, exist_ok=True)
-    store.write_config(directory, cfg)
-    trainer = Trainer(cfg)
-    if state is not None:
-        trainer.load_state_dict(state)
-    done = trainer.done_iterations
-    # a row that was the last of a smaller budget may have been evaluated for that reason only
-    stale_eval = 0 < done < trainer.schedule.iterations and not trainer.evaluates_at(done)
-    store.rewrite_metrics(directory, kept, blank_last_eval=stale_eval)
-    (directory / "error.log").unlink(missing_ok=True)
-    (directory / "done").unlink(missing_ok=True)
-    row: dict[str, Any] = {}
-    try:
-        while trainer.done_iterations < trainer.schedule.iterations:
-            row = trainer.iteration()
-            with interrupts_deferred():
-                store.append_metrics(directory, row)
-                checkpoint.save(directory, trainer.state_dict())
-            if on_iteration is not None:
-                on_iteration(row)
-    finally:
-        trainer.close()
-    (directory / "done").write_text(f"{trainer.done_iterations} iterations\n")
-    rows = store.read_metrics_rows(directory)
-    return rows[-1] if rows else row

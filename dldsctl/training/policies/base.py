@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from torch import Tensor, nn
@@ -60,27 +61,51 @@ def mlp(sizes: list[int], out_scale: float = 1.0) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
-class KStepPolicy(nn.Module):
-    """Base class: a critic V(s), a learned log-std per action number, and ``mean_actions``."""
+@dataclass(frozen=True)
+class PolicyShape:
+    """What every k-step policy is built from: the observation size, k (config key
+    ``rollout``, 1 for ``ppo``), the hidden widths of its MLPs and its initial noise."""
 
-    def __init__(
-        self,
-        obs_dim: int,
-        rollout: int,
-        hidden_sizes: list[int],
-        init_log_std: float,
-        coherent: bool = False,
-    ) -> None:
+    obs_dim: int
+    rollout: int
+    hidden_sizes: list[int]
+    init_log_std: float
+    coherent: bool  # config key ``exploration``: coherent (True) or independent
+
+    @staticmethod
+    def of(cfg: dict[str, Any], obs_dim: int) -> PolicyShape:
+        return PolicyShape(
+            obs_dim,
+            cfg.get("rollout", 1),
+            cfg["hidden_sizes"],
+            cfg["init_log_std"],
+            cfg.get("exploration", "independent") == "coherent",
+        )
+
+
+class KStepPolicy(nn.Module):
+    """Base class: a critic V(s), a learned log-std per action number, and ``mean_actions``.
+
+    A policy family builds itself from a run's config with ``from_config`` (the registry of
+    ``training/algos.py`` names the family and its fixed arguments).
+    """
+
+    def __init__(self, shape: PolicyShape) -> None:
         super().__init__()
-        self.rollout = rollout
-        self.critic = mlp([obs_dim, *hidden_sizes, 1], out_scale=1.0)
-        self.log_std = nn.Parameter(torch.full((rollout, 4), float(init_log_std)))
+        self.rollout = shape.rollout
+        self.critic = mlp([shape.obs_dim, *shape.hidden_sizes, 1], out_scale=1.0)
+        self.log_std = nn.Parameter(torch.full((shape.rollout, 4), float(shape.init_log_std)))
         # Coherent exploration needs k > 1 steps to share an offset; at k = 1 it is off.
         self.shared_log_std = (
             nn.Parameter(torch.full((4,), INIT_SHARED_LOG_STD))
-            if coherent and rollout > 1
+            if shape.coherent and shape.rollout > 1
             else None
         )
+
+    @classmethod
+    def from_config(cls, cfg: dict[str, Any], obs_dim: int, **fixed: Any) -> KStepPolicy:
+        """The policy of a run's config (its family's options read from ``cfg``)."""
+        return cls(PolicyShape.of(cfg, obs_dim), **fixed)
 
     def mean_actions(self, obs: Tensor, hand: Tensor, step: Tensor) -> Tensor:
         """Mean of the k actions, (B, k, 4). ``obs`` normalised, ``hand`` raw, ``step`` (B,)."""

@@ -10,12 +10,14 @@ gradient reaches Q and Λ through it.
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 from torch import Tensor, nn
 
 from dldsctl.env.metaworld import ACTION_SCALE
 from dldsctl.maths import lds
-from dldsctl.training.policies.base import KStepPolicy, mlp
+from dldsctl.training.policies.base import KStepPolicy, PolicyShape, mlp
 
 #: Goals are predicted relative to y_t, in metres per unit of network output.
 GOAL_SCALE = 0.3
@@ -35,19 +37,16 @@ class DLDSPolicy(KStepPolicy):
 
     def __init__(
         self,
-        obs_dim: int,
-        rollout: int,
-        hidden_sizes: list[int],
-        init_log_std: float,
+        shape: PolicyShape,
         units: int,
         residual: bool,
         dt: float,
         episode_length: int,
         init_eigenvalue: float = INIT_EIGENVALUE,
         per_decision_lds: bool = False,
-        coherent: bool = False,
     ) -> None:
-        super().__init__(obs_dim, rollout, hidden_sizes, init_log_std, coherent)
+        super().__init__(shape)
+        rollout = shape.rollout
         self.units, self.residual, self.dt = units, residual, dt
         self.episode_length = episode_length
         self.per_decision_lds = per_decision_lds
@@ -55,7 +54,7 @@ class DLDSPolicy(KStepPolicy):
         out = units * 3 + rollout * (3 if residual else 0) + rollout
         if per_decision_lds:
             out += units * self.lds_size
-        self.actor = mlp([obs_dim, *hidden_sizes, out], out_scale=0.01)
+        self.actor = mlp([shape.obs_dim, *shape.hidden_sizes, out], out_scale=0.01)
         # Distinct eigenvalues and rotated eigenvectors: at Q = I with equal eigenvalues R = λI,
         # where the gradient with respect to Q vanishes (a rotation of it leaves R unchanged).
         init = lds.init_params(units, 3, eigenvalue=init_eigenvalue, noise=0.3)
@@ -69,6 +68,12 @@ class DLDSPolicy(KStepPolicy):
                     for k in ("left", "log_sigma", "right", "lam")
                 }
             )
+
+    @classmethod
+    def from_config(cls, cfg: dict[str, Any], obs_dim: int, **fixed: Any) -> DLDSPolicy:
+        shape = PolicyShape.of(cfg, obs_dim)
+        options = (cfg["units"], cfg["residual"], cfg["dt"], cfg["episode_length"])
+        return cls(shape, *options, **fixed)
 
     def lds_parameters(self) -> list[nn.Parameter]:
         return list(self.eigen.values()) if self.eigen is not None else []

@@ -8,12 +8,14 @@ NDP-Residual adds a learned per-step residual as dLDS does.
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 from torch import Tensor
 
 from dldsctl.env.metaworld import ACTION_SCALE
 from dldsctl.maths.dmp import BASES, dmp_coefficients, dmp_rollout
-from dldsctl.training.policies.base import KStepPolicy, mlp
+from dldsctl.training.policies.base import KStepPolicy, PolicyShape, mlp
 from dldsctl.training.policies.dlds import GOAL_SCALE, RESIDUAL_SCALE
 
 #: The NDP release scales the network's DMP outputs up by 100.
@@ -21,23 +23,22 @@ WEIGHT_SCALE = 100.0
 
 
 class NDPPolicy(KStepPolicy):
-    def __init__(
-        self,
-        obs_dim: int,
-        rollout: int,
-        hidden_sizes: list[int],
-        init_log_std: float,
-        residual: bool,
-        coherent: bool = False,
-    ) -> None:
-        super().__init__(obs_dim, rollout, hidden_sizes, init_log_std, coherent)
+    """φ(s) → a DMP goal, 3 × BASES forcing weights, k grab efforts (and k residuals)."""
+
+    def __init__(self, shape: PolicyShape, residual: bool) -> None:
+        super().__init__(shape)
         self.residual = residual
+        rollout = shape.rollout
         out = 3 + 3 * BASES + rollout + (rollout * 3 if residual else 0)
-        self.actor = mlp([obs_dim, *hidden_sizes, out], out_scale=0.01)
+        self.actor = mlp([shape.obs_dim, *shape.hidden_sizes, out], out_scale=0.01)
         beta, phi = dmp_coefficients(rollout, bases=BASES)
         # not in state_dict: they follow from ``rollout``
         self.register_buffer("dmp_beta", beta, persistent=False)
         self.register_buffer("dmp_phi", phi, persistent=False)
+
+    @classmethod
+    def from_config(cls, cfg: dict[str, Any], obs_dim: int, **fixed: Any) -> NDPPolicy:
+        return cls(PolicyShape.of(cfg, obs_dim), cfg["residual"], **fixed)
 
     def mean_actions(self, obs: Tensor, hand: Tensor, step: Tensor) -> Tensor:
         out = self.actor(obs)

@@ -1,0 +1,86 @@
+"""A stored run: train (or resume) one config into its run directory.
+
+The trainer's iterations are written as they finish: the metrics.csv row first, then the
+checkpoint, both while Ctrl-C is held back. A resume reads the checkpoint (tensors only) and
+keeps exactly the rows it covers, so the resumed CSV equals that of an uninterrupted run
+(wall-clock columns aside).
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from dldsctl.runs import checkpoint, store
+from dldsctl.training.trainer import Trainer
+
+
+def load_resumable(
+    directory: Path,
+) -> tuple[dict[str, Any] | None, list[dict[str, str]]]:
+    """The checkpoint of ``directory`` and the metrics rows it covers, both checked.
+
+    Raises CheckpointError / StoreError (one line naming the file) when the run cannot resume.
+    """
+    state = checkpoint.load(directory)
+    done = state["iteration"] if state is not None else 0
+    return state, store.rows_to_resume(directory, done)
+
+
+@contextmanager
+def interrupts_deferred() -> Iterator[None]:
+    """Hold Ctrl-C back while the run's files are written: a SIGINT that arrives inside the
+    block raises KeyboardInterrupt after it, so metrics.csv and checkpoint.pt agree. (Signal
+    handlers belong to the main thread; in any other thread this does nothing.)"""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    pending: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: pending.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if pending:
+        raise KeyboardInterrupt
+
+
+def train_stored(
+    cfg: dict[str, Any],
+    directory: Path,
+    on_iteration: Callable[[dict[str, Any]], None] | None = None,
+) -> dict[str, Any]:
+    """Run (or resume) ``cfg`` in ``directory`` until its budget; returns the last CSV row."""
+    torch.set_num_threads(1)
+    state, kept = load_resumable(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    store.write_config(directory, cfg)
+    trainer = Trainer(cfg)
+    if state is not None:
+        trainer.load_state_dict(state)
+    done = trainer.done_iterations
+    # a row that was the last of a smaller budget may have been evaluated for that reason only
+    stale_eval = 0 < done < trainer.schedule.iterations and not trainer.evaluates_at(done)
+    store.rewrite_metrics(directory, kept, blank_last_eval=stale_eval)
+    (directory / "error.log").unlink(missing_ok=True)
+    (directory / "done").unlink(missing_ok=True)
+    row: dict[str, Any] = {}
+    try:
+        while trainer.done_iterations < trainer.schedule.iterations:
+            row = trainer.iteration()
+            with interrupts_deferred():
+                store.append_metrics(directory, row)
+                checkpoint.save(directory, trainer.state_dict())
+            if on_iteration is not None:
+                on_iteration(row)
+    finally:
+        trainer.close()
+    (directory / "done").write_text(f"{trainer.done_iterations} iterations\n")
+    rows = store.read_metrics_rows(directory)
+    return rows[-1] if rows else row
