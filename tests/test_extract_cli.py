@@ -50,7 +50,12 @@ def test_extract_writes_the_three_files(reach_demo, tmp_path):
     for u in doc["units"]:
         assert all(-1 < e < 0 for e in u["eigenvalues"])
         assert np.allclose(u["goal"], y[u["end"]])
-        assert u["one_step_mse"] < 1e-4 and u["rollout_mse"] >= 0
+        assert u["one_step_mse"] < 1e-4
+        segment, r, goal = y[u["start"] : u["end"] + 1], np.array(u["R"]), np.array(u["goal"])
+        rollout = [segment[0]]
+        for _ in range(len(segment) - 1):  # Eq. 7 open loop: y ← y + R (y − g)
+            rollout.append(rollout[-1] + r @ (rollout[-1] - goal))
+        np.testing.assert_allclose(u["rollout_mse"], ((np.array(rollout) - segment) ** 2).mean())
         assert set(u["least_squares"]) == {"R", "eigenvalues", "stable", "one_step_mse"}
     with np.load(out / "fit.npz") as z:
         assert (
@@ -92,8 +97,8 @@ def test_extract_bad_demo_is_one_line_exit_2_nothing_written(tmp_path, name, dat
     path = bad(tmp_path, name, data)
     result = runner.invoke(app, ["extract", str(path)])
     assert result.exit_code == 2
-    assert message in result.output
-    assert "Traceback" not in result.output
+    lines = [ln for ln in result.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error:") and message in lines[0]
     assert not (tmp_path / "fit.json").exists()
 
 

@@ -2,7 +2,7 @@
 
 import numpy as np
 import torch
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
@@ -95,8 +95,8 @@ def test_least_squares_recovers_any_matrix_from_noise_free_data(r, y0):
         y.append(r @ (y[-1] - GOAL) + y[-1])  # Eq. 3 with the attractor GOAL
     y = np.array(y)
     x = y[:-1] - GOAL
-    if np.linalg.cond(x) > 1e6 or np.abs(x).max() > 1e6:
-        return  # the data do not excite every direction: Eq. 6 is (near) singular
+    # data that do not excite every direction make Eq. 6 (near) singular: not a case to test
+    assume(np.linalg.cond(x) <= 1e6 and np.abs(x).max() <= 1e6)
     np.testing.assert_allclose(lds.least_squares_lds(y, goal=GOAL), r, atol=1e-6)
 
 
@@ -154,3 +154,17 @@ def test_no_optimiser_step_makes_r_unbounded():
         r = lds.lds_matrix(p)
         assert torch.isfinite(r).all()
         assert torch.linalg.matrix_norm(r, ord=2).max() < np.exp(2 * lds.LOG_SIGMA_MAX)
+
+
+def test_r_is_q_diag_lambda_q_inverse_by_plain_linear_algebra():
+    """Eq. 10 / 17 for random parameters: lds_matrix equals Q · diag(Λ_s) · Q⁻¹ (Eq. 9) with Q
+    from its factors and Q⁻¹ from torch.linalg.inv (not the parameterisation's own inverse)."""
+    gen = torch.Generator().manual_seed(3)
+    left, right = (torch.randn(4, 3, 3, generator=gen, dtype=torch.float64) for _ in range(2))
+    log_sigma = torch.randn(4, 3, generator=gen, dtype=torch.float64)
+    lam = torch.randn(4, 3, generator=gen, dtype=torch.float64)
+    q, _ = lds.eigenvector_matrix(left, log_sigma, right)
+    expected = q @ torch.diag_embed(lds.stable_eigenvalues(lam)) @ torch.linalg.inv(q)
+    r = lds.lds_matrix(lds.EigenParams(left, log_sigma, right, lam))
+    torch.testing.assert_close(r, expected, atol=1e-10, rtol=1e-8)
+    assert float(torch.linalg.cond(q).max()) <= float(np.exp(2 * lds.LOG_SIGMA_MAX)) + 1e-6

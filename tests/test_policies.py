@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from dldsctl.env.metaworld import ACTION_SCALE, OBS_DIM
-from dldsctl.maths import lds
+from dldsctl.maths import dmp, lds
 from dldsctl.maths.dmp import dmp_rollout, dmp_rollout_loop
 from dldsctl.runs.config import resolve_config
 from dldsctl.training.algos import REGISTRY
@@ -102,14 +102,23 @@ def test_the_gaussian_mean_is_the_integrated_lds_rollout(algo):
     j = unit_index(step, 100, 3)
     rows = torch.arange(16)
     goal = hand + GOAL_SCALE * out[:, :9].view(16, 3, 3)[rows, j]
-    if algo == "olds":
-        r = policy._per_decision_r(policy._split(out)[3])[rows, j]
+    if algo == "olds":  # R_j from this decision's (Q, Λ), Eq. 9-10, built here independently
+        lds_out = out[:, 9 + 15 + 5 :].view(16, 3, 24)[rows, j].double()  # after goals, …, grab
+        q, _ = lds.eigenvector_matrix(
+            lds_out[:, :9].view(16, 3, 3), lds_out[:, 18:21], lds_out[:, 9:18].view(16, 3, 3)
+        )
+        lam = lds.stable_eigenvalues(lds_out[:, 21:24] * 10.0 + policy.lam0)
+        r = (q @ torch.diag_embed(lam) @ torch.linalg.inv(q)).float()
     else:
         r = policy.lds_matrices()[j]
     res = out[:, 9:24].view(16, 5, 3) * ACTION_SCALE if algo != "dlds-nores" else None
     vel, pos = lds.euler_rollout(r, hand, goal, 5, 1.0, res)
-    torch.testing.assert_close(mean[..., :3], vel / ACTION_SCALE)
-    torch.testing.assert_close(mean[..., :3] * ACTION_SCALE, pos[:, 1:] - pos[:, :-1])
+    # float32 policy against a double R for O-LDS, whose Q may be ill-conditioned (cond ≤ e⁶)
+    tol = 1e-3 if algo == "olds" else 1e-5
+    torch.testing.assert_close(mean[..., :3], vel / ACTION_SCALE, atol=tol, rtol=tol)
+    torch.testing.assert_close(
+        mean[..., :3] * ACTION_SCALE, pos[:, 1:] - pos[:, :-1], atol=tol * ACTION_SCALE, rtol=tol
+    )
 
 
 @pytest.mark.parametrize("algo", ["ndp", "ndp-res"])
@@ -212,3 +221,22 @@ def test_k_step_algorithms_explore_coherently_unless_told_otherwise(algo):
     assert policy_for(algo, exploration="independent")[0].shared_log_std is None
     assert policy_for(algo, rollout=1)[0].shared_log_std is None  # nothing to share at k = 1
     assert "exploration" not in resolve_config("ppo", "reach-v3", 0, 1000, {})
+
+
+def test_ndp_constants_are_those_of_the_ndp_release():
+    """a_x = 1, b_z = a_z / 4, 6 bases with centres exp(−a_x · linspace(0, 1, 6)) and widths
+    6^1.5 / c / a_x (Bahl et al. 2020, dmp_layer.DMPParameters), 8 sub-steps per env step;
+    a_z = 10 here (the release's class default is 25, see docs/method.md)."""
+    assert (dmp.A_X, dmp.A_Z, dmp.BASES, dmp.SUBSTEPS) == (1.0, 10.0, 6, 8)
+    c, h = dmp.basis_centres()
+    centres = [1.0, 0.818731, 0.670320, 0.548812, 0.449329, 0.367879]
+    widths = [14.6969, 17.9509, 21.9255, 26.7799, 32.7088, 39.9507]
+    torch.testing.assert_close(c, torch.tensor(centres), atol=1e-5, rtol=0)
+    torch.testing.assert_close(h, torch.tensor(widths), atol=1e-3, rtol=0)
+    # b_z = a_z / 4: critically damped, y(t) = 1 − (1 + a_z t / 2) exp(−a_z t / 2) towards a
+    # goal of 1 without forcing; one decision is one unit of DMP time (τ = 1)
+    y0, goal = torch.zeros(1, 1, dtype=torch.float64), torch.ones(1, 1, dtype=torch.float64)
+    weights = torch.zeros(1, 1, 6, dtype=torch.float64)
+    pos = dmp.dmp_rollout_loop(y0, goal, weights, 100)[0, :, 0]
+    assert bool((pos[1:] >= pos[:-1]).all()) and float(pos.max()) <= 1.0  # no overshoot
+    assert abs(float(pos[-1]) - (1 - 6 * np.exp(-5.0))) < 2e-3

@@ -200,15 +200,26 @@ def test_workers_stop_when_the_run_command_is_killed(tmp_path):
     deadline = time.time() + 120
     while time.time() < deadline and len(list(tmp_path.rglob("metrics.csv"))) < 2:
         time.sleep(0.1)
-    proc.kill()  # only the parent: its joblib workers are orphaned
+    workers = [int(p.read_text()) for p in tmp_path.rglob(".seed-*.lock")]
+    assert len(workers) == 2 and proc.pid not in workers
+    proc.kill()  # only the parent: its worker processes are orphaned
     proc.wait()
-    time.sleep(8)  # an orphan notices at the end of its current iteration
-    sizes = {p: p.stat().st_size for p in tmp_path.rglob("metrics.csv")}
-    time.sleep(4)
-    assert sizes == {p: p.stat().st_size for p in tmp_path.rglob("metrics.csv")}
-    for log in tmp_path.rglob("error.log"):
-        assert "has gone" in log.read_text()
+    deadline = time.time() + 60  # an orphan notices at the end of its current iteration
+    while time.time() < deadline and any(_alive(pid) for pid in workers):
+        time.sleep(0.2)
+    assert not any(_alive(pid) for pid in workers)
+    logs = sorted(tmp_path.rglob("error.log"))
+    assert len(logs) == 2 and all("has gone" in log.read_text() for log in logs)
     assert not list(tmp_path.rglob("done"))
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` still runs (a zombie, reaped by nobody yet, does not)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(") ")[-1][0] != "Z"
+    except FileNotFoundError:
+        return False
 
 
 def test_extending_a_finished_run_equals_running_the_larger_budget(tmp_path):

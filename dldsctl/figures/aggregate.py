@@ -11,6 +11,7 @@ from scipy import stats
 
 from dldsctl.errors import UsageError
 from dldsctl.runs import store
+from dldsctl.training.settings import Schedule
 
 BOOTSTRAP_RESAMPLES = 2000
 
@@ -35,8 +36,6 @@ def metric_holes(directory: Path, frame: pd.DataFrame, metric: str) -> list[int]
     """
     missing = frame[metric].isna()
     if metric in EVAL_COLUMNS:
-        from dldsctl.training.settings import Schedule
-
         try:
             cfg = store.read_config(directory)
             schedule = Schedule.of(cfg)

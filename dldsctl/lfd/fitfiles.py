@@ -23,7 +23,7 @@ def _eig_list(r: np.ndarray) -> list:
 
 
 def to_json(ex: Extraction) -> dict:
-    """The fit.json document (see README, 'extract')."""
+    """The fit.json document (its fields: `dldsctl extract --help`)."""
     rows, dim = ex.y.shape
     units = []
     for j, u in enumerate(ex.units):

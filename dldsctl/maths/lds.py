@@ -63,7 +63,8 @@ def eigenvector_matrix(left: Tensor, log_sigma: Tensor, right: Tensor) -> tuple[
 
     Q = U · diag(s) · V with U = expm(A − Aᵀ), V = expm(B − Bᵀ) rotations and
     s = exp(c · tanh(σ / c)), c = LOG_SIGMA_MAX. This covers every invertible matrix of positive
-    determinant (R does not change when a column of Q flips sign, so nothing is lost), its
+    determinant whose condition number is at most exp(2c) (R does not change when a column of
+    Q flips sign, so the sign of the determinant loses nothing), its
     inverse is exact and solve-free, Vᵀ · diag(1/s) · Uᵀ, and its condition number is bounded by
     exp(2c) for *any* parameter values. Hence no optimiser step can make Q singular, nor R NaN or
     unbounded: ‖R‖ ≤ cond(Q) · max|eig| < exp(2c).

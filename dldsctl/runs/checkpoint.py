@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from dldsctl.errors import UsageError
+from dldsctl.files import write_atomic
 
 FILE = "checkpoint.pt"
 #: What a checkpoint holds, with the type each entry must have.
@@ -49,8 +50,6 @@ class CheckpointError(UsageError):
 
 def save(directory: Path, state: dict[str, Any]) -> None:
     """Write ``state`` atomically to ``directory/checkpoint.pt``."""
-    from dldsctl.files import write_atomic
-
     _check_fields(directory / FILE, state)
     buf = io.BytesIO()
     torch.save(state, buf)

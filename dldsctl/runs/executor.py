@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -19,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
+import torch
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
@@ -26,6 +28,8 @@ from rich.table import Table
 from dldsctl.errors import UsageError
 from dldsctl.runs import store
 from dldsctl.runs.address import RunAddress
+from dldsctl.runs.stored_run import load_resumable, train_stored
+from dldsctl.training.settings import Schedule
 
 
 @dataclass
@@ -61,8 +65,6 @@ def _stop_when_orphaned(on_iteration=None):
     on writing the run store. The check runs after the iteration's checkpoint, so the run
     resumes cleanly later.
     """
-    import os
-
     parent = os.getppid()
 
     def check(row: dict[str, Any]) -> None:
@@ -84,12 +86,6 @@ def run_job(
     Ctrl-C (KeyboardInterrupt) leaves the run partial, not failed: the iteration in progress is
     dropped and the run resumes from its last checkpoint.
     """
-    import os
-
-    import torch
-
-    from dldsctl.runs.stored_run import train_stored
-
     torch.set_num_threads(1)
     name = Job(cfg, directory).name
     lock = store.RunLock(directory)
@@ -121,8 +117,6 @@ def refusal(job: Job) -> str | None:
     Reads the checkpoint as training would (tensors only, never code) and checks that
     metrics.csv holds every row the checkpoint covers, before any run starts.
     """
-    from dldsctl.runs.stored_run import load_resumable
-
     d = job.directory
     try:
         if (d / "config.yaml").exists():
@@ -279,8 +273,6 @@ def execute(
 
     Ctrl-C stops every run at a clean point (a second Ctrl-C at once) and raises Interrupted.
     """
-    from dldsctl.training.settings import Schedule
-
     todo, outcomes = plan(jobs)
     for o in outcomes:
         if o.status != "refused":

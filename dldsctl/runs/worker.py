@@ -14,10 +14,10 @@ import signal
 import sys
 from pathlib import Path
 
+from dldsctl.runs.executor import OUTCOME_MARKER, run_job
+
 
 def main() -> None:
-    from dldsctl.runs.executor import OUTCOME_MARKER, run_job
-
     request = json.loads(sys.stdin.read())
     outcome = run_job(request["cfg"], Path(request["directory"]))
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a late Ctrl-C must not cut the report

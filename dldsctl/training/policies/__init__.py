@@ -1,1 +1,3 @@
-"""Policy families: each emits a k-step action sequence per decision with one log-probability."""
+"""The k-step policy families: Gaussian MLP (PPO, PPO-Multi), dLDS (dLDS, its ablations,
+O-LDS) and NDP (NDP, NDP-Residual), each built from a run's config by ``from_config``.
+"""

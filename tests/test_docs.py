@@ -1,0 +1,35 @@
+"""The documentation that must not drift from the code."""
+
+from pathlib import Path
+
+from dldsctl.runs.config import BASE_DEFAULTS, KEY_MEANINGS, format_value, key_table
+from dldsctl.training.algos import REGISTRY
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def doc_key_table() -> list[tuple[str, str, str, str]]:
+    """The rows of docs/store.md's config-key table."""
+    text = (ROOT / "docs" / "store.md").read_text()
+    rows = []
+    for line in text.splitlines():
+        if line.startswith("| `"):
+            key, default, algos, meaning = (c.strip() for c in line.strip("|").split(" | "))
+            rows.append((key.strip("`"), default, algos, meaning))
+    return rows
+
+
+def test_the_config_key_table_of_the_docs_is_the_codes():
+    assert doc_key_table() == key_table()
+    keys = [row[0] for row in doc_key_table()]
+    options = {k for a in REGISTRY.values() for k in a.options}
+    assert sorted(keys) == sorted({*BASE_DEFAULTS, *options}) == sorted(KEY_MEANINGS)
+    defaults = dict((row[0], row[1]) for row in doc_key_table())
+    assert defaults["learning_rate"] == format_value(BASE_DEFAULTS["learning_rate"]) == "0.0003"
+
+
+def test_the_readme_stays_a_users_page():
+    readme = (ROOT / "README.md").read_text()
+    assert len(readme.encode()) <= 12_500
+    for doc in ("method", "store", "results", "performance", "cluster", "research-log"):
+        assert f"docs/{doc}.md" in readme and (ROOT / "docs" / f"{doc}.md").is_file()
