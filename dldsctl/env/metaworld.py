@@ -1,5 +1,8 @@
 """Metaworld 3 tasks: the registry, the paper's -v2 names, and a batch of seeded envs.
 
+Metaworld (and MuJoCo with it) is imported where it is first needed: it takes seconds, and
+naming a task or a usage error should not wait for it.
+
 The batch steps raw ``SawyerXYZEnv`` instances in one Python loop (what gymnasium's
 ``SyncVectorEnv`` does, minus its wrappers and auto-reset). Every env of a batch draws its goal
 variation at each reset from its own generator, a pure function of (seed, env index, episode),

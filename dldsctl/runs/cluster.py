@@ -9,6 +9,9 @@ Results come back to the client as the run's files (default) and are written int
 run store, or, with ``shared=True``, workers write straight into a results path every node
 mounts. Runs are idempotent: dask re-runs the task of a worker that died, and a run is a pure
 function of its config (and of the checkpoint it resumes from).
+
+``distributed`` is imported inside the functions that use it: only ``--backend dask`` needs it,
+and it takes a second to load.
 """
 
 from __future__ import annotations

@@ -44,7 +44,7 @@ class CompiledMinibatchStep:
         settings: LossSettings,
         max_grad_norm: float,
     ) -> None:
-        import torch._inductor.config as inductor_config
+        import torch._inductor.config as inductor_config  # loads inductor: only with compile
 
         # at these sizes the Python wrapper around the kernels costs more than the kernels
         inductor_config.cpp_wrapper = True
