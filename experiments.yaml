@@ -14,6 +14,8 @@
 #           ablations on reach and push only. fig2 alone is 40 runs, about 25 minutes.
 #   learning - 3 seeds, 200k env steps: the check that dLDS learns (`dlds-vs-ppo`, not a paper
 #           figure), run with `dldsctl reproduce dlds-vs-ppo --profile learning`.
+#   fidelity - 2 seeds, 300k env steps (3,000 episodes): the two readings of Appendix C's "PPO
+#           Mini-Batches 32" (`ppo-reading`, not a paper figure; docs/ppo-fidelity.md).
 
 profiles:
   paper:
@@ -25,6 +27,9 @@ profiles:
   learning:
     seeds: 3
     steps: 200000
+  fidelity:
+    seeds: 2
+    steps: 300000
 
 figures:
   fig2:
@@ -122,3 +127,12 @@ figures:
     variants:
       - {algo: ppo, label: PPO}
       - {algo: dlds, label: "dLDS (n=3)"}
+  ppo-reading:
+    title: "32 minibatches per epoch or minibatches of 32 (Appendix C; not a paper figure; profile fidelity)"
+    metric: success_rate
+    tasks: [faucet-open-v2, push-v2]
+    variants:
+      - {algo: ppo, label: "PPO, 32 minibatches"}
+      - {algo: ppo, overrides: {minibatches: 156}, label: "PPO, minibatches of 32"}
+      - {algo: dlds, overrides: {compile: true}, label: "dLDS, 32 minibatches"}
+      - {algo: dlds, overrides: {compile: true, minibatches: 31}, label: "dLDS, minibatches of 32"}
