@@ -1,8 +1,9 @@
 """Executing many runs: skip finished ones, run the rest in parallel, show progress, summarise.
 
-Local runs go through joblib (one process per run). Progress is read back from each run's
-metrics.csv, which every run appends and flushes per iteration, so the parent needs no channel
-to its workers.
+Local runs each get a process of their own (``python -m dldsctl.runs.worker``), dispatched by
+joblib's threading backend, so that a run whose process dies fails alone. Progress is read
+back from each run's metrics.csv, which every run appends and flushes per iteration, so the
+parent needs no channel to its workers.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from pathlib import Path
 from typing import Any, Protocol
 
 import torch
+from joblib import Parallel, delayed
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
@@ -61,8 +63,8 @@ def _same_run(stored: dict[str, Any], cfg: dict[str, Any]) -> bool:
 def _stop_when_orphaned(on_iteration=None):
     """A per-iteration callback that stops the run once the process that started it is gone.
 
-    Worker processes (joblib's) outlive a parent that was killed; without this they would go
-    on writing the run store. The check runs after the iteration's checkpoint, so the run
+    Worker processes outlive a parent that was killed; without this they would go on writing
+    the run store. The check runs after the iteration's checkpoint, so the run
     resumes cleanly later.
     """
     parent = os.getppid()
@@ -189,11 +191,9 @@ class LocalBackend:
         self.children: dict[str, subprocess.Popen] = {}
 
     def submit(self, jobs: list[Job], report: Callable[[Outcome], None]) -> None:
-        from joblib import Parallel, delayed
-
-        outcomes = Parallel(n_jobs=self.n_jobs, backend="threading", return_as="generator")(
-            delayed(self.run_in_process)(job) for job in jobs
-        )
+        outcomes = Parallel(
+            n_jobs=self.n_jobs, backend="threading", return_as="generator_unordered"
+        )(delayed(self.run_in_process)(job) for job in jobs)
         for outcome in outcomes:
             report(outcome)
 

@@ -37,8 +37,10 @@ def load_resumable(
 def interrupts_deferred() -> Iterator[None]:
     """Hold Ctrl-C back while the run's files are written: a SIGINT that arrives inside the
     block raises KeyboardInterrupt after it, so metrics.csv and checkpoint.pt agree. (Signal
-    handlers belong to the main thread; in any other thread this does nothing.)"""
-    if threading.current_thread() is not threading.main_thread():
+    handlers belong to the main thread; in any other thread, or where Ctrl-C is ignored, this
+    does nothing.)"""
+    main = threading.current_thread() is threading.main_thread()
+    if not main or signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
         yield
         return
     pending: list[int] = []
