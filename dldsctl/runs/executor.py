@@ -282,9 +282,15 @@ def execute(
     finished: list[Outcome] = []
     error: list[BaseException] = []
 
+    def record(outcome: Outcome) -> None:
+        """Keep an outcome and say it at once: a line above the progress bars, and the only
+        news a log file gets while the runs go on (bars are drawn on terminals only)."""
+        finished.append(outcome)
+        console.print(outcome_line(outcome), highlight=False)
+
     def worker() -> None:
         try:
-            backend.submit(todo, finished.append)
+            backend.submit(todo, record)
         except BaseException as exc:  # noqa: BLE001 - reported below, others kept
             error.append(exc)
 
@@ -342,6 +348,20 @@ def _stop(backend: Backend, thread: threading.Thread) -> None:
             backend.interrupt(force=True)
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def outcome_line(o: Outcome) -> str:
+    """One line for a run that has finished, failed or stopped, e.g. for a log file."""
+    last = o.last or {}
+    facts = [o.status]
+    if last:
+        facts.append(f"{last.get('iteration')} iterations, {last.get('env_steps')} env steps")
+        facts.append(f"success {_fmt(last.get('success_rate'))}")
+        if last.get("eval_success_rate") not in (None, ""):
+            facts.append(f"eval success {_fmt(last.get('eval_success_rate'))}")
+    if o.message:
+        facts.append(o.message)
+    return f"{o.name}: {', '.join(facts)}"
 
 
 def summary_table(outcomes: list[Outcome]) -> Table:
