@@ -50,8 +50,9 @@ def plot_figure(
     fig.suptitle(title)
     fig.tight_layout()
     paths = [path_stem.with_suffix(".png"), path_stem.with_suffix(".pdf")]
-    for p in paths:
-        fig.savefig(p, dpi=110)
+    for p in paths:  # no creation date: the same runs redraw to the same bytes
+        metadata = {"CreationDate": None} if p.suffix == ".pdf" else None
+        fig.savefig(p, dpi=110, metadata=metadata)
     plt.close(fig)
     return paths
 
