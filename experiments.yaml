@@ -136,3 +136,9 @@ figures:
       - {algo: ppo, overrides: {minibatches: 156}, label: "PPO, minibatches of 32"}
       - {algo: dlds, overrides: {compile: true}, label: "dLDS, 32 minibatches"}
       - {algo: dlds, overrides: {compile: true, minibatches: 31}, label: "dLDS, minibatches of 32"}
+  ppo-vs-standard:
+    title: "dldsctl's PPO at Appendix C's settings (compared with a standard PPO in docs/ppo-fidelity.md; profile fidelity)"
+    metric: success_rate
+    tasks: [faucet-open-v2, reach-v2]
+    variants:
+      - {algo: ppo, label: "PPO (dldsctl)"}
