@@ -71,12 +71,14 @@ def _warn(lines: list[str]) -> None:
         _one_line(line, "[yellow]warning:[/yellow]")
 
 
-def _note_alias(task: str) -> None:
+def _note_alias(task: str) -> str:
+    """The Metaworld 3 name of ``task``, saying so when the user gave an alias."""
     from dldsctl.env.metaworld import resolve_task
 
     t = resolve_task(task)
     if t.is_alias:
         console.print(f"'{t.requested}' is an alias of Metaworld 3's '{t.name}'")
+    return t.name
 
 
 # -- learning from demonstration --------------------------------------------------------------
@@ -97,12 +99,11 @@ def demo(
     with --no-stop-at-success). With --episodes 1 the file is a .npy of shape (T, 3); with more,
     an .npz holding episode_0, episode_1, … .
     """
-    from dldsctl.env.metaworld import resolve_task
     from dldsctl.lfd.demos import record_expert, save_demos
 
-    _note_alias(task)
+    name = _note_alias(task)
     ensure_writable_dir(out.parent, "output directory ")
-    demos = record_expert(resolve_task(task).name, seed, episodes, max_steps, stop_at_success)
+    demos = record_expert(name, seed, episodes, max_steps, stop_at_success)
     for i, d in enumerate(demos):
         status = (
             f"[green]succeeded at step {d.success_step}[/green]"
