@@ -14,8 +14,9 @@
 #           ablations on reach and push only. fig2 alone is 40 runs, about 25 minutes.
 #   learning - 3 seeds, 200k env steps: the check that dLDS learns (`dlds-vs-ppo`, not a paper
 #           figure), run with `dldsctl reproduce dlds-vs-ppo --profile learning`.
-#   fidelity - 2 seeds, 300k env steps (3,000 episodes): the two readings of Appendix C's "PPO
-#           Mini-Batches 32" (`ppo-reading`, not a paper figure; docs/ppo-fidelity.md).
+#   fidelity - 3 seeds, 300k env steps (3,000 episodes): the two readings of Appendix C's "PPO
+#           Mini-Batches 32" (`ppo-reading`), Appendix C's settings against a standard PPO's
+#           (`ppo-standard`); not paper figures (docs/ppo-fidelity.md).
 
 profiles:
   paper:
@@ -28,7 +29,7 @@ profiles:
     seeds: 3
     steps: 200000
   fidelity:
-    seeds: 2
+    seeds: 3
     steps: 300000
 
 figures:
@@ -142,3 +143,12 @@ figures:
     tasks: [faucet-open-v2, reach-v2]
     variants:
       - {algo: ppo, label: "PPO (dldsctl)"}
+  ppo-standard:
+    title: "Appendix C's PPO settings or a standard PPO's (clip 0.2, 64-sample minibatches), for PPO and dLDS (profile fidelity)"
+    metric: success_rate
+    tasks: [faucet-open-v2, push-v2]
+    variants:
+      - {algo: ppo, label: "PPO, Appendix C"}
+      - {algo: ppo, overrides: {clip: 0.2, minibatch_size: 64}, label: "PPO, standard"}
+      - {algo: dlds, overrides: {compile: true}, label: "dLDS, Appendix C"}
+      - {algo: dlds, overrides: {compile: true, clip: 0.2, minibatch_size: 64}, label: "dLDS, standard"}

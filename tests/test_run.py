@@ -239,3 +239,29 @@ def test_extending_a_finished_run_equals_running_the_larger_budget(tmp_path):
     direct = metrics_without_clock(next((tmp_path / "b").rglob("metrics.csv")))
     assert [r["eval_success_rate"] != "" for r in direct] == [False, True, True]
     assert extended == direct
+
+
+def test_minibatch_size_is_the_minibatch_count_it_implies(tmp_path):
+    """500 samples an iteration: minibatches of 50 are 10 minibatches, not the default 32."""
+    runs = {
+        "size": ["--set", "minibatch_size=50"],
+        "count": ["--set", "minibatches=10"],
+        "default": [],
+    }
+    for name, extra in runs.items():
+        res = dldsctl(
+            "run",
+            *["--algo", "ppo", "--task", "reach", "--steps", "500", "--results"],
+            str(tmp_path / name),
+            *TINY,
+            *extra,
+        )
+        assert res.returncode == 0, res.stderr
+    size, count, default = (
+        metrics_without_clock(next((tmp_path / n).rglob("metrics.csv"))) for n in runs
+    )
+    assert next((tmp_path / "size").rglob("metrics.csv")).parent.parent.name.endswith(
+        "minibatch_size=50_num_envs=5"
+    )
+    assert size == count
+    assert size != default

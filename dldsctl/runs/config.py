@@ -22,6 +22,9 @@ BASE_DEFAULTS: dict[str, Any] = {
     "clip": 0.1,
     "epochs": 10,
     "minibatches": 32,
+    # samples per minibatch; when > 0 it replaces `minibatches` (garage's reading of Appendix
+    # C's "PPO Mini-Batches 32", docs/ppo-fidelity.md)
+    "minibatch_size": 0,
     "max_grad_norm": 0.5,
     "entropy_coef": 0.0,
     "value_coef": 0.5,
@@ -53,7 +56,8 @@ KEY_MEANINGS: dict[str, str] = {
     "gae_lambda": "GAE trace decay per env step",
     "clip": "ε of PPO's clipped surrogate",
     "epochs": "passes over each iteration's batch",
-    "minibatches": "minibatches per epoch",
+    "minibatches": "minibatches per epoch (when minibatch_size is 0)",
+    "minibatch_size": "samples per minibatch, replacing minibatches when > 0 (0: off)",
     "max_grad_norm": "global gradient-norm clip",
     "entropy_coef": "weight of the entropy bonus",
     "value_coef": "weight of the value loss",
@@ -79,6 +83,7 @@ ADDED_KEYS: dict[str, Any] = {
     "credit": "decision",
     "exploration": "independent",
     "compile": False,
+    "minibatch_size": 0,
 }
 
 
@@ -310,7 +315,7 @@ def _check_ranges(cfg: dict[str, Any]) -> None:
             f"batch_size {cfg['batch_size']} is below one round of num_envs × episode_length = "
             f"{one_round} env steps (an iteration collects whole episodes of every env)"
         )
-    for key in ("eval_every", "eval_episodes"):
+    for key in ("eval_every", "eval_episodes", "minibatch_size"):
         if cfg[key] < 0:
             raise UsageError(f"{key} must be non-negative, got {cfg[key]}")
     if cfg["credit"] not in CREDIT_CHOICES:

@@ -216,8 +216,7 @@ def ppo_update(
     advantages of all its minibatches at once; the minibatches are then slices.
     """
     size = batch.obs.shape[0]
-    mb = max(1, size // settings.minibatches)
-    count = size // mb
+    count, mb = settings.minibatch_shape(size)
     fields = [f for f in Batch.__dataclass_fields__ if getattr(batch, f) is not None]
     stats: list[torch.Tensor] = []
     for _ in range(settings.epochs):

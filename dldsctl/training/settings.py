@@ -40,7 +40,16 @@ class PPOSettings:
     gae_lambda: float  # GAE trace decay per env step
     clip: float  # ε of the clipped surrogate
     epochs: int  # passes over each iteration's batch
-    minibatches: int  # minibatches per epoch
+    minibatches: int  # minibatches per epoch (when minibatch_size is 0)
+    minibatch_size: int  # samples per minibatch; > 0 replaces minibatches
+
+    def minibatch_shape(self, size: int) -> tuple[int, int]:
+        """(count, samples) of each epoch's minibatches over a batch of ``size`` samples; the
+        ``size - count * samples`` left over are dropped from that epoch's shuffle."""
+        samples = self.minibatch_size or max(1, size // self.minibatches)
+        samples = min(samples, size)
+        return size // samples, samples
+
     max_grad_norm: float  # global gradient-norm clip
     entropy_coef: float
     value_coef: float
