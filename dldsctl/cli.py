@@ -292,28 +292,44 @@ def bench(
         Path | None, typer.Option(help="Also time a 1-unit extraction of this demo.")
     ] = None,
 ) -> None:
-    """Training env-steps/s against raw random-action env-steps/s, measured in this process.
+    """Env-steps/s of the stock and the fast env step and of training, measured in this process.
 
-    Prints the ratio (the performance contract of docs/performance.md), the ratio without the
-    first iteration (which holds torch.compile's one-off compile under --set compile=true), and
-    where the training time goes.
+    First the random-action rates of one env batch: stock Metaworld (the anchor), the fast env
+    step (--set env=fast, the default; the same numbers) and MuJoCo's physics alone (the limit).
+    Then, per algorithm, training env-steps/s and its ratio to the stock rate: overall and
+    without the first iteration (which holds torch.compile's one-off compile under --set
+    compile=true), and where the training time goes.
     """
     from dldsctl.runs.config import resolve_seeds
     from dldsctl.training.bench import bench as measure
+    from dldsctl.training.bench import env_rates
 
-    table = Table(title=f"throughput on {task} (one process, 1 thread)")
-    for col in ("algo", "envs", "raw steps/s", "train steps/s", "ratio"):
+    names = algo or ["ppo"]
+    cfgs = [resolve_seeds(name, task, [0], steps, set_ or [], "bench")[0] for name in names]
+    first = cfgs[0]
+    rates = env_rates(first["task"], first["num_envs"], 0, steps, first["episode_length"])
+    envs = Table(title=f"random-action env-steps/s on {first['task']}, {first['num_envs']} envs")
+    for col in ("stock", "fast", "physics only", "fast / stock", "fast time / physics time"):
+        envs.add_column(col)
+    envs.add_row(
+        f"{rates.stock:.0f}",
+        f"{rates.fast:.0f}",
+        f"{rates.physics:.0f}",
+        f"{rates.fast / rates.stock:.2f}",
+        f"{rates.physics / rates.fast:.2f}",
+    )
+    console.print(envs)
+    table = Table(title=f"training on {first['task']} (one process, 1 thread)")
+    for col in ("algo", "env step", "train steps/s", "train / stock"):
         table.add_column(col)
-    for col in ("ratio after 1st iteration", "env", "inference", "update", "other"):
+    for col in ("after 1st iteration", "env", "inference", "update", "other"):
         table.add_column(col)
-    for name in algo or ["ppo"]:
-        (cfg,) = resolve_seeds(name, task, [0], steps, set_ or [], "bench")
-        r = measure(cfg, steps)
+    for name, cfg in zip(names, cfgs, strict=True):
+        r = measure(cfg, steps, rates.stock)
         total = r.env_s + r.inference_s + r.update_s + r.other_s
         table.add_row(
             name,
-            str(r.num_envs),
-            f"{r.raw_steps_per_s:.0f}",
+            cfg["env"],
             f"{r.train_steps_per_s:.0f}",
             f"{r.ratio:.2f}",
             f"{r.later_ratio:.2f}" if r.later_ratio is not None else "-",

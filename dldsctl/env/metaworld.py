@@ -17,6 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dldsctl.env.fast import fast_class
 from dldsctl.errors import UsageError, closest
 
 log = logging.getLogger(__name__)
@@ -31,6 +32,9 @@ PAPER_TASKS = (
     "box-close-v3",
     "bin-picking-v3",
 )
+#: Tasks whose stock step the fast env step (``dldsctl.env.fast``) reproduces, checked by
+#: ``tests/test_fast_env.py``; the others keep the stock step under ``env: fast``.
+FAST_TASKS = PAPER_TASKS
 #: Metres of mocap motion per unit of action (Metaworld's ``action_scale``).
 ACTION_SCALE = 0.01
 #: Observation layout: the hand position is obs[0:3].
@@ -97,17 +101,26 @@ def _benchmark(task: str, seed: int):
 class EnvBatch:
     """``num_envs`` Metaworld envs of one task, stepped together, reset together.
 
-    ``seed`` fixes the 50 goal variations (Metaworld's MT1 seed) and, with ``stream``, the
-    per-env generators that pick a variation at each reset; training and evaluation use
-    different streams of the same seed.
+    ``env`` is ``"fast"`` (``dldsctl.env.fast``: the same numbers, faster, for the tasks it
+    covers) or ``"stock"`` (Metaworld's own classes). ``seed`` fixes the 50 goal variations
+    (Metaworld's MT1 seed) and, with ``stream``, the per-env generators that pick a variation at
+    each reset; training and evaluation use different streams of the same seed.
     """
 
     def __init__(
-        self, task: str, num_envs: int, seed: int, stream: int = 0, render_size: int | None = None
+        self,
+        task: str,
+        num_envs: int,
+        seed: int,
+        stream: int = 0,
+        render_size: int | None = None,
+        env: str = "fast",
     ) -> None:
         bench = _benchmark(task, seed)
         self.tasks = bench.train_tasks
         cls = bench.train_classes[task]
+        if env == "fast" and task in FAST_TASKS:
+            cls = fast_class(cls, task)
         kwargs = {}
         if render_size is not None:
             kwargs = dict(

@@ -42,9 +42,16 @@ BASE_DEFAULTS: dict[str, Any] = {
     # the PPO minibatch step as one torch.compile graph (training/compiled.py): ~4x faster
     # updates after a one-off compile in every run process; float rounding differs from eager
     "compile": False,
+    # the env step: "fast" (dldsctl/env/fast.py, the same numbers as stock Metaworld, faster)
+    # or "stock" (Metaworld's own step)
+    "env": "fast",
 }
 
 CREDIT_CHOICES = ("decision", "step")
+ENV_CHOICES = ("fast", "stock")
+#: Keys that change how a run is computed but not a number it gives (the fast env step equals
+#: the stock one to the bit): they are stored, but neither name a run nor tell two runs apart.
+EXECUTION_KEYS = ("env",)
 
 #: What every config key means, one line each (``dldsctl list keys``; docs/store.md's table is
 #: checked against it and the defaults by a test).
@@ -70,6 +77,7 @@ KEY_MEANINGS: dict[str, str] = {
     "eval_episodes": "episodes of each deterministic evaluation",
     "credit": "step: a PPO term per applied action; decision: one per decision (Alg. 2)",
     "compile": "the PPO minibatch step as one torch.compile graph (needs a C++ toolchain)",
+    "env": "fast: the env step of dldsctl/env/fast.py (stock's numbers, faster); stock",
     "rollout": "k, the actions one decision applies",
     "exploration": "coherent: one noise offset per decision shared by its k steps; independent",
     "units": "n, the global dLDS units (unit j = ⌊t/T · n⌋, Eq. 15)",
@@ -84,6 +92,7 @@ ADDED_KEYS: dict[str, Any] = {
     "exploration": "independent",
     "compile": False,
     "minibatch_size": 0,
+    "env": "stock",
 }
 
 
@@ -155,7 +164,9 @@ def format_value(value: Any) -> str:
 def variant_name(algo: str, overrides: dict[str, Any], defaults: dict[str, Any]) -> str:
     """Algorithm followed by its non-default overrides, sorted: e.g. ``dlds_units=5``."""
     parts = [algo] + [
-        f"{k}={format_value(v)}" for k, v in sorted(overrides.items()) if v != defaults.get(k)
+        f"{k}={format_value(v)}"
+        for k, v in sorted(overrides.items())
+        if v != defaults.get(k) and k not in EXECUTION_KEYS
     ]
     return "_".join(parts)
 
@@ -318,6 +329,8 @@ def _check_ranges(cfg: dict[str, Any]) -> None:
     for key in ("eval_every", "eval_episodes", "minibatch_size"):
         if cfg[key] < 0:
             raise UsageError(f"{key} must be non-negative, got {cfg[key]}")
+    if cfg["env"] not in ENV_CHOICES:
+        raise UsageError(f"env must be one of {', '.join(ENV_CHOICES)}, got {cfg['env']}")
     if cfg["credit"] not in CREDIT_CHOICES:
         raise UsageError(f"credit must be one of {', '.join(CREDIT_CHOICES)}, got {cfg['credit']}")
 

@@ -52,7 +52,9 @@ class Evaluation:
 def evaluate_run(run_dir: Path, episodes: int, seed: int, num_envs: int = 10) -> Evaluation:
     """``episodes`` deterministic (mean-action) episodes of the run's checkpoint."""
     cfg, policy, norm = load_trained(run_dir)
-    envs = EnvBatch(cfg["task"], min(episodes, num_envs), seed, stream=EVALUATE_STREAM)
+    envs = EnvBatch(
+        cfg["task"], min(episodes, num_envs), seed, stream=EVALUATE_STREAM, env=cfg["env"]
+    )
     success, returns = [], []
     for episode in range(-(-episodes // envs.num_envs)):
         rnd = deterministic_round(envs, policy, norm, cfg["episode_length"], cfg["gamma"], episode)

@@ -1,7 +1,8 @@
-"""Throughput in one process: raw env-steps/s with random actions vs training env-steps/s.
+"""Throughput in one process: random-action env-steps/s of the stock and the fast env step,
+of MuJoCo's physics alone, and training env-steps/s.
 
-The performance contract of docs/performance.md: the ratio of the two, with the same
-vectorisation, and where the training time goes (env, inference, update).
+The performance contract of docs/performance.md: training against the stock random-action rate
+of the same env batch, and where the training time goes (env, inference, update).
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+import mujoco
 import numpy as np
 import torch
 
@@ -19,9 +21,18 @@ from dldsctl.training.trainer import Trainer
 
 
 @dataclass
+class EnvRates:
+    """Random-action env-steps/s of one env batch: stock, fast, and the physics alone."""
+
+    stock: float
+    fast: float
+    physics: float
+
+
+@dataclass
 class BenchResult:
     num_envs: int
-    raw_steps_per_s: float
+    raw_steps_per_s: float  # the stock random-action rate: the anchor of every ratio
     train_steps_per_s: float
     env_s: float
     inference_s: float
@@ -42,37 +53,56 @@ class BenchResult:
         return self.later_steps_per_s / self.raw_steps_per_s
 
 
-def raw_throughput(task: str, num_envs: int, seed: int, steps: int, episode_length: int) -> float:
-    """Env-steps/s of ``num_envs`` envs stepped together with uniform random actions."""
-    envs = EnvBatch(task, num_envs, seed)
+def _random_episodes(
+    envs: EnvBatch, seed: int, steps: int, episode_length: int, physics_only: bool
+) -> float:
+    """Seconds for ``steps`` env steps of uniform random actions in whole episodes; with
+    ``physics_only`` only MuJoCo's calls of each step are timed (``mj_step`` over the frame
+    skip, ``mj_rnePostConstraint``, ``mj_forward``)."""
     rng = np.random.default_rng(seed)
-    done = 0
-    start = time.perf_counter()
-    episode = 0
+    done, episode, elapsed = 0, 0, 0.0
     while done < steps:
         envs.reset(episode)
+        start = time.perf_counter()
         for _ in range(episode_length):
-            envs.step(rng.uniform(-1, 1, (num_envs, ACTION_DIM)))
-        done += num_envs * episode_length
+            actions = rng.uniform(-1, 1, (envs.num_envs, ACTION_DIM))
+            if not physics_only:
+                envs.step(actions)
+                continue
+            for env, action in zip(envs.envs, actions, strict=True):
+                env.data.ctrl[:] = [action[-1], -action[-1]]
+                mujoco.mj_step(env.model, env.data, nstep=env.frame_skip)
+                mujoco.mj_rnePostConstraint(env.model, env.data)
+                mujoco.mj_forward(env.model, env.data)
+        elapsed += time.perf_counter() - start
+        done += envs.num_envs * episode_length
         episode += 1
-    elapsed = time.perf_counter() - start
-    envs.close()
-    return done / elapsed
+    return elapsed
 
 
-def bench(cfg: dict[str, Any], steps: int) -> BenchResult:
-    """Measure raw and training throughput of ``cfg`` (evaluation off) over ``steps`` steps,
-    overall and after the first iteration."""
+def env_rates(task: str, num_envs: int, seed: int, steps: int, episode_length: int) -> EnvRates:
+    """The random-action rates of one batch, measured in turns (stock, fast, physics, twice,
+    each half the steps) so that a noisy neighbour slows all three alike."""
+    batches = {name: EnvBatch(task, num_envs, seed, env=name) for name in ("stock", "fast")}
+    seconds = {"stock": 0.0, "fast": 0.0, "physics": 0.0}
+    half = max(num_envs * episode_length, steps // 2)
+    for _ in range(2):
+        for name in seconds:
+            envs = batches["fast" if name == "physics" else name]
+            seconds[name] += _random_episodes(envs, seed, half, episode_length, name == "physics")
+    for envs in batches.values():
+        envs.close()
+    done = 2 * num_envs * episode_length * -(-half // (num_envs * episode_length))
+    return EnvRates(**{name: done / s for name, s in seconds.items()})
+
+
+def bench(cfg: dict[str, Any], steps: int, stock_rate: float) -> BenchResult:
+    """Measure the training throughput of ``cfg`` (evaluation off) over ``steps`` steps, overall
+    and after the first iteration, against the stock random-action rate ``stock_rate``."""
     torch.set_num_threads(1)
     cfg = {**cfg, "eval_every": 0, "total_steps": steps}
     sched = Schedule.of(cfg)
-    raw = raw_throughput(
-        cfg["task"],
-        cfg["num_envs"],
-        cfg["seed"],
-        sched.steps_per_iteration * sched.iterations,
-        cfg["episode_length"],
-    )
+    raw = stock_rate
     trainer = Trainer(cfg)
     env_s = inf_s = upd_s = 0.0
     start = time.perf_counter()

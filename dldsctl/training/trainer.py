@@ -45,7 +45,7 @@ class Trainer:
         )
         self.norm = RunningNorm(OBS_DIM) if cfg["normalize_obs"] else None
         self.generator = torch.Generator().manual_seed(cfg["seed"] + 1)
-        self.envs = EnvBatch(cfg["task"], cfg["num_envs"], cfg["seed"], stream=0)
+        self.envs = EnvBatch(cfg["task"], cfg["num_envs"], cfg["seed"], stream=0, env=cfg["env"])
         self.eval_envs: EnvBatch | None = None
         self.per_step_credit = self.settings.credit == "step" and self.policy.rollout > 1
         self.loss = LossSettings.of(self.settings, self.per_step_credit)
@@ -171,7 +171,7 @@ class Trainer:
             return "", ""
         if self.eval_envs is None:
             self.eval_envs = EnvBatch(
-                cfg["task"], min(episodes, cfg["num_envs"]), cfg["seed"], stream=1
+                cfg["task"], min(episodes, cfg["num_envs"]), cfg["seed"], stream=1, env=cfg["env"]
             )
         n = self.eval_envs.num_envs
         rounds_needed = math.ceil(episodes / n)

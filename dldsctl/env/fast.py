@@ -1,0 +1,193 @@
+"""The fast env step (config key ``env: fast``): stock Metaworld's numbers without its overhead.
+
+A stock Metaworld step spends more time in Python than in MuJoCo: it looks MuJoCo objects up by
+name on every call, turns each object's rotation matrix into a quaternion through scipy
+(``Rotation.from_matrix``, ~150 µs a call) and decides whether the gripper touches an object by
+iterating over MuJoCo's contact list in Python. ``fast_class`` derives from a task's Metaworld
+class and replaces exactly those pieces, each with code that computes the same floats by the same
+operations in the same order:
+
+- names resolve to ids once, and positions are read from ``data.xpos``/``data.site_xpos`` rows;
+- the quaternion is scipy's own algorithm (Markley's, the same branch choice and normalisation)
+  on plain floats; a matrix that is not orthogonal to 1e-13 goes to scipy itself;
+- a norm is ``sqrt(v.dot(v))``, which is what ``np.linalg.norm`` computes for a vector;
+- the contact forces are gathered with array masks and summed in contact order.
+
+The physics (``mj_step``, ``mj_forward``) and each task's reward code stay Metaworld's. That
+the fast env equals the stock env to the bit is a test (``tests/test_fast_env.py``), for the
+paper's seven tasks under random actions and the scripted expert.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import mujoco
+import numpy as np
+
+#: Where each of the paper's tasks reads the rotation its observation turns into a quaternion
+#: through scipy: (``"geom"`` or ``"body"``, name). The others read a MuJoCo quaternion directly.
+ROTATION_SOURCES: dict[str, tuple[str, str]] = {
+    "reach-v3": ("geom", "objGeom"),
+    "push-v3": ("geom", "objGeom"),
+    "soccer-v3": ("body", "soccer_ball"),
+}
+#: The hand's fixed orientation, set with every action (as ``SawyerXYZEnv.set_xyz_action`` does).
+_MOCAP_QUAT = np.array([1, 0, 1, 0])
+#: A rotation matrix whose Gram matrix is this close to I needs no orthogonalisation in scipy.
+_ORTHOGONAL = 1e-13
+
+
+def quat_from_matrix(m: np.ndarray) -> np.ndarray:
+    """``Rotation.from_matrix(m).as_quat()`` (x, y, z, w) for a 3×3 rotation matrix, bit for bit.
+
+    Markley's method as scipy implements it: the largest of the diagonal and the trace picks
+    the branch (the first on ties), then the quaternion is divided by its norm.
+    """
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = m.ravel().tolist()
+    if not _is_orthogonal(m00, m01, m02, m10, m11, m12, m20, m21, m22):
+        from scipy.spatial.transform import Rotation
+
+        return Rotation.from_matrix(m.reshape(3, 3)).as_quat()
+    trace = m00 + m11 + m22
+    best, choice = m00, 0
+    if m11 > best:
+        best, choice = m11, 1
+    if m22 > best:
+        best, choice = m22, 2
+    if trace > best:
+        choice = 3
+    if choice == 0:
+        q = (1 - trace + 2 * m00, m10 + m01, m20 + m02, m21 - m12)
+    elif choice == 1:
+        q = (m10 + m01, 1 - trace + 2 * m11, m21 + m12, m02 - m20)
+    elif choice == 2:
+        q = (m20 + m02, m21 + m12, 1 - trace + 2 * m22, m10 - m01)
+    else:
+        q = (m21 - m12, m02 - m20, m10 - m01, 1 + trace)
+    norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return np.array([q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm])
+
+
+def _is_orthogonal(*m: float) -> bool:
+    """Whether the row-major 3×3 ``m`` has M Mᵀ within ``_ORTHOGONAL`` of I (False on NaN)."""
+    rows = (m[0:3], m[3:6], m[6:9])
+    for i in range(3):
+        for j in range(i, 3):
+            a, b = rows[i], rows[j]
+            dot = a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+            if not abs(dot - (1.0 if i == j else 0.0)) <= _ORTHOGONAL:
+                return False
+    return True
+
+
+def _clip(x: np.ndarray, low: object, high: object) -> np.ndarray:
+    """``np.clip(x, low, high)`` for float arrays by its two ufuncs (NaN stays NaN, as there)."""
+    return np.minimum(np.maximum(x, low), high)
+
+
+def vector_norm(v: np.ndarray) -> float:
+    """``np.linalg.norm(v)`` of a float vector, by the same dot product, without its checks."""
+    return math.sqrt(v.dot(v))
+
+
+@functools.cache
+def fast_class(cls: type, task: str) -> type:
+    """A subclass of ``task``'s Metaworld env class ``cls`` whose step computes the same numbers
+    faster."""
+
+    class FastEnv(cls):  # type: ignore[misc,valid-type]
+        _fast_rotation = ROTATION_SOURCES.get(task)
+
+        def _ids(self, kind: str, name: str) -> int:
+            """The MuJoCo id of a body, site or geom, looked up once per env."""
+            cache = self.__dict__.setdefault("_fast_ids", {})
+            key = (kind, name)
+            if key not in cache:
+                cache[key] = getattr(self.model, kind)(name).id
+            return cache[key]
+
+        def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+            """``SawyerXYZEnv.step``, statement for statement, on ids instead of names."""
+            assert len(action) == 4, f"Actions should be size 4, got {len(action)}"
+            self.set_xyz_action(action[:3])
+            if self.curr_path_length >= self.max_path_length:
+                raise ValueError("You must reset the env manually once truncate==True")
+            data = self.data
+            data.ctrl[:] = [action[-1], -action[-1]]
+            mujoco.mj_step(self.model, data, nstep=self.frame_skip)
+            mujoco.mj_rnePostConstraint(self.model, data)
+            self.curr_path_length += 1
+            for name, pos in self._target_site_config:
+                data.site_xpos[self._ids("site", name)] = pos[:3]
+            if self._did_see_sim_exception:
+                return super().step(action)  # never reached in Metaworld 3: stock handling
+            mujoco.mj_forward(self.model, data)
+            space = self.sawyer_observation_space
+            obs = _clip(self._get_obs(), space.low, space.high)
+            self._last_stable_obs = obs
+            reward, info = self.evaluate_state(obs, action)
+            truncate = self.curr_path_length == self.max_path_length
+            return np.array(obs, dtype=np.float64), reward, False, truncate, info
+
+        def set_xyz_action(self, action: np.ndarray) -> None:
+            pos_delta = _clip(np.asarray(action), -1, 1) * self.action_scale
+            new_mocap_pos = self.data.mocap_pos + pos_delta[None]
+            new_mocap_pos[0, :] = _clip(new_mocap_pos[0, :], self.mocap_low, self.mocap_high)
+            self.data.mocap_pos = new_mocap_pos
+            self.data.mocap_quat = _MOCAP_QUAT
+
+        def get_body_com(self, body_name: str) -> np.ndarray:
+            return self.data.xpos[self._ids("body", body_name)]
+
+        def _get_site_pos(self, site_name: str) -> np.ndarray:
+            return self.data.site_xpos[self._ids("site", site_name)].copy()
+
+        def get_endeff_pos(self) -> np.ndarray:
+            return self.data.xpos[self._ids("body", "hand")]
+
+        @property
+        def tcp_center(self) -> np.ndarray:
+            xpos = self.data.site_xpos
+            right = xpos[self._ids("site", "rightEndEffector")]
+            left = xpos[self._ids("site", "leftEndEffector")]
+            return (right + left) / 2.0
+
+        def touching_object(self, object_geom_id: int) -> bool:
+            contact = self.data.contact
+            geom1, geom2 = contact.geom1, contact.geom2
+            if len(geom1) == 0:
+                return False
+            with_object = (geom1 == object_geom_id) | (geom2 == object_geom_id)
+            forces = self.data.efc_force
+            totals = []
+            for pad in ("leftpad_geom", "rightpad_geom"):
+                pad_id = self._ids("geom", pad)
+                touching = with_object & ((geom1 == pad_id) | (geom2 == pad_id))
+                totals.append(sum(forces[contact.efc_address[touching]].tolist()))
+            return totals[0] > 0 and totals[1] > 0
+
+        def _get_quat_objects(self) -> np.ndarray:
+            if self._fast_rotation is None:
+                return super()._get_quat_objects()
+            kind, name = self._fast_rotation
+            mats = self.data.geom_xmat if kind == "geom" else self.data.xmat
+            return quat_from_matrix(mats[self._ids(kind, name)])
+
+        def _get_curr_obs_combined_no_goal(self) -> np.ndarray:
+            xpos = self.data.xpos
+            gap = xpos[self._ids("body", "rightclaw")] - xpos[self._ids("body", "leftclaw")]
+            apart = min(max(vector_norm(gap) / 0.1, 0.0), 1.0)
+            obj_pos = self._get_pos_objects()
+            obj_quat = self._get_quat_objects()
+            out = np.zeros(4 + self._obs_obj_max_len)
+            out[0:3] = self.get_endeff_pos()
+            out[3] = apart
+            for i in range(len(obj_pos) // 3):
+                out[4 + 7 * i : 7 + 7 * i] = obj_pos[3 * i : 3 * i + 3]
+                out[7 + 7 * i : 11 + 7 * i] = obj_quat[4 * i : 4 * i + 4]
+            return out
+
+    FastEnv.__name__ = FastEnv.__qualname__ = f"Fast{cls.__name__}"
+    return FastEnv

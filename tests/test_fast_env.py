@@ -1,0 +1,61 @@
+"""The fast env step (`env: fast`) gives stock Metaworld's numbers to the bit."""
+
+import numpy as np
+import pytest
+from helpers import TINY, dldsctl, metrics_without_clock
+from scipy.spatial.transform import Rotation
+
+from dldsctl.env.fast import quat_from_matrix
+from dldsctl.env.metaworld import FAST_TASKS, EnvBatch, expert_policy
+
+NUM_ENVS, EPISODES, LENGTH = 4, 5, 100  # 2,000 env steps per task and policy
+
+
+@pytest.mark.parametrize("policy", ["random", "expert"])
+@pytest.mark.parametrize("task", FAST_TASKS)
+def test_fast_and_stock_steps_are_bit_identical(task, policy):
+    stock = EnvBatch(task, NUM_ENVS, seed=3, env="stock")
+    fast = EnvBatch(task, NUM_ENVS, seed=3, env="fast")
+    assert type(fast.envs[0]) is not type(stock.envs[0])
+    rng = np.random.default_rng(7)
+    expert = expert_policy(task)
+    successes = 0
+    for episode in range(EPISODES):
+        obs = stock.reset(episode)
+        np.testing.assert_array_equal(fast.reset(episode), obs)
+        for _ in range(LENGTH):
+            if policy == "random":
+                actions = rng.uniform(-1, 1, (NUM_ENVS, 4))
+            else:
+                actions = np.clip([expert.get_action(o) for o in obs], -1, 1)
+            obs, rewards, success = stock.step(actions)
+            fast_obs, fast_rewards, fast_success = fast.step(actions)
+            np.testing.assert_array_equal(fast_obs, obs)
+            np.testing.assert_array_equal(fast_rewards, rewards)
+            np.testing.assert_array_equal(fast_success, success)
+        successes += int(success.sum())
+    if policy == "expert":
+        assert successes > 0  # the comparison covered the states near success too
+
+
+def test_the_quaternion_is_scipys_bit_for_bit():
+    matrices = Rotation.random(20_000, rng=0).as_matrix()
+    # the branches of Markley's method: rotations by ~π about each axis, and the identity
+    matrices[:4] = Rotation.from_rotvec(np.pi * np.vstack([np.eye(3), [[0, 0, 0]]])).as_matrix()
+    for m in matrices:
+        np.testing.assert_array_equal(quat_from_matrix(m), Rotation.from_matrix(m).as_quat())
+    skewed = np.diag([1.0, 1.0, 1.0 + 1e-9])  # not orthogonal: scipy orthogonalises it
+    np.testing.assert_array_equal(quat_from_matrix(skewed), Rotation.from_matrix(skewed).as_quat())
+
+
+def test_a_run_on_the_stock_step_gives_the_same_csv(tmp_path):
+    for name, extra in (("fast", []), ("stock", ["--set", "env=stock"])):
+        res = dldsctl(
+            *["run", "--algo", "dlds", "--task", "push-v2", "--steps", "1000"],
+            *["--results", str(tmp_path / name), *TINY, *extra],
+        )
+        assert res.returncode == 0, res.stderr
+    fast, stock = (next((tmp_path / n).rglob("metrics.csv")) for n in ("fast", "stock"))
+    assert fast.relative_to(tmp_path / "fast") == stock.relative_to(tmp_path / "stock")
+    assert len(metrics_without_clock(fast)) == 2
+    assert metrics_without_clock(fast) == metrics_without_clock(stock)
