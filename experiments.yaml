@@ -17,6 +17,12 @@
 #   fidelity - 3 seeds, 300k env steps (3,000 episodes): the two readings of Appendix C's "PPO
 #           Mini-Batches 32" (`ppo-reading`), Appendix C's settings against a standard PPO's
 #           (`ppo-standard`); not paper figures (docs/ppo-fidelity.md).
+#   headline - 3 seeds, 300k env steps, Appendix C's settings: the paper's figures at 3,000
+#           episodes on all seven tasks.
+#   headline-standard - the same runs with a standard PPO's optimisation settings (clip 0.2,
+#           64-sample minibatches) for every algorithm alike: a profile's `overrides` apply to
+#           every variant of every figure (a variant's own overrides win). docs/ppo-fidelity.md
+#           says why both stand side by side.
 
 profiles:
   paper:
@@ -31,6 +37,13 @@ profiles:
   fidelity:
     seeds: 3
     steps: 300000
+  headline:
+    seeds: 3
+    steps: 300000
+  headline-standard:
+    seeds: 3
+    steps: 300000
+    overrides: {clip: 0.2, minibatch_size: 64}
 
 figures:
   fig2:

@@ -197,3 +197,22 @@ def test_status_shows_each_state(tmp_path):
     assert "0.10" in partial and "min" in partial
     assert "ValueError: boom" in lines[("push-v3", "dlds-nores", "0", "failed")]
     assert ("push-v3", "dlds-nores", "1", "missing") in lines
+
+
+def test_a_profiles_overrides_reach_every_variant(tmp_path):
+    from dldsctl.figures import spec as experiments
+
+    doc = yaml.safe_load(SPEC.read_text())
+    doc["profiles"]["tuned"] = {"seeds": 1, "steps": 1000, "overrides": {"clip": 0.2}}
+    doc["figures"]["fig4"]["variants"][0]["overrides"] = {"clip": 0.3, "units": 7}
+    path = tmp_path / "spec.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    fig4 = experiments.resolve_figure(experiments.load(path), "fig4", "tuned", path)
+    cfgs = [cfg for cfg, _ in experiments.expand(fig4, "tuned", tmp_path)]
+    assert {c["clip"] for c in cfgs} == {0.2, 0.3}
+    assert all(c["clip"] == 0.3 for c in cfgs if c["units"] == 7)  # the variant's own wins
+    assert all("clip=" in c["variant"] for c in cfgs)  # the run's name says what it ran
+    doc["profiles"]["tuned"]["overrides"] = {"clipp": 0.2}
+    path.write_text(yaml.safe_dump(doc))
+    with pytest.raises(experiments.SpecError, match="profiles.tuned.overrides.clipp"):
+        experiments.resolve_figure(experiments.load(path), "fig4", "tuned", path)

@@ -98,6 +98,23 @@ def figure_names(doc: dict[str, Any]) -> list[str]:
     return list((doc.get("figures") or {}).keys())
 
 
+def _overrides(where: str, algo: str, raw: dict[str, Any]) -> dict[str, Any]:
+    """``raw`` config overrides of ``algo``, typed and checked against its keys."""
+    defaults = defaults_for(algo)
+    out = {}
+    for key, value in raw.items():
+        if key not in defaults:
+            raise SpecError(
+                f"{where}.{key}: unknown override key for '{algo}' "
+                f"(valid: {', '.join(sorted(defaults))})"
+            )
+        try:
+            out[key] = parse_value(key, str(value), defaults[key])
+        except UsageError as exc:
+            raise SpecError(f"{where}.{key}: {exc}") from None
+    return out
+
+
 def resolve_figure(
     doc: dict[str, Any], name: str, profile: str, path: Path = DEFAULT_FILE
 ) -> Figure:
@@ -130,6 +147,9 @@ def resolve_figure(
     steps = _expect(f"{pw}.steps", _field(pw, prof, "steps"), int, "an integer")
     if seeds < 1 or steps < 1:
         raise SpecError(f"{pw}: seeds and steps must be positive")
+    profile_overrides = _expect(
+        f"{where}: profiles.{profile}.overrides", prof.get("overrides") or {}, dict, "a mapping"
+    )
     declared = _tasks(f"{fw}.tasks", _field(fw, fig, "tasks"))
     tasks = _tasks(f"{fw}.profiles.{profile}.tasks", prof["tasks"]) if "tasks" in prof else declared
     variants = []
@@ -141,20 +161,11 @@ def resolve_figure(
         if algo not in REGISTRY:
             raise SpecError(f"{vw}.algo: unknown algorithm '{algo}'{closest(algo, list(REGISTRY))}")
         label = _expect(f"{vw}.label", _field(vw, v, "label"), str, "a string")
-        defaults = defaults_for(algo)
-        overrides = {}
-        for key, value in _expect(
-            f"{vw}.overrides", v.get("overrides") or {}, dict, "a mapping"
-        ).items():
-            if key not in defaults:
-                raise SpecError(
-                    f"{vw}.overrides.{key}: unknown override key for '{algo}' "
-                    f"(valid: {', '.join(sorted(defaults))})"
-                )
-            try:
-                overrides[key] = parse_value(key, str(value), defaults[key])
-            except UsageError as exc:
-                raise SpecError(f"{vw}.overrides.{key}: {exc}") from None
+        own_overrides = _expect(f"{vw}.overrides", v.get("overrides") or {}, dict, "a mapping")
+        overrides = {
+            **_overrides(f"{where}: profiles.{profile}.overrides", algo, profile_overrides),
+            **_overrides(f"{vw}.overrides", algo, own_overrides),
+        }
         variants.append(Variant(algo, overrides, label))
     title = str(fig.get("title", name))
     return Figure(name, title, metric, tasks, variants, seeds, steps)
