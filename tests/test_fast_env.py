@@ -59,3 +59,19 @@ def test_a_run_on_the_stock_step_gives_the_same_csv(tmp_path):
     assert fast.relative_to(tmp_path / "fast") == stock.relative_to(tmp_path / "stock")
     assert len(metrics_without_clock(fast)) == 2
     assert metrics_without_clock(fast) == metrics_without_clock(stock)
+
+
+@pytest.mark.parametrize("sigmoid", ["long_tail", "gaussian"])
+def test_the_reward_helpers_are_metaworlds_bit_for_bit(sigmoid):
+    from metaworld.utils import reward_utils
+
+    from dldsctl.env import fast_rewards
+
+    rng = np.random.default_rng(0)
+    for x, margin, a, b in rng.uniform(0, 0.5, (30_000, 4)):
+        x, margin = np.float64(x), np.float64(margin)  # as Metaworld's rewards pass them
+        for bounds in ((0.015, 0.05), (0.0, 0.0)):
+            kwargs = dict(bounds=bounds, margin=margin, sigmoid=sigmoid)
+            stock = reward_utils.tolerance(x, **kwargs)
+            assert fast_rewards.tolerance(x, **kwargs) == stock, (x, kwargs)
+        assert fast_rewards.hamacher_product(a, b) == reward_utils.hamacher_product(a, b)

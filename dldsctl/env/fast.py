@@ -26,6 +26,8 @@ import math
 import mujoco
 import numpy as np
 
+from dldsctl.env.fast_rewards import gripper_caging_reward
+
 #: Where each of the paper's tasks reads the rotation its observation turns into a quaternion
 #: through scipy: (``"geom"`` or ``"body"``, name). The others read a MuJoCo quaternion directly.
 ROTATION_SOURCES: dict[str, tuple[str, str]] = {
@@ -189,5 +191,9 @@ def fast_class(cls: type, task: str) -> type:
                 out[7 + 7 * i : 11 + 7 * i] = obj_quat[4 * i : 4 * i + 4]
             return out
 
+    from metaworld.sawyer_xyz_env import SawyerXYZEnv
+
+    if cls._gripper_caging_reward is SawyerXYZEnv._gripper_caging_reward:
+        FastEnv._gripper_caging_reward = gripper_caging_reward  # soccer has its own: kept
     FastEnv.__name__ = FastEnv.__qualname__ = f"Fast{cls.__name__}"
     return FastEnv

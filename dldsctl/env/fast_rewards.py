@@ -1,0 +1,117 @@
+"""Metaworld's reward helpers on plain floats, for the fast env step (``dldsctl.env.fast``).
+
+``metaworld.utils.reward_utils`` computes a scalar tolerance through ``np.where`` and 0-d
+arrays, ~25 µs a call, several calls an env step. The same formulas on Python floats give the
+same doubles: every operation here is one IEEE operation that NumPy performs alike (``+``,
+``*``, ``/``, ``sqrt``, comparisons). A square is ``math.pow(y, 2)``, as NumPy's scalar ``y ** 2``
+computes it (C's ``pow``, which differs from ``y * y`` in the last bit about once in a thousand
+calls), and the Gaussian sigmoid's ``exp`` is NumPy's own. Anything else goes to Metaworld's
+function.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from metaworld.utils import reward_utils
+
+
+def tolerance(
+    x: float,
+    bounds: tuple[float, float] = (0.0, 0.0),
+    margin: float = 0.0,
+    sigmoid: str = "gaussian",
+    value_at_margin: float = 0.1,
+) -> float:
+    """``reward_utils.tolerance`` of a scalar: 1 inside ``bounds``, a sigmoid of the distance
+    in units of ``margin`` outside."""
+    if sigmoid not in ("long_tail", "gaussian"):
+        return reward_utils.tolerance(x, bounds, margin, sigmoid, value_at_margin)
+    x = float(x)
+    lower, upper = bounds
+    if lower > upper:
+        raise ValueError("Lower bound must be <= upper bound.")
+    if margin < 0:
+        raise ValueError(f"`margin` must be non-negative. Current value: {margin}")
+    in_bounds = lower <= x and x <= upper
+    if margin == 0:
+        return 1.0 if in_bounds else 0.0
+    if in_bounds:
+        return 1.0
+    d = (lower - x if x < lower else x - upper) / float(margin)
+    if not 0 < value_at_margin < 1:
+        raise ValueError(f"`value_at_1` must be strictly between 0 and 1, got {value_at_margin}.")
+    if sigmoid == "long_tail":
+        scaled = d * math.sqrt(1 / value_at_margin - 1)
+        return 1 / (math.pow(scaled, 2) + 1)
+    scale = float(np.sqrt(-2 * np.log(value_at_margin)))
+    return float(np.exp(-0.5 * math.pow(d * scale, 2)))
+
+
+def hamacher_product(a: float, b: float) -> float:
+    """``reward_utils.hamacher_product``: (a·b) / (a + b − a·b), 0 when both are 0."""
+    if not ((0.0 <= a <= 1.0) and (0.0 <= b <= 1.0)):
+        raise ValueError(f"a ({a}) and b ({b}) must range between 0 and 1")
+    denominator = a + b - (a * b)
+    return ((a * b) / denominator) if denominator > 0 else 0
+
+
+def gripper_caging_reward(
+    env: Any,
+    action: np.ndarray,
+    obj_pos: np.ndarray,
+    obj_radius: float,
+    pad_success_thresh: float,
+    object_reach_radius: float,
+    xz_thresh: float,
+    desired_gripper_effort: float = 1.0,
+    high_density: bool = False,
+    medium_density: bool = False,
+) -> float:
+    """``SawyerXYZEnv._gripper_caging_reward``, term for term, on floats."""
+    assert env.obj_init_pos is not None, "`obj_init_pos` must be initialized"
+    if high_density and medium_density:
+        raise ValueError("Can only be either high_density or medium_density")
+    pads_y = (float(env.get_body_com("leftpad")[1]), float(env.get_body_com("rightpad")[1]))
+    obj_y, init_y = float(obj_pos[1]), float(env.obj_init_pos[1])
+    caging_lr = [
+        tolerance(
+            abs(pad - obj_y),
+            bounds=(obj_radius, pad_success_thresh),
+            margin=abs(abs(pad - init_y) - pad_success_thresh),
+            sigmoid="long_tail",
+        )
+        for pad in pads_y
+    ]
+    caging_y = hamacher_product(*caging_lr)
+    tcp = env.tcp_center
+    xz = [0, 2]
+    init_gap = env.obj_init_pos[xz] - env.init_tcp[xz]
+    caging_xz_margin = math.sqrt(init_gap.dot(init_gap)) - xz_thresh
+    gap = tcp[xz] - obj_pos[xz]
+    caging_xz = tolerance(
+        math.sqrt(gap.dot(gap)),
+        bounds=(0, xz_thresh),
+        margin=caging_xz_margin,
+        sigmoid="long_tail",
+    )
+    gripper_closed = min(max(0, action[-1]), desired_gripper_effort) / desired_gripper_effort
+    caging = hamacher_product(caging_y, caging_xz)
+    gripping = gripper_closed if caging > 0.97 else 0.0
+    caging_and_gripping = hamacher_product(caging, gripping)
+    if high_density:
+        caging_and_gripping = (caging_and_gripping + caging) / 2
+    if medium_density:
+        to_obj = obj_pos - tcp
+        to_obj_init = env.obj_init_pos - env.init_tcp
+        reach_margin = abs(math.sqrt(to_obj_init.dot(to_obj_init)) - object_reach_radius)
+        reach = tolerance(
+            math.sqrt(to_obj.dot(to_obj)),
+            bounds=(0, object_reach_radius),
+            margin=reach_margin,
+            sigmoid="long_tail",
+        )
+        caging_and_gripping = (caging_and_gripping + reach) / 2
+    return caging_and_gripping
