@@ -27,6 +27,7 @@ import mujoco
 import numpy as np
 
 from dldsctl.env.fast_rewards import gripper_caging_reward
+from dldsctl.env.fast_tasks import TASK_REWARDS
 
 #: Where each of the paper's tasks reads the rotation its observation turns into a quaternion
 #: through scipy: (``"geom"`` or ``"body"``, name). The others read a MuJoCo quaternion directly.
@@ -99,6 +100,8 @@ def fast_class(cls: type, task: str) -> type:
     """A subclass of ``task``'s Metaworld env class ``cls`` whose step computes the same numbers
     faster."""
 
+    task_reward = TASK_REWARDS.get(task)
+
     class FastEnv(cls):  # type: ignore[misc,valid-type]
         _fast_rotation = ROTATION_SOURCES.get(task)
 
@@ -169,6 +172,12 @@ def fast_class(cls: type, task: str) -> type:
                 touching = with_object & ((geom1 == pad_id) | (geom2 == pad_id))
                 totals.append(sum(forces[contact.efc_address[touching]].tolist()))
             return totals[0] > 0 and totals[1] > 0
+
+        def compute_reward(self, action: np.ndarray, obs: np.ndarray) -> tuple:
+            if task_reward is None or self.reward_function_version != "v2":
+                return super().compute_reward(action, obs)
+            assert self._target_pos is not None, "`reset_model()` must come first"
+            return task_reward(self, action, obs)
 
         def _get_quat_objects(self) -> np.ndarray:
             if self._fast_rotation is None:

@@ -1,0 +1,269 @@
+"""The paper's seven tasks' ``compute_reward`` (Metaworld's "v2" reward), term for term, on the
+float helpers of ``dldsctl.env.fast_rewards``: the same doubles as stock Metaworld, for the fast
+env step. Each function takes the env, the action and the clipped observation, and returns the
+tuple that the task's own ``compute_reward`` returns.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from dldsctl.env.fast_rewards import hamacher_product, tolerance
+
+_FAUCET_OFFSET = np.array([-0.04, 0.0, 0.03])
+_SOCCER_SCALING = np.array([3.0, 1.0, 1.0])
+_Z_HEAVY = np.array([1.0, 1.0, 3.0])  # an error vector with its z weighted three times
+_LID_HANDLE = np.array([0.0, 0.0, 0.02])
+
+
+def _norm(v: np.ndarray) -> float:
+    """``np.linalg.norm`` of a vector: the square root of its BLAS dot product."""
+    return math.sqrt(v.dot(v))
+
+
+def reach(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
+    target = env._target_pos
+    tcp_to_target = _norm(env.tcp_center - target)
+    margin = _norm(env.hand_init_pos - target)
+    in_place = tolerance(tcp_to_target, bounds=(0, 0.05), margin=margin, sigmoid="long_tail")
+    return (10 * in_place, tcp_to_target, in_place)
+
+
+def faucet_open(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
+    obj = obs[4:7] + _FAUCET_OFFSET
+    tcp = env.tcp_center
+    target = env._target_pos
+    radius = env._target_radius
+    target_to_obj = _norm(obj - target)
+    target_to_obj_init = _norm(env.obj_init_pos - target)
+    in_place = tolerance(
+        target_to_obj,
+        bounds=(0, radius),
+        margin=abs(target_to_obj_init - radius),
+        sigmoid="long_tail",
+    )
+    tcp_to_obj = _norm(obj - tcp)
+    tcp_to_obj_init = _norm(env.obj_init_pos - env.init_tcp)
+    reached = tolerance(
+        tcp_to_obj, bounds=(0, 0.01), margin=abs(tcp_to_obj_init - 0.01), sigmoid="gaussian"
+    )
+    reward = (2 * reached + 3 * in_place) * 2
+    reward = 10 if target_to_obj <= radius else reward
+    return (reward, tcp_to_obj, 0, target_to_obj, reached, in_place)
+
+
+def push(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
+    obj = obs[4:7]
+    tcp_opened = obs[3]
+    tcp_to_obj = _norm(obj - env.tcp_center)
+    target_to_obj = _norm(obj - env._target_pos)
+    target_to_obj_init = _norm(env.obj_init_pos - env._target_pos)
+    in_place = tolerance(
+        target_to_obj,
+        bounds=(0, env.TARGET_RADIUS),
+        margin=target_to_obj_init,
+        sigmoid="long_tail",
+    )
+    object_grasped = env._gripper_caging_reward(
+        action,
+        obj,
+        object_reach_radius=0.01,
+        obj_radius=0.015,
+        pad_success_thresh=0.05,
+        xz_thresh=0.005,
+        high_density=True,
+    )
+    reward = 2 * object_grasped
+    if tcp_to_obj < 0.02 and tcp_opened > 0:
+        reward += 1.0 + reward + 5.0 * in_place
+    if target_to_obj < env.TARGET_RADIUS:
+        reward = 10.0
+    return (reward, tcp_to_obj, tcp_opened, target_to_obj, object_grasped, in_place)
+
+
+def soccer(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
+    obj = obs[4:7]
+    tcp_opened = obs[3]
+    target = env._target_pos
+    tcp_to_obj = _norm(obj - env.tcp_center)
+    target_to_obj = _norm((obj - target) * _SOCCER_SCALING)
+    target_to_obj_init = _norm((obj - env.obj_init_pos) * _SOCCER_SCALING)
+    in_place = tolerance(
+        target_to_obj,
+        bounds=(0, env.TARGET_RADIUS),
+        margin=target_to_obj_init,
+        sigmoid="long_tail",
+    )
+    goal_line = target[1] - 0.1
+    if obj[1] > goal_line and abs(obj[0] - target[0]) > 0.10:
+        in_place = float(np.clip(in_place - 2 * ((obj[1] - goal_line) / (1 - goal_line)), 0.0, 1.0))
+    object_grasped = soccer_caging(env, action, obj, env.OBJ_RADIUS)
+    reward = (3 * object_grasped) + (6.5 * in_place)
+    if target_to_obj < env.TARGET_RADIUS:
+        reward = 10.0
+    return (reward, tcp_to_obj, tcp_opened, _norm(obj - target), object_grasped, in_place)
+
+
+def soccer_caging(env: Any, action: np.ndarray, obj_pos: np.ndarray, obj_radius: float) -> float:
+    """``SawyerSoccerEnvV3._gripper_caging_reward``, term for term."""
+    pad_margin, grip_margin, xz_margin = 0.05, obj_radius + 0.01, 0.005
+    tcp = env.tcp_center
+    y = float(obj_pos[1])
+    left = float(env.get_body_com("leftpad")[1]) - y
+    right = y - float(env.get_body_com("rightpad")[1])
+    right_margin = abs(abs(y - env.init_right_pad[1]) - pad_margin)
+    left_margin = abs(abs(y - env.init_left_pad[1]) - pad_margin)
+
+    def tol(x: float, upper: float, margin: float) -> float:
+        return tolerance(x, bounds=(obj_radius, upper), margin=margin, sigmoid="long_tail")
+
+    y_caging = hamacher_product(
+        tol(right, pad_margin, right_margin), tol(left, pad_margin, left_margin)
+    )
+    y_gripping = hamacher_product(
+        tol(right, grip_margin, right_margin), tol(left, grip_margin, left_margin)
+    )
+    xz = _norm(_drop_y(tcp) - _drop_y(obj_pos))
+    xz_init = _norm(_drop_y(env.obj_init_pos) - _drop_y(env.init_tcp)) - xz_margin
+    xz_caging = tolerance(xz, bounds=(0, xz_margin), margin=xz_init, sigmoid="long_tail")
+    caging = hamacher_product(y_caging, xz_caging)
+    gripping = y_gripping if caging > 0.95 else 0.0
+    return (caging + gripping) / 2
+
+
+def assembly(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
+    hand = obs[:3]
+    wrench = obs[4:7]
+    wrench_center = env._get_site_pos("RoundNut")
+    wrench_threshed = wrench.copy()
+    if abs(wrench[0] - hand[0]) < env.WRENCH_HANDLE_LENGTH / 2.0:
+        wrench_threshed[0] = hand[0]
+    reward_quat = env._reward_quat(obs)
+    reward_grab = env._gripper_caging_reward(
+        action,
+        wrench_threshed,
+        object_reach_radius=0.01,
+        obj_radius=0.015,
+        pad_success_thresh=0.02,
+        xz_thresh=0.01,
+        medium_density=True,
+    )
+    reward_in_place, success = _assembly_position(wrench_center, env._target_pos)
+    reward = (2.0 * reward_grab + 6.0 * reward_in_place) * reward_quat
+    if success:
+        reward = 10.0
+    return (reward, reward_grab, reward_quat, reward_in_place, success)
+
+
+def _assembly_position(wrench_center: np.ndarray, target_pos: np.ndarray) -> tuple[float, bool]:
+    """``SawyerNutAssemblyEnvV3._reward_pos``, term for term."""
+    pos_error = target_pos - wrench_center
+    radius = _norm(pos_error[:2])
+    success = bool(radius < 0.02 and pos_error[2] > 0.0)
+    threshold = 0.02 if success else 0.01
+    target_height = 0.0
+    if radius > threshold:
+        target_height = 0.02 * np.log(radius - threshold) + 0.2
+    pos_error[2] = target_height - wrench_center[2]
+    lifted = wrench_center[2] > 0.02 or radius < threshold
+    in_place = 0.1 * float(lifted) + 0.9 * tolerance(
+        _norm(pos_error * _Z_HEAVY), bounds=(0, 0.02), margin=0.4, sigmoid="long_tail"
+    )
+    return in_place, success
+
+
+def box_close(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
+    reward_grab = env._reward_grab_effort(action)
+    reward_quat = env._reward_quat(obs)
+    ready_to_lift, lifted = _box_close_position(obs, env._target_pos)
+    reward = sum((2.0 * hamacher_product(reward_grab, ready_to_lift), 8.0 * lifted))
+    success = bool(_norm(obs[4:7] - env._target_pos) < 0.08)
+    if success:
+        reward = 10.0
+    reward *= reward_quat
+    return (reward, reward_grab, ready_to_lift, lifted, success)
+
+
+def _box_close_position(obs: np.ndarray, target_pos: np.ndarray) -> tuple[float, float]:
+    """``SawyerBoxCloseEnvV3._reward_pos``, term for term."""
+    hand = obs[:3]
+    lid = obs[4:7] + _LID_HANDLE
+    radius = _norm(hand[:2] - lid[:2])
+    floor = 0.0 if radius <= 0.02 else 0.04 * np.log(radius - 0.02) + 0.4
+    above_floor = (
+        1.0
+        if hand[2] >= floor
+        else tolerance(floor - hand[2], bounds=(0.0, 0.01), margin=floor / 2.0, sigmoid="long_tail")
+    )
+    in_place = tolerance(_norm(hand - lid), bounds=(0, 0.02), margin=0.5, sigmoid="long_tail")
+    ready_to_lift = hamacher_product(above_floor, in_place)
+    lifted = 0.2 * float(lid[2] > 0.04) + 0.8 * tolerance(
+        _norm((target_pos - lid) * _Z_HEAVY), bounds=(0, 0.05), margin=0.25, sigmoid="long_tail"
+    )
+    return ready_to_lift, lifted
+
+
+def bin_picking(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
+    hand = obs[:3]
+    obj = obs[4:7]
+    target_to_obj = _norm(obj - env._target_pos)
+    if env._target_to_obj_init is None:
+        env._target_to_obj_init = target_to_obj
+    in_place = tolerance(
+        target_to_obj,
+        bounds=(0, env.TARGET_RADIUS),
+        margin=env._target_to_obj_init,
+        sigmoid="long_tail",
+    )
+    radii = [_norm(hand[:2] - env.obj_init_pos[:2]), _norm(hand[:2] - env._target_pos[:2])]
+    floor = min([0.02 * np.log(r - 0.03) + 0.2 if r > 0.03 else 0.0 for r in radii])
+    above_floor = (
+        1.0
+        if hand[2] >= floor
+        else tolerance(
+            max(floor - hand[2], 0.0), bounds=(0.0, 0.01), margin=0.05, sigmoid="long_tail"
+        )
+    )
+    object_grasped = env._gripper_caging_reward(
+        action,
+        obj,
+        obj_radius=0.015,
+        pad_success_thresh=0.05,
+        object_reach_radius=0.01,
+        xz_thresh=0.01,
+        desired_gripper_effort=0.7,
+        high_density=True,
+    )
+    reward = hamacher_product(object_grasped, in_place)
+    near_object = bool(_norm(obj - hand) < 0.04)
+    pinched_without_obj = bool(obs[3] < 0.43)
+    lifted = bool(obj[2] - 0.02 > env.obj_init_pos[2])
+    grasp_success = near_object and lifted and not pinched_without_obj
+    if grasp_success:
+        reward += 1.0 + 5.0 * hamacher_product(above_floor, in_place)
+    if target_to_obj < env.TARGET_RADIUS:
+        reward = 10.0
+    return (reward, near_object, grasp_success, target_to_obj, object_grasped, in_place)
+
+
+def _drop_y(v: np.ndarray) -> np.ndarray:
+    """``v + [0, -v_y, 0]``, as the soccer reward zeroes a vector's y."""
+    return v + np.array([0.0, -v[1], 0.0])
+
+
+TaskReward = Callable[[Any, np.ndarray, np.ndarray], tuple]
+
+#: The fast ``compute_reward`` of each task that has one.
+TASK_REWARDS: dict[str, TaskReward] = {
+    "reach-v3": reach,
+    "faucet-open-v3": faucet_open,
+    "push-v3": push,
+    "soccer-v3": soccer,
+    "assembly-v3": assembly,
+    "box-close-v3": box_close,
+    "bin-picking-v3": bin_picking,
+}
