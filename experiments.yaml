@@ -18,7 +18,7 @@
 #           Mini-Batches 32" (`ppo-reading`), Appendix C's settings against a standard PPO's
 #           (`ppo-standard`); not paper figures (docs/ppo-fidelity.md).
 #   headline - 3 seeds, 300k env steps, Appendix C's settings: the paper's figures at 3,000
-#           episodes on all seven tasks.
+#           episodes on all seven tasks, every run on the compiled minibatch step.
 #   headline-standard - the same runs with a standard PPO's optimisation settings (clip 0.2,
 #           64-sample minibatches) for every algorithm alike: a profile's `overrides` apply to
 #           every variant of every figure (a variant's own overrides win). docs/ppo-fidelity.md
@@ -40,10 +40,11 @@ profiles:
   headline:
     seeds: 3
     steps: 300000
+    overrides: {compile: true}
   headline-standard:
     seeds: 3
     steps: 300000
-    overrides: {clip: 0.2, minibatch_size: 64}
+    overrides: {compile: true, clip: 0.2, minibatch_size: 64}
 
 figures:
   fig2:
@@ -157,7 +158,7 @@ figures:
     variants:
       - {algo: ppo, label: "PPO (dldsctl)"}
   ppo-standard:
-    title: "Appendix C's PPO settings or a standard PPO's (clip 0.2, 64-sample minibatches), for PPO and dLDS (profile fidelity)"
+    title: "Appendix C's PPO settings or a standard PPO's (clip 0.2, 64-sample minibatches)"
     metric: success_rate
     tasks: [faucet-open-v2, push-v2]
     variants:
