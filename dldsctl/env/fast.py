@@ -38,6 +38,16 @@ ROTATION_SOURCES: dict[str, tuple[str, str]] = {
 }
 #: The hand's fixed orientation, set with every action (as ``SawyerXYZEnv.set_xyz_action`` does).
 _MOCAP_QUAT = np.array([1, 0, 1, 0])
+#: The info of a step after MuJoCo went unstable (``SawyerXYZEnv.step``'s).
+_UNSTABLE_INFO = {
+    "success": False,
+    "near_object": 0.0,
+    "grasp_success": False,
+    "grasp_reward": 0.0,
+    "in_place_reward": 0.0,
+    "obj_to_target": 0.0,
+    "unscaled_reward": 0.0,
+}
 #: A rotation matrix whose Gram matrix is this close to I needs no orthogonalisation in scipy.
 _ORTHOGONAL = 1e-13
 
@@ -126,8 +136,8 @@ def fast_class(cls: type, task: str) -> type:
             self.curr_path_length += 1
             for name, pos in self._target_site_config:
                 data.site_xpos[self._ids("site", name)] = pos[:3]
-            if self._did_see_sim_exception:
-                return super().step(action)  # never reached in Metaworld 3: stock handling
+            if self._did_see_sim_exception:  # as stock: the last stable observation, no reward
+                return self._last_stable_obs, 0.0, False, False, dict(_UNSTABLE_INFO)
             mujoco.mj_forward(self.model, data)
             space = self.sawyer_observation_space
             obs = _clip(self._get_obs(), space.low, space.high)
