@@ -9,17 +9,20 @@ from dldsctl.env.fast import quat_from_matrix
 from dldsctl.env.metaworld import FAST_TASKS, EnvBatch, expert_policy
 
 NUM_ENVS, EPISODES, LENGTH = 4, 5, 100  # 2,000 env steps per task and policy
+#: Tasks whose step asks whether the gripper's pads touch the object (``touching_main_object``).
+TOUCHING_TASKS = ("push-v3", "soccer-v3")
 
 
 @pytest.mark.parametrize("policy", ["random", "expert"])
 @pytest.mark.parametrize("task", FAST_TASKS)
 def test_fast_and_stock_steps_are_bit_identical(task, policy):
+    """Every output of every env step: observation, reward, flags and the whole info dict."""
     stock = EnvBatch(task, NUM_ENVS, seed=3, env="stock")
     fast = EnvBatch(task, NUM_ENVS, seed=3, env="fast")
     assert type(fast.envs[0]) is not type(stock.envs[0])
     rng = np.random.default_rng(7)
     expert = expert_policy(task)
-    successes = 0
+    successes = touches = 0
     for episode in range(EPISODES):
         obs = stock.reset(episode)
         np.testing.assert_array_equal(fast.reset(episode), obs)
@@ -28,14 +31,20 @@ def test_fast_and_stock_steps_are_bit_identical(task, policy):
                 actions = rng.uniform(-1, 1, (NUM_ENVS, 4))
             else:
                 actions = np.clip([expert.get_action(o) for o in obs], -1, 1)
-            obs, rewards, success = stock.step(actions)
-            fast_obs, fast_rewards, fast_success = fast.step(actions)
-            np.testing.assert_array_equal(fast_obs, obs)
-            np.testing.assert_array_equal(fast_rewards, rewards)
-            np.testing.assert_array_equal(fast_success, success)
-        successes += int(success.sum())
+            for i, (a, b) in enumerate(zip(stock.envs, fast.envs, strict=True)):
+                *outputs, info = a.step(actions[i])
+                *fast_outputs, fast_info = b.step(actions[i])
+                np.testing.assert_array_equal(fast_outputs[0], outputs[0])
+                assert fast_outputs[1:] == outputs[1:]
+                assert fast_info == info
+                obs[i] = outputs[0]
+                successes += int(info["success"] > 0)
+                if task in TOUCHING_TASKS:  # its info's grasp_success asks whether pads touch
+                    assert b.touching_main_object == a.touching_main_object
+                    touches += int(a.touching_main_object)
     if policy == "expert":
         assert successes > 0  # the comparison covered the states near success too
+        assert touches > 0 or task not in TOUCHING_TASKS
 
 
 def test_the_quaternion_is_scipys_bit_for_bit():

@@ -171,17 +171,20 @@ def fast_class(cls: type, task: str) -> type:
 
         def touching_object(self, object_geom_id: int) -> bool:
             contact = self.data.contact
-            geom1, geom2 = contact.geom1, contact.geom2
-            if len(geom1) == 0:
-                return False
-            with_object = (geom1 == object_geom_id) | (geom2 == object_geom_id)
             forces = self.data.efc_force
-            totals = []
-            for pad in ("leftpad_geom", "rightpad_geom"):
-                pad_id = self._ids("geom", pad)
-                touching = with_object & ((geom1 == pad_id) | (geom2 == pad_id))
-                totals.append(sum(forces[contact.efc_address[touching]].tolist()))
-            return totals[0] > 0 and totals[1] > 0
+            left_id, right_id = (
+                self._ids("geom", "leftpad_geom"),
+                self._ids("geom", "rightpad_geom"),
+            )
+            left = right = 0  # summed in contact order from 0, as stock's sum() does
+            geoms = zip(contact.geom1.tolist(), contact.geom2.tolist(), strict=True)
+            for (a, b), address in zip(geoms, contact.efc_address.tolist(), strict=True):
+                if object_geom_id in (a, b):
+                    if left_id in (a, b):
+                        left = left + forces[address]
+                    if right_id in (a, b):
+                        right = right + forces[address]
+            return left > 0 and right > 0
 
         def compute_reward(self, action: np.ndarray, obs: np.ndarray) -> tuple:
             if task_reward is None or self.reward_function_version != "v2":
