@@ -33,16 +33,18 @@ def _batch(k: int, size: int = 8) -> Batch:
 
 
 @needs_compiler
-def test_a_compiled_minibatch_step_equals_the_eager_one():
+@pytest.mark.parametrize("grad_clip", ["global", "per-network"])
+def test_a_compiled_minibatch_step_equals_the_eager_one(grad_clip):
     """Loss statistics and the parameters after two steps (gradient, clip, Adam) agree."""
-    cfg = resolve_config("dlds", "reach-v3", 0, 1000, {"epochs": 2, "minibatches": 1})
+    over = {"epochs": 2, "minibatches": 1, "grad_clip": grad_clip}
+    cfg = resolve_config("dlds", "reach-v3", 0, 1000, over)
     ppo = PPOSettings.of(cfg)  # 2 epochs of one minibatch: two optimiser steps
     settings = LossSettings.of(ppo, per_step=True)
     batch = _batch(cfg["rollout"])
     runs = []
     for compiled in (False, True):
         policy = build_policy(cfg)
-        opt = make_optimizer(policy, cfg["learning_rate"], cfg["lds_learning_rate"])
+        opt = make_optimizer(policy, cfg["learning_rate"], cfg["lds_learning_rate"], grad_clip)
         before = opt.flat.clone()
         step = CompiledMinibatchStep(policy, opt, settings, 0.5) if compiled else None
         generator = torch.Generator().manual_seed(0)

@@ -62,3 +62,36 @@ def test_flat_adam_state_round_trip_continues_identically():
             opt.step(0.5)
     for p, q in zip(a.parameters(), b.parameters(), strict=True):
         assert torch.equal(p, q)
+
+
+def test_clipping_a_network_apart_is_two_adams_each_with_its_own_clip():
+    """grad_clip=per-network: the critic (here the last layer) clipped on its own, as if it had
+    its own torch Adam; with the clip active, one global clip gives another trajectory."""
+    ours, ref = two_modules()
+    apart = list(ours[2].parameters())
+    flat = FlatAdam(ours, 3e-3, eps=1e-5, clip_apart=apart)
+    ref_apart = list(ref[2].parameters())
+    ref_rest = [p for p in ref.parameters() if all(p is not q for q in ref_apart)]
+    adams = [torch.optim.Adam(ps, lr=3e-3, eps=1e-5) for ps in (ref_apart, ref_rest)]
+    gen = torch.Generator().manual_seed(3)
+    for _ in range(25):
+        x = torch.randn(16, 5, generator=gen)
+        flat.zero_grad()
+        loss_of(ours, x).backward()
+        flat.step(0.5)
+        for adam in adams:
+            adam.zero_grad()
+        loss_of(ref, x).backward()
+        for params, adam in zip((ref_apart, ref_rest), adams, strict=True):
+            nn.utils.clip_grad_norm_(params, 0.5)
+            adam.step()
+    for (name, a), b in zip(ours.named_parameters(), ref.parameters(), strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6, msg=name)
+    joint, _ = two_modules()
+    joint_opt = FlatAdam(joint, 3e-3, eps=1e-5)
+    gen = torch.Generator().manual_seed(3)
+    for _ in range(25):
+        joint_opt.zero_grad()
+        loss_of(joint, torch.randn(16, 5, generator=gen)).backward()
+        joint_opt.step(0.5)
+    assert not torch.allclose(joint[2].weight, ours[2].weight, atol=1e-5)

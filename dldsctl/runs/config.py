@@ -26,6 +26,9 @@ BASE_DEFAULTS: dict[str, Any] = {
     # C's "PPO Mini-Batches 32", docs/ppo-fidelity.md)
     "minibatch_size": 0,
     "max_grad_norm": 0.5,
+    # "global": one gradient-norm clip over actor and critic (the NDP release); "per-network":
+    # the critic's clipped apart, as with its own optimiser (garage, docs/ppo-fidelity.md)
+    "grad_clip": "global",
     "entropy_coef": 0.0,
     "value_coef": 0.5,
     "normalize_obs": True,
@@ -49,6 +52,7 @@ BASE_DEFAULTS: dict[str, Any] = {
 
 CREDIT_CHOICES = ("decision", "step")
 ENV_CHOICES = ("fast", "stock")
+GRAD_CLIP_CHOICES = ("global", "per-network")
 #: Keys that change how a run is computed but not a number it gives (the fast env step equals
 #: the stock one to the bit): they are stored, but neither name a run nor tell two runs apart.
 EXECUTION_KEYS = ("env",)
@@ -65,7 +69,8 @@ KEY_MEANINGS: dict[str, str] = {
     "epochs": "passes over each iteration's batch",
     "minibatches": "minibatches per epoch (when minibatch_size is 0)",
     "minibatch_size": "samples per minibatch, replacing minibatches when > 0 (0: off)",
-    "max_grad_norm": "global gradient-norm clip",
+    "max_grad_norm": "gradient-norm clip",
+    "grad_clip": "global: one clip over actor and critic; per-network: the critic's apart",
     "entropy_coef": "weight of the entropy bonus",
     "value_coef": "weight of the value loss",
     "normalize_obs": "running mean/variance normalisation of observations (clipped to ±10)",
@@ -93,6 +98,7 @@ ADDED_KEYS: dict[str, Any] = {
     "compile": False,
     "minibatch_size": 0,
     "env": "stock",
+    "grad_clip": "global",
 }
 
 
@@ -329,6 +335,10 @@ def _check_ranges(cfg: dict[str, Any]) -> None:
     for key in ("eval_every", "eval_episodes", "minibatch_size"):
         if cfg[key] < 0:
             raise UsageError(f"{key} must be non-negative, got {cfg[key]}")
+    if cfg["grad_clip"] not in GRAD_CLIP_CHOICES:
+        raise UsageError(
+            f"grad_clip must be one of {', '.join(GRAD_CLIP_CHOICES)}, got {cfg['grad_clip']}"
+        )
     if cfg["env"] not in ENV_CHOICES:
         raise UsageError(f"env must be one of {', '.join(ENV_CHOICES)}, got {cfg['env']}")
     if cfg["credit"] not in CREDIT_CHOICES:

@@ -22,6 +22,8 @@ class FlatAdam:
 
     ``groups`` maps a group name to the parameters with that learning rate; parameters of the
     module not named in any group form the group ``"net"`` with learning rate ``lr``.
+    ``clip_apart``: parameters whose gradient is clipped on its own, apart from the rest (as if
+    they had their own optimiser: garage's value function); by default one global clip.
     """
 
     def __init__(
@@ -31,6 +33,7 @@ class FlatAdam:
         groups: dict[str, tuple[list[nn.Parameter], float]] | None = None,
         betas: tuple[float, float] = (0.9, 0.999),
         eps: float = 1e-5,
+        clip_apart: list[nn.Parameter] | None = None,
     ) -> None:
         params = list(module.parameters())
         named = {id(p): name for name, (ps, _) in (groups or {}).items() for p in ps}
@@ -40,6 +43,8 @@ class FlatAdam:
         self.flat = torch.empty(total, dtype=like.dtype, device=like.device)
         self.grad = torch.zeros_like(self.flat)
         self.lr = torch.empty_like(self.flat)
+        apart = {id(p) for p in clip_apart or []}
+        self.apart: torch.Tensor | None = torch.zeros_like(self.flat) if apart else None
         self.param_groups: list[dict[str, Any]] = [
             {"name": name, "lr": rate, "params": []} for name, rate in rates.items()
         ]
@@ -52,6 +57,8 @@ class FlatAdam:
             p.grad = self.grad[offset : offset + n].view_as(p)
             name = named.get(id(p), "net")
             self.lr[offset : offset + n] = rates[name]
+            if self.apart is not None and id(p) in apart:
+                self.apart[offset : offset + n] = 1.0
             by_name[name]["params"].append(p)
             offset += n
         self.param_groups = [g for g in self.param_groups if g["params"]]
@@ -66,8 +73,7 @@ class FlatAdam:
     def step(self, max_grad_norm: float | None = None) -> None:
         """Clip the gradient to ``max_grad_norm`` (as clip_grad_norm_), then one Adam step."""
         if max_grad_norm is not None:
-            norm = torch.linalg.vector_norm(self.grad)
-            self.grad.mul_(torch.clamp(max_grad_norm / (norm + 1e-6), max=1.0))
+            self.grad.mul_(self._clip_scale(self.grad, max_grad_norm))
         beta1, beta2 = self.betas
         self.steps += 1
         self.exp_avg.lerp_(self.grad, 1 - beta1)
@@ -76,6 +82,17 @@ class FlatAdam:
         bias2 = 1 - beta2**self.steps
         denom = (self.exp_avg_sq.sqrt() / math.sqrt(bias2)).add_(self.eps)
         self.flat.addcmul_(self.exp_avg / denom, self.lr, value=-1.0 / bias1)
+
+    def _clip_scale(self, grad: torch.Tensor, max_grad_norm: float) -> torch.Tensor:
+        """The factor of ``clip_grad_norm_``: one for the whole gradient, or (``clip_apart``)
+        one per part, spread over the flat buffer."""
+        if self.apart is None:
+            norm = torch.linalg.vector_norm(grad)
+            return torch.clamp(max_grad_norm / (norm + 1e-6), max=1.0)
+        apart, rest = grad * self.apart, grad * (1 - self.apart)
+        scale_apart = torch.clamp(max_grad_norm / (torch.linalg.vector_norm(apart) + 1e-6), max=1.0)
+        scale_rest = torch.clamp(max_grad_norm / (torch.linalg.vector_norm(rest) + 1e-6), max=1.0)
+        return self.apart * scale_apart + (1 - self.apart) * scale_rest
 
     def bias_corrections(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Count a step for ``traced_step``: 1 − β₁ᵗ and √(1 − β₂ᵗ) as tensors."""
@@ -93,8 +110,7 @@ class FlatAdam:
     ) -> None:
         """``step`` for a flat gradient computed elsewhere (``torch.func`` in a compiled graph),
         with the bias corrections as tensors, so that one graph serves every step."""
-        norm = torch.linalg.vector_norm(grad)
-        grad = grad * torch.clamp(max_grad_norm / (norm + 1e-6), max=1.0)
+        grad = grad * self._clip_scale(grad, max_grad_norm)
         beta1, beta2 = self.betas
         self.exp_avg.lerp_(grad, 1 - beta1)
         self.exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)

@@ -138,10 +138,15 @@ def normalise_advantages(adv: torch.Tensor, mask: torch.Tensor | None) -> torch.
     return (adv - mean.view(-1, 1, 1)) / (var.sqrt().view(-1, 1, 1) + 1e-8) * mask
 
 
-def make_optimizer(policy: KStepPolicy, lr: float, lds_lr: float) -> FlatAdam:
-    """Adam with a separate learning rate for the policy's LDS parameters (Appendix C)."""
+def make_optimizer(
+    policy: KStepPolicy, lr: float, lds_lr: float, grad_clip: str = "global"
+) -> FlatAdam:
+    """Adam with a separate learning rate for the policy's LDS parameters (Appendix C);
+    ``grad_clip`` "per-network" clips the critic's gradient apart from the actor's."""
     lds = policy.lds_parameters()
-    return FlatAdam(policy, lr, {"lds": (lds, lds_lr)} if lds else None, eps=1e-5)
+    apart = list(policy.critic.parameters()) if grad_clip == "per-network" else None
+    groups = {"lds": (lds, lds_lr)} if lds else None
+    return FlatAdam(policy, lr, groups, eps=1e-5, clip_apart=apart)
 
 
 #: The Batch fields a minibatch loss reads, in ``minibatch_loss``'s argument order.

@@ -50,7 +50,8 @@ class PPOSettings:
         samples = min(samples, size)
         return size // samples, samples
 
-    max_grad_norm: float  # global gradient-norm clip
+    max_grad_norm: float  # gradient-norm clip
+    grad_clip: str  # "global": one clip over all parameters; "per-network": critic apart
     entropy_coef: float
     value_coef: float
     credit: str  # "step": a PPO term per applied action; "decision": one per decision

@@ -41,7 +41,10 @@ class Trainer:
         self.settings = PPOSettings.of(cfg)
         self.policy = build_policy(cfg)
         self.optimizer = make_optimizer(
-            self.policy, self.settings.learning_rate, self.settings.lds_learning_rate
+            self.policy,
+            self.settings.learning_rate,
+            self.settings.lds_learning_rate,
+            self.settings.grad_clip,
         )
         self.norm = RunningNorm(OBS_DIM) if cfg["normalize_obs"] else None
         self.generator = torch.Generator().manual_seed(cfg["seed"] + 1)
