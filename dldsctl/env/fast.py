@@ -105,6 +105,11 @@ def vector_norm(v: np.ndarray) -> float:
     return math.sqrt(v.dot(v))
 
 
+def _main_object_id(env: object) -> int:
+    """``SawyerXYZEnv._get_id_main_object``: the id of the geom "objGeom"."""
+    return env._ids("geom", "objGeom")  # type: ignore[attr-defined]
+
+
 @functools.cache
 def fast_class(cls: type, task: str) -> type:
     """A subclass of ``task``'s Metaworld env class ``cls`` whose step computes the same numbers
@@ -199,6 +204,15 @@ def fast_class(cls: type, task: str) -> type:
             mats = self.data.geom_xmat if kind == "geom" else self.data.xmat
             return quat_from_matrix(mats[self._ids(kind, name)])
 
+        def _get_obs(self) -> np.ndarray:
+            pos_goal = self._get_pos_goal()
+            if self._partially_observable:
+                pos_goal = np.zeros_like(pos_goal)
+            curr_obs = self._get_curr_obs_combined_no_goal()
+            obs = np.concatenate((curr_obs, self._prev_obs, pos_goal))  # stock's np.hstack
+            self._prev_obs = curr_obs
+            return obs
+
         def _get_curr_obs_combined_no_goal(self) -> np.ndarray:
             xpos = self.data.xpos
             gap = xpos[self._ids("body", "rightclaw")] - xpos[self._ids("body", "leftclaw")]
@@ -217,5 +231,7 @@ def fast_class(cls: type, task: str) -> type:
 
     if cls._gripper_caging_reward is SawyerXYZEnv._gripper_caging_reward:
         FastEnv._gripper_caging_reward = gripper_caging_reward  # soccer has its own: kept
+    if cls._get_id_main_object is SawyerXYZEnv._get_id_main_object:
+        FastEnv._get_id_main_object = _main_object_id  # "objGeom", looked up once
     FastEnv.__name__ = FastEnv.__qualname__ = f"Fast{cls.__name__}"
     return FastEnv
