@@ -396,7 +396,11 @@ def reproduce(
     scheduler: SchedulerOpt = None,
     shared_results: SharedOpt = False,
 ) -> None:
-    """Run every run a figure still lacks (resuming partial ones), then plot it."""
+    """Run every run a figure still lacks (resuming partial ones), then plot it.
+
+    --dry-run lists every run with its state and what the rest will cost: runs, env steps and
+    the wall time for --jobs, from the rates of the store's finished runs.
+    """
     from dldsctl.figures import spec as experiments
     from dldsctl.figures.recipes import draw
     from dldsctl.runs import executor, store
@@ -410,6 +414,11 @@ def reproduce(
         for cfg, d in runs:
             table.add_row(cfg["task"], cfg["variant"], str(cfg["seed"]), store.run_state(d), str(d))
         console.print(table)
+        from dldsctl.runs.estimate import cost, describe
+
+        left = sum(store.run_state(d) not in ("done", "running") for _, d in runs)
+        n_jobs = jobs if jobs is not None else max(1, min(left, os.cpu_count() or 1))
+        console.print(describe(cost(runs, results, n_jobs)))
         return
     ensure_writable_dir(results, "results directory ")
     job_list = [executor.Job(cfg, d) for cfg, d in runs]

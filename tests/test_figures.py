@@ -216,3 +216,27 @@ def test_a_profiles_overrides_reach_every_variant(tmp_path):
     path.write_text(yaml.safe_dump(doc))
     with pytest.raises(experiments.SpecError, match="profiles.tuned.overrides.clipp"):
         experiments.resolve_figure(experiments.load(path), "fig4", "tuned", path)
+
+
+def test_a_dry_run_says_what_the_missing_runs_cost(tmp_path):
+    """fig5 (lite: push, 2 seeds × 50,000 steps). Finished runs take 1 s per 5,000 steps."""
+    write_run(tmp_path, "dlds", "push-v2", 0, [0.1] * 10)  # the rate on push
+    write_run(tmp_path, "dlds-nores", "reach-v2", 0, [0.1] * 4)  # dlds-nores: another task's
+    write_run(tmp_path, "dlds-nores", "push-v2", 0, [0.1] * 2, done=False)  # 40,000 steps left
+    r = runner.invoke(
+        app,
+        ["reproduce", "fig5", "--dry-run", "--jobs", "1", "--results", str(tmp_path)],
+        terminal_width=250,
+    )
+    assert r.exit_code == 0, r.output
+    # 3 runs: 13 s (3 s start + 10 s), 11 s, 13 s, one after the other
+    assert "to run: 3 runs (1 resuming), 140,000 env steps; about 0 min 37 s with --jobs 1" in (
+        r.output
+    )
+    assert "from the rates of 2 finished runs (2 runs by the same algorithm's rate on other" in (
+        r.output
+    )
+    r = runner.invoke(
+        app, ["reproduce", "fig5", "--dry-run", "--jobs", "2", "--results", str(tmp_path)]
+    )
+    assert "about 0 min 24 s with --jobs 2" in r.output  # 13 + 11 on one worker, 13 on the other

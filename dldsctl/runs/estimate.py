@@ -1,0 +1,128 @@
+"""What runs still cost: env steps to do and wall time, from the rates of finished runs.
+
+A finished run's metrics.csv ends with its cumulative ``wall_time_s`` at its last env step, so
+its seconds per env step include everything a run does (env, inference, update, evaluation)
+under the load it ran with. A run still to do takes the median rate of finished runs that ran
+the same algorithm on the same task with the same engine (``compile`` and ``env``), else the
+same algorithm and engine on any task, else the same algorithm; a run with none of these is
+left out of the time and counted.
+"""
+
+from __future__ import annotations
+
+import heapq
+import statistics
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from dldsctl.runs import store
+
+#: Seconds to start a run's process (Python, torch, Metaworld imports) and build its envs.
+START_S = 3.0
+
+
+@dataclass
+class Cost:
+    """The work left in a list of runs."""
+
+    runs: int  # runs still to do (missing, partial or failed)
+    partial: int  # of which resume from a checkpoint
+    env_steps: int  # env steps still to run
+    seconds: float  # wall time with ``jobs`` processes (runs without a rate left out)
+    jobs: int
+    unknown: int  # runs with no finished run to take a rate from
+    by_other_task: int  # runs whose rate comes from the same algorithm on other tasks
+    finished_runs: int  # finished runs of the store that gave rates
+
+
+Key = tuple[str, str, bool, str]  # task, algo, compile, env
+
+
+def _rate_key(cfg: dict[str, Any]) -> Key:
+    return cfg["task"], cfg["algo"], bool(cfg["compile"]), cfg["env"]
+
+
+def finished_rates(results: Path) -> dict[Key, list[float]]:
+    """Seconds per env step of every finished run under ``results``, by (task, algo, compile,
+    env)."""
+    rates: dict[Key, list[float]] = {}
+    for done in results.glob("*/*/*/seed-*/done"):
+        directory = done.parent
+        try:
+            cfg = store.read_config(directory)
+            last = store.read_metrics_rows(directory)[-1]
+            rate = float(last["wall_time_s"]) / float(last["env_steps"])
+        except (store.StoreError, IndexError, KeyError, ValueError, ZeroDivisionError):
+            continue
+        rates.setdefault(_rate_key(cfg), []).append(rate)
+    return rates
+
+
+def _steps_done(directory: Path) -> int:
+    rows = store.read_metrics_rows(directory)
+    return int(rows[-1]["env_steps"]) if rows else 0
+
+
+def makespan(durations: list[float], jobs: int) -> float:
+    """Wall time of ``durations`` on ``jobs`` workers, longest first to the least loaded."""
+    loads = [0.0] * max(1, jobs)
+    for d in sorted(durations, reverse=True):
+        heapq.heapreplace(loads, loads[0] + d)
+    return max(loads)
+
+
+def cost(runs: list[tuple[dict[str, Any], Path]], results: Path, jobs: int) -> Cost:
+    """The cost of the runs of ``runs`` that are not done, with ``jobs`` processes."""
+    rates = finished_rates(results)
+    by_engine: dict[tuple[str, bool, str], list[float]] = {}
+    by_name: dict[str, list[float]] = {}
+    for (_, algo, compiled, env), values in rates.items():
+        by_engine.setdefault((algo, compiled, env), []).extend(values)
+        by_name.setdefault(algo, []).extend(values)
+    durations: list[float] = []
+    todo = partial = steps = unknown = other = 0
+    for cfg, directory in runs:
+        state = store.run_state(directory)
+        if state in ("done", "running"):
+            continue
+        todo += 1
+        done_steps = _steps_done(directory) if state != "missing" else 0
+        partial += done_steps > 0
+        left = max(0, cfg["total_steps"] - done_steps)
+        steps += left
+        task, algo, compiled, env = key = _rate_key(cfg)
+        same = rates.get(key)
+        fallback = by_engine.get((algo, compiled, env)) or by_name.get(algo)
+        if not same and not fallback:
+            unknown += 1
+            continue
+        other += not same
+        durations.append(START_S + left * statistics.median(same or fallback or []))
+    return Cost(
+        runs=todo,
+        partial=partial,
+        env_steps=steps,
+        seconds=makespan(durations, jobs) if durations else 0.0,
+        jobs=jobs,
+        unknown=unknown,
+        by_other_task=other,
+        finished_runs=sum(len(v) for v in rates.values()),
+    )
+
+
+def describe(c: Cost) -> str:
+    """One line: what is left and how long it takes."""
+    if not c.runs:
+        return "nothing to run: every run is done (or running)"
+    hours, rest = divmod(int(round(c.seconds)), 3600)
+    span = f"{hours} h {rest // 60:02d} min" if hours else f"{rest // 60} min {rest % 60:02d} s"
+    line = (
+        f"to run: {c.runs} runs ({c.partial} resuming), {c.env_steps:,} env steps; "
+        f"about {span} with --jobs {c.jobs}, from the rates of {c.finished_runs} finished runs"
+    )
+    if c.by_other_task:
+        line += f" ({c.by_other_task} runs by the same algorithm's rate on other tasks)"
+    if c.unknown:
+        line += f"; {c.unknown} runs have no finished run of their algorithm and are not timed"
+    return line
