@@ -14,6 +14,7 @@ from typing import Annotated, Any
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from dldsctl.errors import UsageError
@@ -61,8 +62,9 @@ app = typer.Typer(
 
 
 def _one_line(message: str, label: str = "error:") -> None:
-    """``message`` as one line on stderr, after a red ``label``."""
-    text = " ".join(message.split())
+    """``message`` as one line on stderr, after a red ``label`` (the message is not markup:
+    its square brackets print as they are)."""
+    text = escape(" ".join(message.split()))
     err_console.print(f"[red]{label}[/red] {text}", highlight=False, soft_wrap=True)
 
 
@@ -175,11 +177,29 @@ SchedulerOpt = Annotated[
 SharedOpt = Annotated[
     bool, typer.Option(help="Dask workers write straight into --results (mounted on every node).")
 ]
+TensorboardOpt = Annotated[
+    bool,
+    typer.Option(
+        help="Also write every metrics.csv column as TensorBoard scalars, live, into each run's "
+        "tensorboard/ (needs the tensorboard extra; local backend)."
+    ),
+]
 JobsOpt = Annotated[
     int | None,
     typer.Option(help="Parallel processes (default: one per run, at most the CPU count)."),
 ]
 ResultsOpt = Annotated[Path, typer.Option(help="Root of the run store.")]
+
+
+def _check_tensorboard(tensorboard: bool, backend: str) -> None:
+    """--tensorboard needs the extra and the local backend (one line, exit 2 otherwise)."""
+    if not tensorboard:
+        return
+    if backend != "local":
+        raise UsageError("--tensorboard works with the local backend only")
+    from dldsctl.runs.tensorboard import require
+
+    require()
 
 
 def _execute(job_list: list, jobs: int | None, backend: str, scheduler: str | None, shared: bool):
@@ -246,6 +266,7 @@ def run(
     backend: BackendOpt = "local",
     scheduler: SchedulerOpt = None,
     shared_results: SharedOpt = False,
+    tensorboard: TensorboardOpt = False,
 ) -> None:
     """Train seeded runs in parallel into results/<experiment>/<task>/<variant>/seed-<n>/.
 
@@ -273,8 +294,9 @@ def run(
         seed_list = list(range(seeds)) if seeds is not None else (seed or [0])
         cfgs = config.resolve_seeds(algo, task, seed_list, steps, set_ or [], experiment)
         _note_alias(task)
+    _check_tensorboard(tensorboard, backend)
     ensure_writable_dir(results, "results directory ")
-    job_list = [executor.Job(c, RunAddress.of(c).path(results)) for c in cfgs]
+    job_list = [executor.Job(c, RunAddress.of(c).path(results), tensorboard) for c in cfgs]
     _finish(_execute(job_list, jobs, backend, scheduler, shared_results))
 
 
@@ -395,6 +417,7 @@ def reproduce(
     backend: BackendOpt = "local",
     scheduler: SchedulerOpt = None,
     shared_results: SharedOpt = False,
+    tensorboard: TensorboardOpt = False,
 ) -> None:
     """Run every run a figure still lacks (resuming partial ones), then plot it.
 
@@ -420,8 +443,9 @@ def reproduce(
         n_jobs = jobs if jobs is not None else max(1, min(left, os.cpu_count() or 1))
         console.print(describe(cost(runs, results, n_jobs)))
         return
+    _check_tensorboard(tensorboard, backend)
     ensure_writable_dir(results, "results directory ")
-    job_list = [executor.Job(cfg, d) for cfg, d in runs]
+    job_list = [executor.Job(cfg, d, tensorboard) for cfg, d in runs]
     outcomes = _execute(job_list, jobs, backend, scheduler, shared_results)
     _print_drawing(draw(figure, profile, results, results / "figures"))
     _finish(outcomes)

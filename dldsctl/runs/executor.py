@@ -39,6 +39,7 @@ from dldsctl.training.settings import Schedule
 class Job:
     cfg: dict[str, Any]
     directory: Path
+    tensorboard: bool = False  # also write each metrics row as TensorBoard scalars
 
     @property
     def name(self) -> str:
@@ -83,11 +84,13 @@ def run_job(
     cfg: dict[str, Any],
     directory: Path,
     on_iteration: Callable[[dict[str, Any]], None] | None = None,
+    tensorboard: bool = False,
 ) -> Outcome:
     """Run one job in this process: lock, train (or resume), record any failure in error.log.
 
     Ctrl-C (KeyboardInterrupt) leaves the run partial, not failed: the iteration in progress is
-    dropped and the run resumes from its last checkpoint.
+    dropped and the run resumes from its last checkpoint. ``tensorboard``: each iteration's
+    row also goes to ``<run>/tensorboard/`` (``runs/tensorboard.py``).
     """
     torch.set_num_threads(1)
     name = Job(cfg, directory).name
@@ -102,7 +105,15 @@ def run_job(
                     f"{directory} holds a run with a different configuration; "
                     "use another --experiment or --results"
                 )
-        last = train_stored(cfg, directory, _stop_when_orphaned(on_iteration))
+        report = _stop_when_orphaned(on_iteration)
+        with contextlib.ExitStack() as stack:
+            if tensorboard:
+                from dldsctl.runs.tensorboard import ScalarLog
+
+                log = ScalarLog(directory)
+                stack.callback(log.close)
+                report = _also(report, log.write)
+            last = train_stored(cfg, directory, report)
         return Outcome(name, "done", last=last, pid=os.getpid())
     except KeyboardInterrupt:
         return Outcome(name, "interrupted", "stopped by Ctrl-C; resumes", pid=os.getpid())
@@ -112,6 +123,16 @@ def run_job(
         return Outcome(name, "failed", f"{type(exc).__name__}: {first}", pid=os.getpid())
     finally:
         lock.release()
+
+
+def _also(
+    first: Callable[[dict[str, Any]], None], then: Callable[[dict[str, Any]], None]
+) -> Callable[[dict[str, Any]], None]:
+    def both(row: dict[str, Any]) -> None:
+        first(row)
+        then(row)
+
+    return both
 
 
 def refusal(job: Job) -> str | None:
@@ -211,7 +232,9 @@ class LocalBackend:
                 start_new_session=True,
             )
             self.children[job.name] = proc
-        request = json.dumps({"cfg": job.cfg, "directory": str(job.directory)})
+        request = json.dumps(
+            {"cfg": job.cfg, "directory": str(job.directory), "tensorboard": job.tensorboard}
+        )
         out, err = proc.communicate(request)
         with self.lock:
             del self.children[job.name]

@@ -1,7 +1,7 @@
 """``python -m dldsctl.runs.worker``: one run in a process of its own, for the local backend.
 
-Reads ``{"cfg": …, "directory": …}`` as JSON on stdin, trains (or resumes) the run with
-``executor.run_job`` and prints its Outcome as the last line of stdout, after
+Reads ``{"cfg": …, "directory": …, "tensorboard": …}`` as JSON on stdin, trains (or resumes)
+the run with ``executor.run_job`` and prints its Outcome as the last line of stdout, after
 ``executor.OUTCOME_MARKER``. Ctrl-C (SIGINT, forwarded by the parent) stops the run at a
 clean point and reports it as interrupted.
 """
@@ -19,7 +19,9 @@ from dldsctl.runs.executor import OUTCOME_MARKER, run_job
 
 def main() -> None:
     request = json.loads(sys.stdin.read())
-    outcome = run_job(request["cfg"], Path(request["directory"]))
+    outcome = run_job(
+        request["cfg"], Path(request["directory"]), tensorboard=request.get("tensorboard", False)
+    )
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a late Ctrl-C must not cut the report
     sys.stdout.write(OUTCOME_MARKER + json.dumps(dataclasses.asdict(outcome)) + "\n")
     sys.stdout.flush()
