@@ -2,20 +2,20 @@
 
 A stock Metaworld step spends more time in Python than in MuJoCo: it looks MuJoCo objects up by
 name on every call, turns each object's rotation matrix into a quaternion through scipy
-(``Rotation.from_matrix``, ~150 µs a call) and decides whether the gripper touches an object by
-iterating over MuJoCo's contact list in Python. ``fast_class`` derives from a task's Metaworld
-class and replaces exactly those pieces, each with code that computes the same floats by the same
-operations in the same order:
+(``Rotation.from_matrix``, ~150 µs a call), decides whether the gripper touches an object by
+iterating over MuJoCo's contact structs, and builds its rewards from ``np.where`` on 0-d
+arrays. ``fast_class`` derives from a task's Metaworld class and replaces exactly those pieces,
+each with code that computes the same floats by the same operations in the same order:
 
 - names resolve to ids once, and positions are read from ``data.xpos``/``data.site_xpos`` rows;
 - the quaternion is scipy's own algorithm (Markley's, the same branch choice and normalisation)
   on plain floats; a matrix that is not orthogonal to 1e-13 goes to scipy itself;
-- a norm is ``sqrt(v.dot(v))``, which is what ``np.linalg.norm`` computes for a vector;
-- the contact forces are gathered with array masks and summed in contact order.
+- the contact forces are read from the contact arrays as lists and summed in contact order;
+- the rewards are each task's own terms on floats (``fast_tasks``, ``fast_rewards``).
 
-The physics (``mj_step``, ``mj_forward``) and each task's reward code stay Metaworld's. That
-the fast env equals the stock env to the bit is a test (``tests/test_fast_env.py``), for the
-paper's seven tasks under random actions and the scripted expert.
+The physics (``mj_step``, ``mj_forward``) stays MuJoCo's. That the fast env equals the stock
+env to the bit is a test (``tests/test_fast_env.py``), for the paper's seven tasks under random
+actions and the scripted expert.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ import math
 import mujoco
 import numpy as np
 
-from dldsctl.env.fast_rewards import gripper_caging_reward
+from dldsctl.env.fast_rewards import gripper_caging_reward, vector_norm
 from dldsctl.env.fast_tasks import TASK_REWARDS
 
 #: Where each of the paper's tasks reads the rotation its observation turns into a quaternion
@@ -98,11 +98,6 @@ def _is_orthogonal(*m: float) -> bool:
 def _clip(x: np.ndarray, low: object, high: object) -> np.ndarray:
     """``np.clip(x, low, high)`` for float arrays by its two ufuncs (NaN stays NaN, as there)."""
     return np.minimum(np.maximum(x, low), high)
-
-
-def vector_norm(v: np.ndarray) -> float:
-    """``np.linalg.norm(v)`` of a float vector, by the same dot product, without its checks."""
-    return math.sqrt(v.dot(v))
 
 
 def _main_object_id(env: object) -> int:

@@ -18,6 +18,11 @@ import numpy as np
 from metaworld.utils import reward_utils
 
 
+def vector_norm(v: np.ndarray) -> float:
+    """``np.linalg.norm`` of a float vector: the square root of the same BLAS dot product."""
+    return math.sqrt(v.dot(v))
+
+
 def tolerance(
     x: float,
     bounds: tuple[float, float] = (0.0, 0.0),
@@ -89,10 +94,10 @@ def gripper_caging_reward(
     tcp = env.tcp_center
     xz = [0, 2]
     init_gap = env.obj_init_pos[xz] - env.init_tcp[xz]
-    caging_xz_margin = math.sqrt(init_gap.dot(init_gap)) - xz_thresh
+    caging_xz_margin = vector_norm(init_gap) - xz_thresh
     gap = tcp[xz] - obj_pos[xz]
     caging_xz = tolerance(
-        math.sqrt(gap.dot(gap)),
+        vector_norm(gap),
         bounds=(0, xz_thresh),
         margin=caging_xz_margin,
         sigmoid="long_tail",
@@ -106,9 +111,9 @@ def gripper_caging_reward(
     if medium_density:
         to_obj = obj_pos - tcp
         to_obj_init = env.obj_init_pos - env.init_tcp
-        reach_margin = abs(math.sqrt(to_obj_init.dot(to_obj_init)) - object_reach_radius)
+        reach_margin = abs(vector_norm(to_obj_init) - object_reach_radius)
         reach = tolerance(
-            math.sqrt(to_obj.dot(to_obj)),
+            vector_norm(to_obj),
             bounds=(0, object_reach_radius),
             margin=reach_margin,
             sigmoid="long_tail",

@@ -6,13 +6,12 @@ tuple that the task's own ``compute_reward`` returns.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
-from dldsctl.env.fast_rewards import hamacher_product, tolerance
+from dldsctl.env.fast_rewards import hamacher_product, tolerance, vector_norm
 
 _FAUCET_OFFSET = np.array([-0.04, 0.0, 0.03])
 _SOCCER_SCALING = np.array([3.0, 1.0, 1.0])
@@ -20,15 +19,10 @@ _Z_HEAVY = np.array([1.0, 1.0, 3.0])  # an error vector with its z weighted thre
 _LID_HANDLE = np.array([0.0, 0.0, 0.02])
 
 
-def _norm(v: np.ndarray) -> float:
-    """``np.linalg.norm`` of a vector: the square root of its BLAS dot product."""
-    return math.sqrt(v.dot(v))
-
-
 def reach(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
     target = env._target_pos
-    tcp_to_target = _norm(env.tcp_center - target)
-    margin = _norm(env.hand_init_pos - target)
+    tcp_to_target = vector_norm(env.tcp_center - target)
+    margin = vector_norm(env.hand_init_pos - target)
     in_place = tolerance(tcp_to_target, bounds=(0, 0.05), margin=margin, sigmoid="long_tail")
     return (10 * in_place, tcp_to_target, in_place)
 
@@ -38,16 +32,16 @@ def faucet_open(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
     tcp = env.tcp_center
     target = env._target_pos
     radius = env._target_radius
-    target_to_obj = _norm(obj - target)
-    target_to_obj_init = _norm(env.obj_init_pos - target)
+    target_to_obj = vector_norm(obj - target)
+    target_to_obj_init = vector_norm(env.obj_init_pos - target)
     in_place = tolerance(
         target_to_obj,
         bounds=(0, radius),
         margin=abs(target_to_obj_init - radius),
         sigmoid="long_tail",
     )
-    tcp_to_obj = _norm(obj - tcp)
-    tcp_to_obj_init = _norm(env.obj_init_pos - env.init_tcp)
+    tcp_to_obj = vector_norm(obj - tcp)
+    tcp_to_obj_init = vector_norm(env.obj_init_pos - env.init_tcp)
     reached = tolerance(
         tcp_to_obj, bounds=(0, 0.01), margin=abs(tcp_to_obj_init - 0.01), sigmoid="gaussian"
     )
@@ -59,9 +53,9 @@ def faucet_open(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
 def push(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
     obj = obs[4:7]
     tcp_opened = obs[3]
-    tcp_to_obj = _norm(obj - env.tcp_center)
-    target_to_obj = _norm(obj - env._target_pos)
-    target_to_obj_init = _norm(env.obj_init_pos - env._target_pos)
+    tcp_to_obj = vector_norm(obj - env.tcp_center)
+    target_to_obj = vector_norm(obj - env._target_pos)
+    target_to_obj_init = vector_norm(env.obj_init_pos - env._target_pos)
     in_place = tolerance(
         target_to_obj,
         bounds=(0, env.TARGET_RADIUS),
@@ -89,9 +83,9 @@ def soccer(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
     obj = obs[4:7]
     tcp_opened = obs[3]
     target = env._target_pos
-    tcp_to_obj = _norm(obj - env.tcp_center)
-    target_to_obj = _norm((obj - target) * _SOCCER_SCALING)
-    target_to_obj_init = _norm((obj - env.obj_init_pos) * _SOCCER_SCALING)
+    tcp_to_obj = vector_norm(obj - env.tcp_center)
+    target_to_obj = vector_norm((obj - target) * _SOCCER_SCALING)
+    target_to_obj_init = vector_norm((obj - env.obj_init_pos) * _SOCCER_SCALING)
     in_place = tolerance(
         target_to_obj,
         bounds=(0, env.TARGET_RADIUS),
@@ -105,7 +99,7 @@ def soccer(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
     reward = (3 * object_grasped) + (6.5 * in_place)
     if target_to_obj < env.TARGET_RADIUS:
         reward = 10.0
-    return (reward, tcp_to_obj, tcp_opened, _norm(obj - target), object_grasped, in_place)
+    return (reward, tcp_to_obj, tcp_opened, vector_norm(obj - target), object_grasped, in_place)
 
 
 def soccer_caging(env: Any, action: np.ndarray, obj_pos: np.ndarray, obj_radius: float) -> float:
@@ -127,8 +121,8 @@ def soccer_caging(env: Any, action: np.ndarray, obj_pos: np.ndarray, obj_radius:
     y_gripping = hamacher_product(
         tol(right, grip_margin, right_margin), tol(left, grip_margin, left_margin)
     )
-    xz = _norm(_drop_y(tcp) - _drop_y(obj_pos))
-    xz_init = _norm(_drop_y(env.obj_init_pos) - _drop_y(env.init_tcp)) - xz_margin
+    xz = vector_norm(_drop_y(tcp) - _drop_y(obj_pos))
+    xz_init = vector_norm(_drop_y(env.obj_init_pos) - _drop_y(env.init_tcp)) - xz_margin
     xz_caging = tolerance(xz, bounds=(0, xz_margin), margin=xz_init, sigmoid="long_tail")
     caging = hamacher_product(y_caging, xz_caging)
     gripping = y_gripping if caging > 0.95 else 0.0
@@ -162,7 +156,7 @@ def assembly(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
 def _assembly_position(wrench_center: np.ndarray, target_pos: np.ndarray) -> tuple[float, bool]:
     """``SawyerNutAssemblyEnvV3._reward_pos``, term for term."""
     pos_error = target_pos - wrench_center
-    radius = _norm(pos_error[:2])
+    radius = vector_norm(pos_error[:2])
     success = bool(radius < 0.02 and pos_error[2] > 0.0)
     threshold = 0.02 if success else 0.01
     target_height = 0.0
@@ -171,7 +165,7 @@ def _assembly_position(wrench_center: np.ndarray, target_pos: np.ndarray) -> tup
     pos_error[2] = target_height - wrench_center[2]
     lifted = wrench_center[2] > 0.02 or radius < threshold
     in_place = 0.1 * float(lifted) + 0.9 * tolerance(
-        _norm(pos_error * _Z_HEAVY), bounds=(0, 0.02), margin=0.4, sigmoid="long_tail"
+        vector_norm(pos_error * _Z_HEAVY), bounds=(0, 0.02), margin=0.4, sigmoid="long_tail"
     )
     return in_place, success
 
@@ -181,7 +175,7 @@ def box_close(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
     reward_quat = env._reward_quat(obs)
     ready_to_lift, lifted = _box_close_position(obs, env._target_pos)
     reward = sum((2.0 * hamacher_product(reward_grab, ready_to_lift), 8.0 * lifted))
-    success = bool(_norm(obs[4:7] - env._target_pos) < 0.08)
+    success = bool(vector_norm(obs[4:7] - env._target_pos) < 0.08)
     if success:
         reward = 10.0
     reward *= reward_quat
@@ -192,17 +186,18 @@ def _box_close_position(obs: np.ndarray, target_pos: np.ndarray) -> tuple[float,
     """``SawyerBoxCloseEnvV3._reward_pos``, term for term."""
     hand = obs[:3]
     lid = obs[4:7] + _LID_HANDLE
-    radius = _norm(hand[:2] - lid[:2])
+    radius = vector_norm(hand[:2] - lid[:2])
     floor = 0.0 if radius <= 0.02 else 0.04 * np.log(radius - 0.02) + 0.4
     above_floor = (
         1.0
         if hand[2] >= floor
         else tolerance(floor - hand[2], bounds=(0.0, 0.01), margin=floor / 2.0, sigmoid="long_tail")
     )
-    in_place = tolerance(_norm(hand - lid), bounds=(0, 0.02), margin=0.5, sigmoid="long_tail")
+    in_place = tolerance(vector_norm(hand - lid), bounds=(0, 0.02), margin=0.5, sigmoid="long_tail")
     ready_to_lift = hamacher_product(above_floor, in_place)
+    to_box = vector_norm((target_pos - lid) * _Z_HEAVY)
     lifted = 0.2 * float(lid[2] > 0.04) + 0.8 * tolerance(
-        _norm((target_pos - lid) * _Z_HEAVY), bounds=(0, 0.05), margin=0.25, sigmoid="long_tail"
+        to_box, bounds=(0, 0.05), margin=0.25, sigmoid="long_tail"
     )
     return ready_to_lift, lifted
 
@@ -210,7 +205,7 @@ def _box_close_position(obs: np.ndarray, target_pos: np.ndarray) -> tuple[float,
 def bin_picking(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
     hand = obs[:3]
     obj = obs[4:7]
-    target_to_obj = _norm(obj - env._target_pos)
+    target_to_obj = vector_norm(obj - env._target_pos)
     if env._target_to_obj_init is None:
         env._target_to_obj_init = target_to_obj
     in_place = tolerance(
@@ -219,7 +214,10 @@ def bin_picking(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
         margin=env._target_to_obj_init,
         sigmoid="long_tail",
     )
-    radii = [_norm(hand[:2] - env.obj_init_pos[:2]), _norm(hand[:2] - env._target_pos[:2])]
+    radii = [
+        vector_norm(hand[:2] - env.obj_init_pos[:2]),
+        vector_norm(hand[:2] - env._target_pos[:2]),
+    ]
     floor = min([0.02 * np.log(r - 0.03) + 0.2 if r > 0.03 else 0.0 for r in radii])
     above_floor = (
         1.0
@@ -239,7 +237,7 @@ def bin_picking(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
         high_density=True,
     )
     reward = hamacher_product(object_grasped, in_place)
-    near_object = bool(_norm(obj - hand) < 0.04)
+    near_object = bool(vector_norm(obj - hand) < 0.04)
     pinched_without_obj = bool(obs[3] < 0.43)
     lifted = bool(obj[2] - 0.02 > env.obj_init_pos[2])
     grasp_success = near_object and lifted and not pinched_without_obj
