@@ -91,14 +91,16 @@ def cost(runs: list[tuple[dict[str, Any], Path]], results: Path, jobs: int) -> C
         partial += done_steps > 0
         left = max(0, cfg["total_steps"] - done_steps)
         steps += left
-        task, algo, compiled, env = key = _rate_key(cfg)
-        same = rates.get(key)
-        fallback = by_engine.get((algo, compiled, env)) or by_name.get(algo)
-        if not same and not fallback:
+        key = _rate_key(cfg)
+        _, algo, compiled, env = key
+        known = rates.get(key)
+        other_tasks = by_engine.get((algo, compiled, env)) or by_name.get(algo)
+        chosen = known or other_tasks
+        if not chosen:
             unknown += 1
             continue
-        other += not same
-        durations.append(START_S + left * statistics.median(same or fallback or []))
+        other += not known
+        durations.append(START_S + left * statistics.median(chosen))
     return Cost(
         runs=todo,
         partial=partial,
