@@ -19,6 +19,9 @@
 #           (`ppo-standard`); not paper figures (docs/ppo-fidelity.md).
 #   headline - 3 seeds, 300k env steps, Appendix C's settings: the paper's figures at 3,000
 #           episodes on all seven tasks, every run on the compiled minibatch step.
+#   lfd - 3 seeds, 100k env steps (1,000 episodes), Appendix C's settings: learning from
+#           demonstration (`lfd`, not a paper figure): dLDS and PPO, each from scratch and from
+#           10 expert demos (docs/method.md, "Demo-seeded training").
 #   headline-standard - the same runs with a standard PPO's optimisation settings (clip 0.2,
 #           64-sample minibatches) for every algorithm alike: a profile's `overrides` apply to
 #           every variant of every figure (a variant's own overrides win). docs/ppo-fidelity.md
@@ -41,6 +44,9 @@ profiles:
     seeds: 3
     steps: 300000
     overrides: {compile: true}
+  lfd:
+    seeds: 3
+    steps: 100000
   headline-standard:
     seeds: 3
     steps: 300000
@@ -166,3 +172,12 @@ figures:
       - {algo: ppo, overrides: {clip: 0.2, minibatch_size: 64}, label: "PPO, standard"}
       - {algo: dlds, overrides: {compile: true}, label: "dLDS, Appendix C"}
       - {algo: dlds, overrides: {compile: true, clip: 0.2, minibatch_size: 64}, label: "dLDS, standard"}
+  lfd:
+    title: "Learning from 10 demonstrations: dLDS and PPO, from scratch and demo-seeded"
+    metric: success_rate
+    tasks: [assembly-v2, push-v2, box-close-v2, bin-picking-v2]
+    variants:
+      - {algo: ppo, label: PPO}
+      - {algo: ppo, overrides: {demos: 10}, label: "PPO + 10 demos"}
+      - {algo: dlds, label: "dLDS (n=3)"}
+      - {algo: dlds, overrides: {demos: 10}, label: "dLDS + 10 demos"}

@@ -87,44 +87,72 @@ def _note_alias(task: str) -> str:
 @app.command()
 def demo(
     task: Annotated[str, typer.Option(help="Metaworld task, e.g. reach-v2 (alias of reach-v3).")],
-    out: Annotated[Path, typer.Option(help="Output .npy (one episode) or .npz (several).")],
-    seed: Annotated[int, typer.Option(help="Seed of the goal variations.")] = 0,
+    out: Annotated[
+        Path, typer.Option(help=".npz: the full record (for training); .npy: one hand path.")
+    ],
+    seed: Annotated[int, typer.Option(help="MT1 seed of the goal variations.")] = 0,
     episodes: Annotated[int, typer.Option(min=1, help="Episodes to record.")] = 1,
-    max_steps: Annotated[int, typer.Option(min=1, help="Step limit per episode.")] = 500,
+    max_steps: Annotated[
+        int, typer.Option(min=1, help="Steps per episode (training needs episode_length, 100).")
+    ] = 100,
     stop_at_success: Annotated[
-        bool, typer.Option(help="End each episode at the expert's first success.")
+        bool, typer.Option(help="A .npy path ends at the expert's first success.")
     ] = True,
 ) -> None:
-    """Record Metaworld's scripted expert; save its hand positions obs[:, 0:3] as (T, 3).
+    """Record Metaworld's scripted expert on goal variations that training and evaluation
+    never draw (a stream of their own).
 
-    Each episode stops at the expert's first success (or at --max-steps; all --max-steps steps
-    with --no-stop-at-success). With --episodes 1 the file is a .npy of shape (T, 3); with more,
-    an .npz holding episode_0, episode_1, … .
+    An .npz (or any --episodes above 1) holds every episode's --max-steps steps: task, obs
+    (E, T+1, 39), actions (E, T, 4), hand (E, T+1, 3), rewards and success (E, T); `extract`
+    fits units to its hand paths and `run --demos FILE` trains from it. A .npy holds one
+    episode's hand positions obs[:, 0:3], (T, 3), up to the first success
+    (--no-stop-at-success: all --max-steps steps).
     """
-    from dldsctl.lfd.demos import record_expert, save_demos
+    import numpy as np
+
+    from dldsctl.lfd.demos import record_demos, record_expert
 
     name = _note_alias(task)
     ensure_writable_dir(out.parent, "output directory ")
-    demos = record_expert(name, seed, episodes, max_steps, stop_at_success)
-    for i, d in enumerate(demos):
+    if out.suffix == ".npy" and episodes == 1:
+        (one,) = record_expert(name, seed, 1, max_steps, stop_at_success)
+        successes, rows = [one.success_step], len(one.positions)
+        np.save(out, one.positions)
+    else:
+        out = out.with_suffix(".npz")
+        demos = record_demos(name, seed, episodes, max_steps)
+        successes, rows = demos.success_steps(), max_steps + 1
+        demos.save(out)
+    for i, step in enumerate(successes):
         status = (
-            f"[green]succeeded at step {d.success_step}[/green]"
-            if d.success_step is not None
+            f"[green]succeeded at step {step}[/green]"
+            if step is not None
             else f"[red]did not succeed in {max_steps} steps[/red]"
         )
-        console.print(f"episode {i}: expert {status}; {len(d.positions)} rows")
-    console.print(f"wrote {save_demos(demos, out)}")
+        console.print(f"episode {i}: expert {status}; {rows} rows")
+    console.print(f"wrote {out}")
 
 
 @app.command()
 def extract(
     demo_file: Annotated[
-        Path, typer.Argument(metavar="DEMO", help=".npy (T, m), one-array .npz or headerless .csv")
+        Path,
+        typer.Argument(
+            metavar="DEMO",
+            help=".npz of `dldsctl demo` (every episode), .npy (T, m), one-array .npz or .csv",
+        ),
     ],
     units: Annotated[int, typer.Option(help="Number of dLDS units n.")] = 1,
     segment: Annotated[
-        str, typer.Option(help="equal (Eq. 15) or auto (best breakpoints).")
+        str, typer.Option(help="equal (Eq. 15) or auto (best breakpoints, one demo).")
     ] = "equal",
+    loss: Annotated[
+        str,
+        typer.Option(
+            help="one-step (Eq. 13) or rollout (then the open-loop error of each segment's "
+            "Euler rollout, Eq. 7, what a policy executes)."
+        ),
+    ] = "one-step",
     steps: Annotated[int, typer.Option(min=1, help="Loss evaluations of the gradient fit.")] = 200,
     lr: Annotated[
         float, typer.Option(min=0.0, help="Step scale of the gradient fit (L-BFGS).")
@@ -133,26 +161,31 @@ def extract(
         Path | None, typer.Option(help="Output directory [default: beside the demo].")
     ] = None,
 ) -> None:
-    """Fit dLDS units to a demonstration (Algorithm 1) beside the least squares of Eq. 6.
+    """Fit dLDS units to demonstrations (Algorithm 1) beside the least squares of Eq. 6.
 
-    Writes fit.json (per unit: segment, goal, eigenvalues, R, one-step and open-loop MSE, and the
-    closed-form fit), fit.npz (Q, Λ, R of every unit) and fit.png (demo vs reconstruction).
+    Several demos (the episodes of an .npz of `dldsctl demo`) are fitted jointly: unit j to
+    segment j of every demo, each segment with its own goal. Writes fit.json (per unit:
+    segment, goal, eigenvalues, R, one-step and open-loop MSE, and the closed-form fit),
+    fit.npz (Q, Λ, R and the parameters of every unit) and fit.png (demo vs reconstruction).
     """
     import torch
 
-    from dldsctl.lfd.demos import load_demo
+    from dldsctl.lfd.demos import load_trajectories
     from dldsctl.lfd.fitfiles import write_fit
     from dldsctl.lfd.fitting import extract as fit_units
     from dldsctl.maths.lds import is_stable
 
     torch.set_num_threads(1)
-    y = load_demo(demo_file)
+    ys = load_trajectories(demo_file)
     out_dir = ensure_writable_dir(out if out is not None else demo_file.parent, "output directory ")
-    ex = fit_units(y, str(demo_file), units=units, segment=segment, steps=steps, lr=lr)
-    table = Table(title=f"dLDS units of {demo_file} (T={len(y)}, fitted in {ex.seconds:.2f} s)")
-    for col in ("unit", "rows", "goal", "eigenvalues", "one-step MSE", "least-squares MSE"):
+    ex = fit_units(ys, str(demo_file), units, segment, steps, lr, loss=loss)
+    shape = f"T={len(ys[0])}" if len(ys) == 1 else f"{len(ys)} demos of T={len(ys[0])}"
+    table = Table(
+        title=f"dLDS units of {demo_file} ({shape}, {loss} loss, fitted in {ex.seconds:.2f} s)"
+    )
+    columns = ("unit", "rows", "goal", "eigenvalues", "one-step MSE", "open-loop MSE")
+    for col in (*columns, "least-squares MSE", "LS stable"):
         table.add_column(col)
-    table.add_column("LS stable")
     for j, u in enumerate(ex.units):
         table.add_row(
             str(j),
@@ -160,6 +193,7 @@ def extract(
             ", ".join(f"{g:.3f}" for g in u.goal),
             ", ".join(f"{e:.3f}" for e in sorted(u.eigenvalues)),
             f"{u.one_step_mse:.3e}",
+            f"{u.rollout_mse:.3e}",
             f"{ex.least_squares_mse(j):.3e}",
             "yes" if is_stable(ex.least_squares[j]) else "no",
         )
@@ -263,6 +297,13 @@ def run(
     from_: Annotated[
         Path | None, typer.Option("--from", help="Re-run a stored run's config.yaml exactly.")
     ] = None,
+    demos: Annotated[
+        Path | None,
+        typer.Option(
+            help="Start from these demos (an .npz of `dldsctl demo` of the same task); "
+            "--set demos=N records N expert demos instead."
+        ),
+    ] = None,
     backend: BackendOpt = "local",
     scheduler: SchedulerOpt = None,
     shared_results: SharedOpt = False,
@@ -273,17 +314,28 @@ def run(
     Finished runs are skipped, partial ones resume from their checkpoint, and one failing run
     never stops the others (its traceback is in its error.log; the exit code is then 1).
     Ctrl-C stops every run at a clean point (exit code 130); the same command resumes them.
+
+    With demonstrations (--set demos=N or --demos FILE) a run starts its policy from them: the
+    dLDS units from their fit, the actor by behaviour cloning, then PPO with a decaying demo
+    term (docs/method.md); each run keeps its demos as demos.npz.
     """
+    from dldsctl.env.metaworld import resolve_task
+    from dldsctl.lfd.demos import RUN_DEMOS, file_digest, load_demo_set
     from dldsctl.runs import config, executor, store
     from dldsctl.runs.address import RunAddress
 
     if steps is not None and steps <= 0:
         raise UsageError(f"--steps must be positive, got {steps}")
+    demo_source = None
     if from_ is not None:
+        if demos is not None:
+            raise UsageError("--from re-runs a stored run with its own demos; drop --demos")
         if not (from_ / "config.yaml").is_file():
             raise UsageError(f"--from {from_}: no config.yaml there")
         stored = store.read_config(from_)
         cfgs = [config.from_stored(stored, f"{from_ / 'config.yaml'}: ", steps)]
+        if cfgs[0]["demo_file"]:
+            demo_source = from_ / RUN_DEMOS
     else:
         if algo is None or task is None:
             raise UsageError("run needs --algo and --task (or --from RUN_DIR)")
@@ -292,12 +344,43 @@ def run(
         if seeds is not None and seeds < 1:
             raise UsageError(f"--seeds must be at least 1, got {seeds}")
         seed_list = list(range(seeds)) if seeds is not None else (seed or [0])
-        cfgs = config.resolve_seeds(algo, task, seed_list, steps, set_ or [], experiment)
+        demo_keys = None
+        if demos is not None:
+            demo_source = demos
+            episodes = load_demo_set(demos, resolve_task(task).name, None).episodes
+            demo_keys = {"demos": episodes, "demo_file": file_digest(demos)}
+        cfgs = config.resolve_seeds(algo, task, seed_list, steps, set_ or [], experiment, demo_keys)
         _note_alias(task)
     _check_tensorboard(tensorboard, backend)
     ensure_writable_dir(results, "results directory ")
     job_list = [executor.Job(c, RunAddress.of(c).path(results), tensorboard) for c in cfgs]
+    if demo_source is not None:
+        _place_demos(demo_source, cfgs[0], [job.directory for job in job_list], backend)
     _finish(_execute(job_list, jobs, backend, scheduler, shared_results))
+
+
+def _place_demos(source: Path, cfg: dict, directories: list[Path], backend: str) -> None:
+    """Copy a demo file into every run directory as demos.npz (checked against the config:
+    the task, the episode length, the digest), where it is not already."""
+    import shutil
+
+    from dldsctl.lfd.demos import RUN_DEMOS, file_digest, load_demo_set
+
+    if backend != "local":
+        raise UsageError("runs from a demo file (--demos) work with the local backend only")
+    if not source.is_file():
+        raise UsageError(f"{source}: the demos of this run are missing")
+    load_demo_set(source, cfg["task"], cfg["episode_length"])
+    if file_digest(source) != cfg["demo_file"]:
+        raise UsageError(f"{source}: not the demos this run names (digest {cfg['demo_file']})")
+    for directory in directories:
+        target = directory / RUN_DEMOS
+        if target.resolve() == source.resolve():
+            continue
+        if target.is_file() and file_digest(target) == cfg["demo_file"]:
+            continue
+        directory.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(source, target)
 
 
 @app.command()

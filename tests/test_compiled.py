@@ -2,6 +2,7 @@
 
 import os
 
+import numpy as np
 import pytest
 import torch
 import yaml
@@ -10,8 +11,9 @@ from helpers import TINY, dldsctl, metrics_without_clock
 from dldsctl.env.metaworld import OBS_DIM
 from dldsctl.runs.config import resolve_config
 from dldsctl.toolchain import compiler_available
+from dldsctl.training.cloning import CloningData
 from dldsctl.training.compiled import CompiledMinibatchStep
-from dldsctl.training.ppo import Batch, LossSettings, make_optimizer, ppo_update
+from dldsctl.training.ppo import Batch, DemoTerm, LossSettings, make_optimizer, ppo_update
 from dldsctl.training.settings import PPOSettings
 from dldsctl.training.trainer import build_policy
 
@@ -55,6 +57,49 @@ def test_a_compiled_minibatch_step_equals_the_eager_one(grad_clip):
     assert eager_moved.abs().max() > 1e-4  # the step moved the parameters
     torch.testing.assert_close(stats, eager_stats, rtol=1e-4, atol=1e-6)
     torch.testing.assert_close(moved, eager_moved, rtol=1e-3, atol=2e-6)
+
+
+def _demo_term(k: int, size: int = 16) -> DemoTerm:
+    gen = torch.Generator().manual_seed(1)
+    data = CloningData(
+        obs=np.zeros((size, OBS_DIM)),
+        hand=torch.randn(size, 3, generator=gen) * 0.1,
+        step=torch.arange(size, dtype=torch.float32) * 5,
+        targets=torch.rand(size, k, 4, generator=gen) * 2 - 1,
+        mask=torch.ones(size, k),
+    )
+    return DemoTerm(data, torch.randn(size, OBS_DIM, generator=gen), weight=0.5)
+
+
+@needs_compiler
+@pytest.mark.parametrize("held", [False, True])
+def test_the_demo_term_and_held_parameters_compile_to_the_eager_step(held):
+    """With the demo term in the loss, compiled equals eager; parameters on hold (a demo-seeded
+    run's critic warm-up) stay put in both while their Adam moments move."""
+    cfg = resolve_config("dlds", "reach-v3", 0, 1000, {"epochs": 2, "minibatches": 1})
+    ppo = PPOSettings.of(cfg)
+    settings = LossSettings.of(ppo, per_step=True)
+    batch = _batch(cfg["rollout"])
+    runs = []
+    for compiled in (False, True):
+        policy = build_policy(cfg)
+        opt = make_optimizer(policy, cfg["learning_rate"], cfg["lds_learning_rate"])
+        critic = {id(p) for p in policy.critic.parameters()}
+        actor = [p for p in policy.parameters() if id(p) not in critic]
+        opt.hold(actor if held else None)
+        before = [p.detach().clone() for p in actor]
+        step = CompiledMinibatchStep(policy, opt, settings, 0.5) if compiled else None
+        generator = torch.Generator().manual_seed(0)
+        stats = ppo_update(policy, opt, batch, ppo, settings, generator, step, _demo_term(5))
+        moved = max(float((p - b).abs().max()) for p, b in zip(actor, before, strict=True))
+        runs.append((torch.tensor(list(stats.values())), opt.flat.clone(), moved, opt.exp_avg))
+    (eager_stats, eager_flat, eager_moved, moments), (stats, flat, moved, _) = runs
+    torch.testing.assert_close(stats, eager_stats, rtol=1e-4, atol=1e-6)
+    torch.testing.assert_close(flat, eager_flat, rtol=1e-3, atol=2e-6)
+    if held:
+        assert eager_moved == moved == 0.0 and moments.abs().max() > 0
+    else:
+        assert eager_moved > 1e-4
 
 
 @needs_compiler

@@ -34,7 +34,9 @@ def test_demo_with_several_episodes_writes_an_npz(tmp_path):
     )
     assert result.exit_code == 0, result.output
     with np.load(tmp_path / "p.npz") as z:
-        assert sorted(z.keys()) == ["episode_0", "episode_1"]
+        assert sorted(z.keys()) == ["actions", "hand", "obs", "rewards", "success", "task"]
+        assert z["hand"].shape == (2, 101, 3) and str(z["task"]) == "push-v3"
+        np.testing.assert_array_equal(z["hand"], z["obs"][..., :3])
 
 
 def test_extract_writes_the_three_files(reach_demo, tmp_path):

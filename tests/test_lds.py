@@ -6,7 +6,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from dldsctl.maths import lds
+from dldsctl.maths import lds, unit_fit
 
 finite = st.floats(-50, 50, allow_nan=False, allow_infinity=False)
 
@@ -108,7 +108,7 @@ def test_least_squares_of_a_generated_trajectory_is_exact():
 
 def test_gradient_fit_recovers_a_known_stable_matrix():
     r, y = known_system()
-    fit = lds.fit_units([(0, len(y) - 1)], y)[0]
+    fit = unit_fit.fit_units([(0, len(y) - 1)], y)[0]
     assert np.linalg.norm(fit.r - r) / np.linalg.norm(r) < 1e-2
     np.testing.assert_allclose(sorted(fit.eigenvalues), [-0.2, -0.1, -0.05], atol=1e-3)
 

@@ -1,15 +1,24 @@
-"""Demonstrations: record Metaworld's scripted expert, and load a demo file for extraction."""
+"""Demonstrations: record Metaworld's scripted expert, load a demo file for extraction, and the
+demo sets (observations, actions, rewards, success) that training starts from."""
 
 from __future__ import annotations
 
+import hashlib
+import io
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from dldsctl.env.metaworld import HAND, EnvBatch, expert_policy
+from dldsctl.env.metaworld import ACTION_DIM, HAND, OBS_DIM, EnvBatch, expert_policy
 from dldsctl.errors import UsageError
+from dldsctl.files import write_atomic
+
+#: The EnvBatch stream of demonstrations: training draws its goal variations from stream 0 and
+#: evaluation from stream 1, so demos never replay an episode that training or evaluation sees.
+DEMO_STREAM = 2
 
 
 @dataclass
@@ -20,6 +29,67 @@ class Demo:
     success_step: int | None
 
 
+@dataclass
+class DemoSet:
+    """Expert episodes with everything reinforcement learning needs: E episodes of T steps.
+
+    Row t of ``obs`` is the state in which action t was taken (row T is the last state).
+    """
+
+    task: str
+    obs: np.ndarray  # (E, T + 1, 39) raw observations
+    actions: np.ndarray  # (E, T, 4) as applied (clipped to [-1, 1])
+    rewards: np.ndarray  # (E, T)
+    success: np.ndarray  # (E, T) success after each step
+
+    @property
+    def hand(self) -> np.ndarray:
+        """Hand positions, (E, T + 1, 3)."""
+        return self.obs[..., HAND]
+
+    @property
+    def episodes(self) -> int:
+        return self.obs.shape[0]
+
+    @property
+    def steps(self) -> int:
+        return self.actions.shape[1]
+
+    def success_steps(self) -> list[int | None]:
+        """The step (1-based) of each episode's first success, or None."""
+        return [int(np.argmax(s)) + 1 if s.any() else None for s in self.success]
+
+    def save(self, out: Path) -> None:
+        """An .npz of task, obs, actions, hand, rewards and success (no pickled objects)."""
+        arrays = dict(
+            task=np.array(self.task),
+            obs=self.obs,
+            actions=self.actions,
+            hand=self.hand,
+            rewards=self.rewards,
+            success=self.success,
+        )
+        buffer = io.BytesIO()
+        np.savez(buffer, **arrays)
+        write_atomic(out, buffer.getvalue())
+
+
+def _expert_episode(envs: EnvBatch, policy, episode: int, steps: int, stop_at_success: bool):
+    """One episode of the expert in a one-env batch: rows of obs, actions, rewards, success."""
+    obs = envs.reset(episode)
+    rows, actions, rewards, success = [obs[0].copy()], [], [], []
+    for _ in range(steps):
+        action = np.clip(policy.get_action(obs[0]), -1.0, 1.0)
+        obs, reward, done = envs.step(action[None])
+        rows.append(obs[0].copy())
+        actions.append(action)
+        rewards.append(reward[0])
+        success.append(bool(done[0]))
+        if stop_at_success and done[0]:
+            break
+    return np.array(rows), np.array(actions), np.array(rewards), np.array(success)
+
+
 def record_expert(
     task: str, seed: int, episodes: int, max_steps: int, stop_at_success: bool = True
 ) -> list[Demo]:
@@ -28,24 +98,91 @@ def record_expert(
     The hand position of the reset state is the first row, so a demo of s steps has s + 1 rows.
     """
     policy = expert_policy(task)
-    envs = EnvBatch(task, num_envs=1, seed=seed)
+    envs = EnvBatch(task, num_envs=1, seed=seed, stream=DEMO_STREAM)
     demos = []
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the experts warn about their own clipped gains
         for episode in range(episodes):
-            obs = envs.reset(episode)
-            rows = [obs[0, HAND].copy()]
-            success_step = None
-            for step in range(1, max_steps + 1):
-                obs, _, success = envs.step(policy.get_action(obs[0])[None])
-                rows.append(obs[0, HAND].copy())
-                if success[0] and success_step is None:
-                    success_step = step
-                    if stop_at_success:
-                        break
-            demos.append(Demo(np.array(rows), success_step))
+            rows, _, _, success = _expert_episode(envs, policy, episode, max_steps, stop_at_success)
+            first = int(np.argmax(success)) + 1 if success.any() else None
+            demos.append(Demo(rows[:, HAND], first))
     envs.close()
     return demos
+
+
+def record_demos(task: str, seed: int, episodes: int, steps: int, env: str = "fast") -> DemoSet:
+    """``episodes`` expert episodes of exactly ``steps`` steps (no stop at success) on the goal
+    variations of MT1 seed ``seed``, drawn from the demo stream (``DEMO_STREAM``)."""
+    policy = expert_policy(task)
+    envs = EnvBatch(task, num_envs=1, seed=seed, stream=DEMO_STREAM, env=env)
+    parts = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for episode in range(episodes):
+            parts.append(_expert_episode(envs, policy, episode, steps, stop_at_success=False))
+    envs.close()
+    obs, actions, rewards, success = (np.stack(p) for p in zip(*parts, strict=True))
+    return DemoSet(task, obs, actions, rewards, success)
+
+
+def load_demo_set(path: Path, task: str, steps: int | None) -> DemoSet:
+    """A demo file of ``dldsctl demo`` for training on ``task`` with episodes of ``steps``
+    steps (None: any); UsageError (one line) for anything a training run cannot use."""
+    if not path.is_file():
+        raise UsageError(f"demo file not found: {path}")
+    try:
+        with np.load(path, allow_pickle=False) as archive:
+            arrays = {k: archive[k] for k in archive}
+    except Exception as exc:
+        raise UsageError(
+            f"{path}: not an .npz of `dldsctl demo` ({type(exc).__name__}: {exc})"
+        ) from None
+    missing = [k for k in ("task", "obs", "actions", "rewards", "success") if k not in arrays]
+    if missing:
+        raise UsageError(
+            f"{path}: a demo file for training needs {', '.join(missing)} (record it with "
+            f"`dldsctl demo --task T --episodes N --out FILE.npz`); it holds "
+            f"{', '.join(arrays) or 'nothing'}"
+        )
+    stored_task = str(arrays["task"])
+    if stored_task != task:
+        raise UsageError(f"{path}: demos of {stored_task}, the run is on {task}")
+    obs, actions = arrays["obs"], arrays["actions"]
+    if obs.ndim != 3 or obs.shape[-1] != OBS_DIM:
+        raise UsageError(f"{path}: obs must be (episodes, steps + 1, {OBS_DIM}), got {obs.shape}")
+    expected = (obs.shape[0], obs.shape[1] - 1, ACTION_DIM)
+    if actions.shape != expected:
+        raise UsageError(f"{path}: actions must be {expected} to match obs, got {actions.shape}")
+    if steps is not None and actions.shape[1] != steps:
+        raise UsageError(
+            f"{path}: demos of {actions.shape[1]} steps, the run's episodes have {steps} "
+            "(record them with --max-steps equal to episode_length)"
+        )
+    for key in ("obs", "actions", "rewards"):
+        if not np.issubdtype(arrays[key].dtype, np.number) or not np.all(np.isfinite(arrays[key])):
+            raise UsageError(f"{path}: {key} contains NaN, inf or non-numbers")
+    rewards = arrays["rewards"].astype(np.float64)
+    success = arrays["success"].astype(bool)
+    if rewards.shape != actions.shape[:2] or success.shape != actions.shape[:2]:
+        raise UsageError(f"{path}: rewards and success must be (episodes, steps) like actions")
+    return DemoSet(task, obs.astype(np.float64), actions.astype(np.float64), rewards, success)
+
+
+def load_trajectories(path: Path) -> list[np.ndarray]:
+    """The (T, m) trajectories a demo file holds, for extraction: one from ``.npy``, a one-array
+    ``.npz`` or a ``.csv``; every episode's hand positions from an ``.npz`` of ``dldsctl
+    demo``."""
+    if path.suffix == ".npz" and path.is_file():
+        try:
+            with np.load(path, allow_pickle=False) as archive:
+                hand = archive.get("hand", None)
+        except Exception as exc:
+            raise UsageError(f"{path}: not a numeric array ({type(exc).__name__}: {exc})") from None
+        if hand is not None:
+            if hand.ndim != 3 or not np.issubdtype(hand.dtype, np.number):
+                raise UsageError(f"{path}: hand must be (episodes, T, m), got {hand.shape}")
+            return [_checked(path, h.astype(np.float64)) for h in hand]
+    return [load_demo(path)]
 
 
 def load_demo(path: Path) -> np.ndarray:
@@ -73,6 +210,11 @@ def load_demo(path: Path) -> np.ndarray:
         raise
     except Exception as exc:
         raise UsageError(f"{path}: not a numeric array ({type(exc).__name__}: {exc})") from None
+    return _checked(path, data)
+
+
+def _checked(path: Path, data: np.ndarray) -> np.ndarray:
+    """``data`` as a finite float (T, m) trajectory long enough to fit; UsageError otherwise."""
     if not np.issubdtype(data.dtype, np.number) or np.issubdtype(data.dtype, np.complexfloating):
         raise UsageError(f"{path}: not a numeric array (dtype {data.dtype})")
     if data.ndim != 2:
@@ -90,12 +232,33 @@ def load_demo(path: Path) -> np.ndarray:
     return data
 
 
-def save_demos(demos: list[Demo], out: Path) -> Path:
-    """One demo as a (T, 3) ``.npy``; several as an ``.npz`` of ``episode_0 … episode_{E-1}``
-    (``out`` takes the suffix that fits). Returns the path written."""
-    if len(demos) == 1:
-        np.save(out, demos[0].positions)
-        return out
-    out = out.with_suffix(".npz")
-    np.savez(out, **{f"episode_{i}": d.positions for i, d in enumerate(demos)})
-    return out
+#: The name of a run's demos in its directory.
+RUN_DEMOS = "demos.npz"
+
+
+def file_digest(path: Path, length: int = 16) -> str:
+    """The first ``length`` hex digits of the SHA-256 of a file's bytes."""
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:length]
+
+
+def demos_of_run(cfg: dict[str, Any], directory: Path) -> DemoSet | None:
+    """The demos a run trains from: None without; with ``demo_file``, the run's demos.npz
+    (checked against the digest); otherwise the recipe, ``demos`` expert episodes of the
+    run's seed on the demo stream, recorded again (the same numbers every time) and kept in
+    the run as demos.npz for inspection."""
+    if cfg["demos"] == 0:
+        return None
+    path = directory / RUN_DEMOS
+    if cfg["demo_file"]:
+        if not path.is_file():
+            raise UsageError(f"{directory}: the run's demos ({RUN_DEMOS}) are missing")
+        if file_digest(path) != cfg["demo_file"]:
+            raise UsageError(f"{path}: not the demos of this run (digest {cfg['demo_file']})")
+        demos = load_demo_set(path, cfg["task"], cfg["episode_length"])
+        if demos.episodes != cfg["demos"]:
+            raise UsageError(f"{path}: {demos.episodes} episodes, the run names {cfg['demos']}")
+        return demos
+    demos = record_demos(cfg["task"], cfg["seed"], cfg["demos"], cfg["episode_length"], cfg["env"])
+    if not path.exists():
+        demos.save(path)
+    return demos

@@ -1,5 +1,6 @@
 """The files of a demonstration fit: fit.json (per unit: segment, goal, eigenvalues, R, errors,
-and the closed-form fit), fit.npz (Q, Λ, R of every unit) and fit.png (the picture)."""
+and the closed-form fit), fit.npz (Q, Λ, R and the parameters of every unit) and fit.png (the
+picture)."""
 
 from __future__ import annotations
 
@@ -13,6 +14,9 @@ from dldsctl.files import ensure_writable_dir, write_atomic
 from dldsctl.lfd.fitting import Extraction
 from dldsctl.lfd.picture import plot_extraction
 from dldsctl.maths import lds
+
+#: The parameters of Eq. 16-17 that fit.npz holds per unit (a policy's units start from them).
+UNIT_PARAMETERS = ("left", "log_sigma", "right", "lam")
 
 
 def _eig_list(r: np.ndarray) -> list:
@@ -33,10 +37,11 @@ def to_json(ex: Extraction) -> dict:
                 "start": u.start,
                 "end": u.end,
                 "goal": u.goal.tolist(),
+                **({"goals": u.goals.tolist()} if len(ex.ys) > 1 else {}),
                 "eigenvalues": sorted(float(e) for e in u.eigenvalues),
                 "R": u.r.tolist(),
                 "one_step_mse": u.one_step_mse,
-                "rollout_mse": ex.rollout_mse(j),
+                "rollout_mse": u.rollout_mse,
                 "least_squares": {
                     "R": ls.tolist(),
                     "eigenvalues": _eig_list(ls),
@@ -47,10 +52,13 @@ def to_json(ex: Extraction) -> dict:
         )
     return {
         "demo": ex.demo,
+        "demos": len(ex.ys),
         "T": rows,
         "dim": dim,
+        "loss": ex.loss,
         "seconds": ex.seconds,
         "total_one_step_mse": ex.total_one_step_mse(),
+        "total_rollout_mse": ex.total_rollout_mse(),
         "units": units,
     }
 
@@ -68,6 +76,7 @@ def write_fit(ex: Extraction, out: Path) -> list[Path]:
         Q=np.stack([u.q for u in ex.units]),
         Lambda=np.stack([u.lam for u in ex.units]),
         R=np.stack([u.r for u in ex.units]),
+        **{name: np.stack([u.params[name] for u in ex.units]) for name in UNIT_PARAMETERS},
         segments=np.array([[u.start, u.end] for u in ex.units]),
     )
     picture = io.BytesIO()

@@ -48,6 +48,19 @@ BASE_DEFAULTS: dict[str, Any] = {
     # the env step: "fast" (dldsctl/env/fast.py, the same numbers as stock Metaworld, faster)
     # or "stock" (Metaworld's own step)
     "env": "fast",
+    # learning from demonstration (docs/method.md, "Demo-seeded training"): the number of
+    # expert demos the run records (0: none) or, with `run --demos FILE`, the file's episodes
+    "demos": 0,
+    "demo_file": "",  # content digest of a `run --demos FILE`, kept in the run as demos.npz
+    "bc_epochs": 50,  # behaviour-cloning epochs over the demos before PPO
+    "demo_log_std": -3.5,  # log-std of the noise a demo-seeded policy starts with
+    "demo_lr_scale": 0.1,  # factor on both learning rates of a demo-seeded run
+    "critic_warmup": 2,  # first iterations of a demo-seeded run in which only the critic learns
+    "demo_coef": 1.0,  # weight of the demo term in the actor loss at the first PPO update
+    "demo_decay": 0.9,  # its factor per iteration (DAPG-style)
+    # a demo-seeded run's PPO update stops once a minibatch's approximate KL exceeds 1.5 times
+    # this (a trust region, as DAPG's natural gradient has; 0: off)
+    "demo_target_kl": 0.01,
 }
 
 CREDIT_CHOICES = ("decision", "step")
@@ -83,6 +96,15 @@ KEY_MEANINGS: dict[str, str] = {
     "credit": "step: a PPO term per applied action; decision: one per decision (Alg. 2)",
     "compile": "the PPO minibatch step as one torch.compile graph (needs a C++ toolchain)",
     "env": "fast: the env step of dldsctl/env/fast.py (stock's numbers, faster); stock",
+    "demos": "expert demos that seed the run (units fitted, BC, demo term); 0: none",
+    "demo_file": "digest of the `run --demos FILE` demos (the run keeps them as demos.npz)",
+    "bc_epochs": "behaviour-cloning epochs over the demos before PPO (with demos)",
+    "demo_log_std": "log-std of the noise a demo-seeded policy starts with (with demos)",
+    "demo_lr_scale": "factor on both learning rates of a demo-seeded run (with demos)",
+    "critic_warmup": "first iterations in which only the critic learns (with demos)",
+    "demo_coef": "weight of the demo term in the actor loss at the first PPO update",
+    "demo_decay": "factor of the demo term's weight per iteration (DAPG-style)",
+    "demo_target_kl": "with demos: an update stops at a minibatch KL above 1.5 × this (0: off)",
     "rollout": "k, the actions one decision applies",
     "exploration": "coherent: one noise offset per decision shared by its k steps; independent",
     "units": "n, the global dLDS units (unit j = ⌊t/T · n⌋, Eq. 15)",
@@ -99,6 +121,15 @@ ADDED_KEYS: dict[str, Any] = {
     "minibatch_size": 0,
     "env": "stock",
     "grad_clip": "global",
+    "demos": 0,
+    "demo_file": "",
+    "bc_epochs": 50,
+    "demo_log_std": -3.5,
+    "demo_lr_scale": 0.1,
+    "critic_warmup": 2,
+    "demo_coef": 1.0,
+    "demo_decay": 0.9,
+    "demo_target_kl": 0.01,
 }
 
 
@@ -341,8 +372,35 @@ def _check_ranges(cfg: dict[str, Any]) -> None:
         )
     if cfg["env"] not in ENV_CHOICES:
         raise UsageError(f"env must be one of {', '.join(ENV_CHOICES)}, got {cfg['env']}")
+    _check_demo_keys(cfg)
     if cfg["credit"] not in CREDIT_CHOICES:
         raise UsageError(f"credit must be one of {', '.join(CREDIT_CHOICES)}, got {cfg['credit']}")
+
+
+def _check_demo_keys(cfg: dict[str, Any]) -> None:
+    """The ranges of the learning-from-demonstration keys."""
+    for key in ("demos", "bc_epochs", "critic_warmup"):
+        if cfg[key] < 0:
+            raise UsageError(f"{key} must be non-negative, got {cfg[key]}")
+    if not (math.isfinite(cfg["demo_lr_scale"]) and cfg["demo_lr_scale"] > 0):
+        raise UsageError(f"demo_lr_scale must be a positive number, got {cfg['demo_lr_scale']}")
+    for key in ("demo_coef", "demo_target_kl"):
+        if not (math.isfinite(cfg[key]) and cfg[key] >= 0):
+            raise UsageError(f"{key} must be a non-negative number, got {cfg[key]}")
+    if not 0 <= cfg["demo_decay"] <= 1:
+        raise UsageError(f"demo_decay must be in [0, 1], got {cfg['demo_decay']}")
+    if not math.isfinite(cfg["demo_log_std"]):
+        raise UsageError(f"demo_log_std must be a finite number, got {cfg['demo_log_std']}")
+    digest = cfg["demo_file"]
+    if digest and not (len(digest) == DIGEST_LENGTH and all(c in HEX for c in digest)):
+        raise UsageError(f"demo_file must be a {DIGEST_LENGTH}-digit hex digest, got '{digest}'")
+    if digest and cfg["demos"] < 1:
+        raise UsageError("demo_file needs demos of at least 1 (the file's episodes)")
+
+
+#: Hex digits of a demo file's digest (config key ``demo_file``).
+DIGEST_LENGTH = 16
+HEX = "0123456789abcdef"
 
 
 def key_table() -> list[tuple[str, str, str, str]]:
@@ -370,11 +428,21 @@ def resolve_seeds(
     steps: int | None,
     pairs: list[str],
     experiment: str = "default",
+    demo_overrides: dict[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
     """The configs of ``dldsctl run --algo A --task T``: one per seed, ``--set`` pairs parsed
-    and every key checked (``steps`` None: ``DEFAULT_STEPS``)."""
+    and every key checked (``steps`` None: ``DEFAULT_STEPS``); ``demo_overrides``: the demos
+    and demo_file keys of ``run --demos FILE``."""
     defaults = defaults_for(algo)
     overrides = parse_overrides(pairs, defaults, algo)
+    if "demo_file" in overrides:
+        raise UsageError("demo_file is set by `run --demos FILE`, not by --set")
+    if "demos" in overrides and overrides["demos"] < 1:
+        raise UsageError(
+            f"--set demos={overrides['demos']}: demos must be at least 1 (leave the key out to "
+            "train without demonstrations)"
+        )
+    overrides.update(demo_overrides or {})
     budget = steps if steps is not None else DEFAULT_STEPS
     return [resolve_config(algo, task, s, budget, overrides, experiment) for s in seeds]
 

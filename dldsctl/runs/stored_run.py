@@ -8,6 +8,7 @@ keeps exactly the rows it covers, so the resumed CSV equals that of an uninterru
 
 from __future__ import annotations
 
+import json
 import signal
 import threading
 from collections.abc import Callable, Iterator
@@ -17,8 +18,13 @@ from typing import Any
 
 import torch
 
+from dldsctl.files import write_atomic
+from dldsctl.lfd.demos import demos_of_run
 from dldsctl.runs import checkpoint, store
 from dldsctl.training.trainer import Trainer
+
+#: What a demo-seeded run did before PPO (units fitted, cloning loss), in its directory.
+DEMO_REPORT = "demos.json"
 
 
 def load_resumable(
@@ -63,9 +69,12 @@ def train_stored(
     state, kept = load_resumable(directory)
     directory.mkdir(parents=True, exist_ok=True)
     store.write_config(directory, cfg)
-    trainer = Trainer(cfg)
+    trainer = Trainer(cfg, demos_of_run(cfg, directory), fresh=state is None)
     if state is not None:
         trainer.load_state_dict(state)
+    if trainer.demo_report is not None:
+        report = json.dumps(trainer.demo_report, indent=2, allow_nan=False).encode()
+        write_atomic(directory / DEMO_REPORT, report)
     done = trainer.done_iterations
     # a row that was the last of a smaller budget may have been evaluated for that reason only
     stale_eval = 0 < done < trainer.schedule.iterations and not trainer.evaluates_at(done)

@@ -19,7 +19,11 @@ from torch.func import functional_call, grad_and_value
 
 from dldsctl.training.optim import FlatAdam
 from dldsctl.training.policies.base import KStepPolicy
-from dldsctl.training.ppo import LossSettings, minibatch_loss
+from dldsctl.training.ppo import LOSS_FIELDS, LossSettings, minibatch_loss
+
+#: ``minibatch_loss``'s batch arguments: the LOSS_FIELDS, the advantages and the mask; any
+#: tensors after them are the demo term's.
+BATCH_ARGUMENTS = len(LOSS_FIELDS) + 2
 
 
 class _Loss(nn.Module):
@@ -30,7 +34,8 @@ class _Loss(nn.Module):
         self.policy, self.settings = policy, settings
 
     def forward(self, *tensors: Tensor | None) -> tuple[Tensor, Tensor]:
-        return minibatch_loss(self.policy, *tensors, self.settings)
+        batch, demo = tensors[:BATCH_ARGUMENTS], tensors[BATCH_ARGUMENTS:]
+        return minibatch_loss(self.policy, *batch, self.settings, demo or None)
 
 
 class CompiledMinibatchStep:
@@ -70,5 +75,5 @@ class CompiledMinibatchStep:
 
     def __call__(self, *tensors: Tensor | None) -> Tensor:
         """``tensors``: ``minibatch_loss``'s batch arguments (``LOSS_FIELDS``, advantages,
-        mask)."""
+        mask), then the demo term's tensors if any."""
         return self._step(*self._optimizer.bias_corrections(), *tensors)

@@ -50,8 +50,10 @@ class FlatAdam:
         ]
         by_name = {g["name"]: g for g in self.param_groups}
         offset = 0
+        self._ranges: dict[int, tuple[int, int]] = {}
         for p in params:
             n = p.numel()
+            self._ranges[id(p)] = (offset, offset + n)
             self.flat[offset : offset + n].copy_(p.data.reshape(-1))
             p.data = self.flat[offset : offset + n].view_as(p)
             p.grad = self.grad[offset : offset + n].view_as(p)
@@ -62,10 +64,21 @@ class FlatAdam:
             by_name[name]["params"].append(p)
             offset += n
         self.param_groups = [g for g in self.param_groups if g["params"]]
+        self._rates = self.lr.clone()
         self.betas, self.eps = betas, eps
         self.steps = 0
         self.exp_avg = torch.zeros_like(self.flat)
         self.exp_avg_sq = torch.zeros_like(self.flat)
+
+    def hold(self, parameters: list[nn.Parameter] | None) -> None:
+        """Keep ``parameters`` where they are (learning rate 0) while their Adam moments go on
+        accumulating their gradients; None releases every parameter. The learning rates change
+        in place, so a compiled step sees them too."""
+        rates = self._rates.clone()
+        for p in parameters or []:
+            start, end = self._ranges[id(p)]
+            rates[start:end] = 0.0
+        self.lr.copy_(rates)
 
     def zero_grad(self) -> None:
         self.grad.zero_()

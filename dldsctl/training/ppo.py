@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from dldsctl.training.cloning import BC_MINIBATCH, CloningData, demo_nll
 from dldsctl.training.optim import FlatAdam
 from dldsctl.training.policies.base import KStepPolicy, entropy, log_prob, step_log_probs
 from dldsctl.training.sampler import Round
@@ -180,9 +181,13 @@ def minibatch_loss(
     adv: torch.Tensor,
     mask: torch.Tensor | None,
     settings: LossSettings,
+    demo: tuple[torch.Tensor, ...] | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The PPO loss of one minibatch (clipped surrogate + value loss − entropy bonus) and its
-    statistics (policy loss, value loss, entropy, approximate KL, clip fraction, no gradient)."""
+    statistics (policy loss, value loss, entropy, approximate KL, clip fraction, no gradient).
+
+    ``demo``: demo samples (obs, hand, step, expert actions, mask) and a weight w: w times
+    their ``demo_nll`` joins the actor's loss (the DAPG-style demo term)."""
     clip, per_step = settings.clip, settings.per_step
     dist = policy.distribution(obs, hand, step)
     new_logp = step_log_probs(dist, actions) if per_step else log_prob(dist, actions)
@@ -196,11 +201,29 @@ def minibatch_loss(
     loss = policy_loss + settings.value_coef * value_loss
     if settings.entropy_coef:
         loss = loss - settings.entropy_coef * ent
+    if demo is not None:
+        *samples, weight = demo
+        loss = loss + weight * demo_nll(policy, *samples)
     with torch.no_grad():
         approx_kl = _masked_mean((ratio - 1) - log_ratio, mask)
         clipped = _masked_mean(((ratio - 1).abs() > clip).float(), mask)
         stats = torch.stack([policy_loss, value_loss, ent, approx_kl, clipped])
     return loss, stats
+
+
+@dataclass
+class DemoTerm:
+    """The demo term of one iteration: the demo samples, their observations normalised as the
+    policy sees them now, and the term's weight."""
+
+    data: CloningData
+    obs: torch.Tensor
+    weight: float
+
+    def draw(self, size: int, generator: torch.Generator) -> tuple[torch.Tensor, ...]:
+        """``size`` samples drawn with replacement, and the weight as a tensor."""
+        index = torch.randint(len(self.data), (size,), generator=generator)
+        return (*self.data.select(index, self.obs), torch.tensor(self.weight))
 
 
 def ppo_update(
@@ -211,6 +234,8 @@ def ppo_update(
     loss_settings: LossSettings,
     generator: torch.Generator,
     compiled_step: Callable[..., torch.Tensor] | None = None,
+    demo: DemoTerm | None = None,
+    target_kl: float = 0.0,
 ) -> dict[str, float]:
     """Clipped-surrogate PPO epochs over shuffled minibatches; returns mean loss statistics.
 
@@ -218,7 +243,9 @@ def ppo_update(
     eager loss, backward and optimiser step with one compiled call of the same maths.
 
     Each epoch shuffles the whole batch once (one gather per field) and normalises the
-    advantages of all its minibatches at once; the minibatches are then slices.
+    advantages of all its minibatches at once; the minibatches are then slices. ``demo``: each
+    minibatch also draws demo samples for the demo term. ``target_kl`` > 0: the update stops
+    at the first minibatch whose approximate KL exceeds 1.5 × target_kl (as SB3's target_kl).
     """
     size = batch.obs.shape[0]
     count, mb = settings.minibatch_shape(size)
@@ -235,14 +262,20 @@ def ppo_update(
             part = slice(i * mb, (i + 1) * mb)
             mask = mask_all[i] if mask_all is not None else None
             tensors = (*(shuffled[name][part] for name in LOSS_FIELDS), adv_all[i], mask)
+            demo_tensors = demo.draw(max(mb, BC_MINIBATCH), generator) if demo else None
             if compiled_step is not None:
-                stats.append(compiled_step(*tensors))
-                continue
-            loss, mb_stats = minibatch_loss(policy, *tensors, loss_settings)
-            optimizer.zero_grad()
-            loss.backward()
-            optimizer.step(settings.max_grad_norm)
-            stats.append(mb_stats)
+                stats.append(compiled_step(*tensors, *(demo_tensors or ())))
+            else:
+                loss, mb_stats = minibatch_loss(policy, *tensors, loss_settings, demo_tensors)
+                optimizer.zero_grad()
+                loss.backward()
+                optimizer.step(settings.max_grad_norm)
+                stats.append(mb_stats)
+            if target_kl and float(stats[-1][3]) > 1.5 * target_kl:
+                break
+        else:
+            continue
+        break
     names = ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")
     means = torch.stack(stats).double().mean(0).tolist()
     return dict(zip(names, means, strict=True))

@@ -19,12 +19,18 @@ import torch
 
 from dldsctl.env.metaworld import OBS_DIM, EnvBatch
 from dldsctl.errors import DivergedError
+from dldsctl.lfd.demos import DemoSet
+from dldsctl.lfd.seeding import start_from_demos
 from dldsctl.training.algos import get_algorithm
+from dldsctl.training.cloning import cloning_data
 from dldsctl.training.compiled import CompiledMinibatchStep
 from dldsctl.training.policies.base import KStepPolicy
-from dldsctl.training.ppo import Batch, LossSettings, make_optimizer, ppo_update
+from dldsctl.training.ppo import Batch, DemoTerm, LossSettings, make_optimizer, ppo_update
 from dldsctl.training.sampler import RunningNorm, collect_round
 from dldsctl.training.settings import PPOSettings, Schedule
+
+#: The demo term stops once its weight falls below this fraction of demo_coef.
+DEMO_TERM_FLOOR = 1e-3
 
 
 def build_policy(cfg: dict[str, Any]) -> KStepPolicy:
@@ -33,20 +39,37 @@ def build_policy(cfg: dict[str, Any]) -> KStepPolicy:
 
 
 class Trainer:
-    """Holds the state of one run; ``iteration()`` advances it by one PPO iteration."""
+    """Holds the state of one run; ``iteration()`` advances it by one PPO iteration.
 
-    def __init__(self, cfg: dict[str, Any]) -> None:
+    ``demos`` (a demo-seeded run, config key ``demos``): a ``fresh`` trainer starts its policy
+    from them (``lfd/seeding.py``; ``demo_report`` says what that did), a restored one needs
+    them for the demo term. The observation normaliser of such a run is the demos' and stays
+    fixed: the cloned actor was fitted to that scaling, and a normaliser that drifts towards
+    the states of the first noisy rollouts took a cloned assembly policy from 1.0 to 0.0
+    deterministic success in four iterations without a single actor update.
+    """
+
+    def __init__(
+        self, cfg: dict[str, Any], demos: DemoSet | None = None, fresh: bool = True
+    ) -> None:
         self.cfg = cfg
         self.schedule = Schedule.of(cfg)
         self.settings = PPOSettings.of(cfg)
         self.policy = build_policy(cfg)
+        self.norm = RunningNorm(OBS_DIM) if cfg["normalize_obs"] else None
+        self.cloning = cloning_data(demos, self.policy.rollout) if demos is not None else None
+        self.demo_report: dict[str, Any] | None = None
+        if demos is not None and fresh:
+            self.demo_report = start_from_demos(self.policy, self.norm, demos, self.cloning, cfg)
+        # a cloned policy's noise is small, so the same parameter step moves it much further
+        # in KL: a demo-seeded run takes smaller steps (docs/method.md)
+        scale = cfg["demo_lr_scale"] if demos is not None else 1.0
         self.optimizer = make_optimizer(
             self.policy,
-            self.settings.learning_rate,
-            self.settings.lds_learning_rate,
+            self.settings.learning_rate * scale,
+            self.settings.lds_learning_rate * scale,
             self.settings.grad_clip,
         )
-        self.norm = RunningNorm(OBS_DIM) if cfg["normalize_obs"] else None
         self.generator = torch.Generator().manual_seed(cfg["seed"] + 1)
         self.envs = EnvBatch(cfg["task"], cfg["num_envs"], cfg["seed"], stream=0, env=cfg["env"])
         self.eval_envs: EnvBatch | None = None
@@ -104,6 +127,7 @@ class Trainer:
                 episode=it * sched.rounds + r,
                 episode_length=cfg["episode_length"],
                 gamma=self.settings.gamma,
+                update_norm=self.cloning is None,  # a cloned actor keeps the demos' scaling
                 record_steps=self.per_step_credit,
             )
             for r in range(sched.rounds)
@@ -112,6 +136,8 @@ class Trainer:
         batch = Batch.from_rounds(
             rounds, self.settings.gamma, self.settings.gae_lambda, self.values_of
         )
+        warm_up = self.cloning is not None and it < cfg["critic_warmup"]
+        self.optimizer.hold(self.actor_parameters() if warm_up else None)
         stats = ppo_update(
             self.policy,
             self.optimizer,
@@ -120,6 +146,8 @@ class Trainer:
             self.loss,
             self.generator,
             self.compiled_step,
+            self.demo_term(it),
+            cfg["demo_target_kl"] if self.cloning is not None and not warm_up else 0.0,
         )
         update_time = time.perf_counter() - t_update
         train_time = time.perf_counter() - start
@@ -147,6 +175,27 @@ class Trainer:
             "inference_time_s": round(sum(r.timing["inference"] for r in rounds), 4),
             "update_time_s": round(update_time, 4),
         }
+
+    def actor_parameters(self) -> list[torch.nn.Parameter]:
+        """Every parameter but the critic's (held during a demo-seeded run's critic warm-up,
+        while Adam's moments learn the actor's gradient scale, so that its first steps are not
+        the full-size sign steps of fresh moments)."""
+        critic = {id(p) for p in self.policy.critic.parameters()}
+        return [p for p in self.policy.parameters() if id(p) not in critic]
+
+    def demo_term(self, iteration: int) -> DemoTerm | None:
+        """The demo term of ``iteration``: weight demo_coef · demo_decay^i, i counted from the
+        first update of the actor; None without demos, or once the weight is below
+        ``DEMO_TERM_FLOOR`` of its start."""
+        cfg = self.cfg
+        if self.cloning is None or not cfg["demo_coef"]:
+            return None
+        decay = cfg["demo_decay"] ** max(0, iteration - cfg["critic_warmup"])
+        if decay < DEMO_TERM_FLOOR:
+            return None
+        raw = self.cloning.obs
+        obs = torch.as_tensor(self.norm(raw) if self.norm else raw, dtype=torch.float32)
+        return DemoTerm(self.cloning, obs, cfg["demo_coef"] * decay)
 
     def check_finite(self, stats: dict[str, float], iteration: int) -> None:
         """Stop a run whose losses or parameters turned NaN or infinite, before MuJoCo sees

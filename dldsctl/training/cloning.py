@@ -1,0 +1,109 @@
+"""Behaviour cloning through a policy's own action parameterisation (demo-seeded runs).
+
+At every step t of a demo the policy's mean of k actions (for dLDS: goals, residual and grab
+through the LDS rollout of its units) is regressed on the expert's next k actions a_t … a_{t+k−1}
+(those past the episode's end masked out). The same loss, weighted and decaying over the PPO
+iterations, is the demonstration term of the actor loss (DAPG-style: Rajeswaran et al. 2018
+add demo state-action pairs to the policy gradient with a weight λ₀ λ₁ⁱ).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from dldsctl.env.metaworld import HAND
+from dldsctl.lfd.demos import DemoSet
+from dldsctl.training.policies.base import KStepPolicy
+
+#: Adam learning rate and minibatch size of the behaviour-cloning pre-training.
+BC_LEARNING_RATE = 1e-3
+BC_MINIBATCH = 64
+
+
+@dataclass
+class CloningData:
+    """Every demo step as a training sample: its state, the expert's next k actions."""
+
+    obs: np.ndarray  # (N, obs_dim) raw observations
+    hand: Tensor  # (N, 3)
+    step: Tensor  # (N,) episode step
+    targets: Tensor  # (N, k, 4) the expert's actions from this step on
+    mask: Tensor  # (N, k) 1 where that action exists (before the episode's end)
+
+    def __len__(self) -> int:
+        return self.obs.shape[0]
+
+    def select(self, index: Tensor, obs: Tensor) -> tuple[Tensor, ...]:
+        """The samples ``index``, with ``obs`` (all samples, normalised) indexed alike."""
+        return obs[index], self.hand[index], self.step[index], self.targets[index], self.mask[index]
+
+
+def cloning_data(demos: DemoSet, k: int) -> CloningData:
+    """Samples of every step of every demo for a policy of k actions per decision."""
+    episodes, steps = demos.actions.shape[:2]
+    padded = np.concatenate([demos.actions, np.zeros((episodes, k - 1, 4))], axis=1)
+    windows = np.stack([padded[:, i : i + steps] for i in range(k)], axis=2)  # (E, T, k, 4)
+    mask = (np.arange(steps)[:, None] + np.arange(k)[None, :]) < steps  # (T, k)
+    obs = demos.obs[:, :steps].reshape(episodes * steps, -1)
+    return CloningData(
+        obs=obs,
+        hand=torch.as_tensor(obs[:, HAND], dtype=torch.float32),
+        step=torch.as_tensor(np.tile(np.arange(steps), episodes), dtype=torch.float32),
+        targets=torch.as_tensor(windows.reshape(episodes * steps, k, 4), dtype=torch.float32),
+        mask=torch.as_tensor(np.tile(mask, (episodes, 1)), dtype=torch.float32),
+    )
+
+
+def cloning_loss(
+    policy: KStepPolicy, obs: Tensor, hand: Tensor, step: Tensor, targets: Tensor, mask: Tensor
+) -> Tensor:
+    """Mean squared error of the policy's mean actions against the expert's, over the existing
+    actions' 4 numbers (action units: 1 is Metaworld's full action)."""
+    err = (policy.mean_actions(obs, hand, step) - targets) ** 2
+    return (err.sum(-1) * mask).sum() / (4 * mask.sum())
+
+
+def demo_nll(
+    policy: KStepPolicy,
+    obs: Tensor,
+    hand: Tensor,
+    step: Tensor,
+    targets: Tensor,
+    mask: Tensor,
+) -> Tensor:
+    """The demo term of the actor loss: −log π(a_demo | s) per applied action up to a constant,
+    with the noise held fixed (detached), so that it pulls the mean toward the expert's on the
+    scale of PPO's own log-probability gradients without collapsing the exploration noise."""
+    z = (policy.mean_actions(obs, hand, step) - targets) * torch.exp(-policy.log_std.detach())
+    return (0.5 * (z**2).sum(-1) * mask).sum() / mask.sum()
+
+
+def clone(
+    policy: KStepPolicy, data: CloningData, obs: Tensor, epochs: int, seed: int
+) -> list[float]:
+    """Pre-train the actor network (not the LDS units, the noise or the critic) on the demos
+    by ``cloning_loss``; ``obs`` are the samples' normalised observations. Returns the loss of
+    each epoch (mean over its minibatches)."""
+    lds = {id(p) for p in policy.lds_parameters()}
+    params = [p for p in policy.actor.parameters() if id(p) not in lds]
+    optimiser = torch.optim.Adam(params, lr=BC_LEARNING_RATE)
+    generator = torch.Generator().manual_seed(seed + 2)
+    losses = []
+    for _ in range(epochs):
+        order = torch.randperm(len(data), generator=generator)
+        total = []
+        for start in range(0, len(data), BC_MINIBATCH):
+            batch = data.select(order[start : start + BC_MINIBATCH], obs)
+            loss = cloning_loss(policy, *batch)
+            optimiser.zero_grad()
+            loss.backward()
+            optimiser.step()
+            total.append(float(loss.detach()))
+        losses.append(float(np.mean(total)))
+    for p in policy.parameters():
+        p.grad = None
+    return losses

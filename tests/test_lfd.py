@@ -1,0 +1,181 @@
+"""Learning from demonstration feeding RL: demo files, the rollout fit, demo-seeded runs."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from helpers import TINY, dldsctl, metrics_without_clock
+
+from dldsctl.env.metaworld import EnvBatch
+from dldsctl.lfd.demos import DemoSet, record_demos
+from dldsctl.lfd.fitting import extract
+from dldsctl.lfd.seeding import fit_demo_units, seed_units
+from dldsctl.runs.config import resolve_config
+from dldsctl.training.cloning import clone, cloning_data
+from dldsctl.training.sampler import RunningNorm, collect_round
+from dldsctl.training.trainer import build_policy
+
+
+@pytest.fixture(scope="module")
+def assembly_demos() -> DemoSet:
+    return record_demos("assembly-v3", seed=0, episodes=10, steps=100)
+
+
+def test_demos_hold_what_rl_needs_on_their_own_goal_stream(assembly_demos):
+    d = assembly_demos
+    assert d.obs.shape == (10, 101, 39) and d.actions.shape == (10, 100, 4)
+    assert d.rewards.shape == d.success.shape == (10, 100)
+    assert np.abs(d.actions).max() <= 1.0
+    assert all(s is not None and s <= 100 for s in d.success_steps())  # the expert solves it
+    # the demo stream's goals are not the training stream's first episodes
+    train = EnvBatch("assembly-v3", 1, 0, stream=0)
+    assert not np.array_equal(train.reset(0)[0], d.obs[0, 0])
+
+
+def test_rollout_fit_halves_the_open_loop_error_at_a_similar_one_step_error(assembly_demos):
+    hand = list(assembly_demos.hand)
+    one = extract(hand, "demos", 3, "equal", 200, 1.0, loss="one-step")
+    roll = extract(hand, "demos", 3, "equal", 200, 1.0, loss="rollout")
+    assert roll.total_rollout_mse() <= 0.5 * one.total_rollout_mse()
+    assert roll.total_one_step_mse() <= 1.5 * one.total_one_step_mse()
+    # jointly: one unit per segment, each demo's segment with its own goal
+    assert roll.units[0].goals.shape == (10, 3)
+    np.testing.assert_allclose(roll.units[2].goals, assembly_demos.hand[:, -1])
+
+
+def test_seeding_gives_the_policy_the_units_of_the_fit(assembly_demos):
+    cfg = resolve_config("dlds", "assembly-v2", 0, 5000, {})
+    policy = build_policy(cfg)
+    fits = seed_units(policy, assembly_demos)
+    expected = fit_demo_units(assembly_demos, 3)
+    r = policy.lds_matrices().detach().numpy()
+    for j in range(3):
+        np.testing.assert_allclose(r[j], fits[j].r, atol=1e-6)
+        np.testing.assert_allclose(r[j], expected[j].r, atol=1e-6)  # the fit is deterministic
+    # Eq. 15 segments: unit j covers steps j·T/n … (j+1)·T/n
+    assert [(f.start, f.end) for f in fits] == [(0, 34), (34, 67), (67, 100)]
+
+
+def test_a_cloned_dlds_policy_does_what_the_expert_does(assembly_demos):
+    """The mean of a cloned dLDS policy stays within 0.15 of the expert's actions (RMS over the
+    demo states; a full action is 1, i.e. 1 cm of hand motion per step; before cloning the
+    error is the expert's own action size, ~0.7), and, acting on it, assembles on goals it
+    never saw."""
+    cfg = resolve_config("dlds", "assembly-v2", 0, 5000, {})
+    policy = build_policy(cfg)
+    seed_units(policy, assembly_demos)
+    data = cloning_data(assembly_demos, policy.rollout)
+    norm = RunningNorm(39)
+    norm.update(data.obs)
+    obs = torch.as_tensor(norm(data.obs), dtype=torch.float32)
+
+    def rms() -> float:
+        with torch.no_grad():
+            err = (policy.mean_actions(obs, data.hand, data.step) - data.targets) ** 2
+        return float(((err.sum(-1) * data.mask).sum() / (4 * data.mask.sum())).sqrt())
+
+    before = rms()
+    clone(policy, data, obs, epochs=50, seed=0)
+    assert before > 0.5 and rms() < 0.15
+    envs = EnvBatch("assembly-v3", 10, 0, stream=1)
+    rnd = collect_round(envs, policy, norm, 0, 100, 0.99, deterministic=True, update_norm=False)
+    assert rnd.success.mean() >= 0.7
+
+
+DEMO_RUN = ["--set", "demos=2", "--set", "bc_epochs=3", "--set", "critic_warmup=1", *TINY]
+
+
+def test_a_demo_seeded_run_keeps_its_demos_resumes_and_reruns_exactly(tmp_path):
+    args = ["run", "--algo", "dlds", "--task", "assembly-v2", *DEMO_RUN]
+    full = dldsctl(*args, "--steps", "1500", "--results", str(tmp_path / "full"))
+    assert full.returncode == 0, full.stderr
+    run_dir = next((tmp_path / "full").rglob("metrics.csv")).parent
+    assert run_dir.parent.name.startswith("dlds_") and "demos=2" in run_dir.parent.name
+    report = json.loads((run_dir / "demos.json").read_text())
+    assert report["episodes"] == 2 and len(report["units"]) == 3
+    assert np.load(run_dir / "demos.npz")["actions"].shape == (2, 100, 4)
+    # stopped after 2 iterations and resumed: the same CSV as one uninterrupted run
+    part = dldsctl(*args, "--steps", "1000", "--results", str(tmp_path / "cut"))
+    assert part.returncode == 0, part.stderr
+    more = dldsctl(*args, "--steps", "1500", "--results", str(tmp_path / "cut"))
+    assert more.returncode == 0, more.stderr
+    cut = next((tmp_path / "cut").rglob("metrics.csv"))
+    assert metrics_without_clock(cut) == metrics_without_clock(run_dir / "metrics.csv")
+    again = dldsctl("run", "--from", str(run_dir), "--results", str(tmp_path / "again"))
+    assert again.returncode == 0, again.stderr
+    rerun = next((tmp_path / "again").rglob("metrics.csv"))
+    assert metrics_without_clock(rerun) == metrics_without_clock(run_dir / "metrics.csv")
+
+
+def test_a_demo_file_trains_and_reruns_from_its_run(tmp_path):
+    demo = tmp_path / "d.npz"
+    made = dldsctl("demo", "--task", "reach-v2", "--episodes", "2", "--out", str(demo))
+    assert made.returncode == 0, made.stderr
+    args = ["run", "--algo", "ppo", "--task", "reach-v2", "--steps", "1000", "--demos", str(demo)]
+    first = dldsctl(*args, *DEMO_RUN[2:], "--results", str(tmp_path / "a"))
+    assert first.returncode == 0, first.stderr
+    run_dir = next((tmp_path / "a").rglob("metrics.csv")).parent
+    assert (run_dir / "demos.npz").read_bytes() == demo.read_bytes()
+    again = dldsctl("run", "--from", str(run_dir), "--results", str(tmp_path / "b"))
+    assert again.returncode == 0, again.stderr
+    rerun = next((tmp_path / "b").rglob("metrics.csv"))
+    assert metrics_without_clock(rerun) == metrics_without_clock(run_dir / "metrics.csv")
+
+
+def _demo_file(tmp_path, name: str, **changes) -> str:
+    base = record_demos("reach-v3", 0, 1, 100)
+    arrays = dict(
+        task=np.array("reach-v3"),
+        obs=base.obs,
+        actions=base.actions,
+        rewards=base.rewards,
+        success=base.success,
+    )
+    arrays.update(changes)
+    arrays = {k: v for k, v in arrays.items() if v is not None}
+    path = tmp_path / name
+    np.savez(path, **arrays)
+    return str(path)
+
+
+def test_bad_demo_input_is_one_line_exit_2(tmp_path):
+    run = ["run", "--algo", "dlds", "--steps", "1000", "--results", str(tmp_path / "r")]
+    nan_obs = record_demos("reach-v3", 0, 1, 100).obs.copy()
+    nan_obs[0, 5, 3] = np.nan
+    cases = [
+        (["--task", "reach-v2", "--set", "demos=0"], "demos must be at least 1"),
+        (["--task", "reach-v2", "--set", "demos=-2"], "demos must be at least 1"),
+        (["--task", "push-v2", "--demos", _demo_file(tmp_path, "a.npz")], "demos of reach-v3"),
+        (
+            ["--task", "reach-v2", "--demos", _demo_file(tmp_path, "b.npz", obs=nan_obs[..., :20])],
+            "obs must be",
+        ),
+        (["--task", "reach", "--demos", _demo_file(tmp_path, "c.npz", actions=None)], "actions"),
+        (["--task", "reach", "--demos", _demo_file(tmp_path, "d.npz", obs=nan_obs)], "NaN"),
+        (["--task", "reach", "--set", "demo_file=abc"], "--demos FILE"),
+    ]
+    for extra, message in cases:
+        r = dldsctl(*run, *extra)
+        assert r.returncode == 2, (extra, r.stdout, r.stderr)
+        out = (r.stdout + r.stderr).strip()
+        assert message in out and "Traceback" not in out, (extra, out)
+        assert len(out.splitlines()) == 1, out
+    assert not list((tmp_path / "r").rglob("config.yaml"))
+
+
+def test_extract_reads_a_demo_record_and_reports_both_errors(tmp_path):
+    demo = tmp_path / "d.npz"
+    assert dldsctl("demo", "--task", "reach", "--episodes", "3", "--out", str(demo)).returncode == 0
+    r = dldsctl("extract", str(demo), "--units", "3", "--loss", "rollout", "--out", str(tmp_path))
+    assert r.returncode == 0, r.stderr
+    fit = json.loads((tmp_path / "fit.json").read_text())
+    assert fit["demos"] == 3 and fit["loss"] == "rollout"
+    for unit in fit["units"]:
+        assert len(unit["goals"]) == 3
+        assert unit["rollout_mse"] > 0 and unit["one_step_mse"] > 0
+    assert set(np.load(tmp_path / "fit.npz")) >= {"Q", "Lambda", "R", "left", "lam"}
+    auto = dldsctl("extract", str(demo), "--units", "2", "--segment", "auto")
+    assert auto.returncode == 2 and "--segment auto fits one demo" in auto.stdout + auto.stderr
