@@ -618,14 +618,29 @@ def table_(
     results: ResultsOpt = Path("results"),
     out: FigureOutOpt = None,
     spec: SpecOpt = DEFAULT_FILE,
+    aggregate: Annotated[
+        bool,
+        typer.Option(
+            help="rliable's statistics instead: per task mean and IQM, across tasks IQM and "
+            "optimality gap, P(dLDS improves on each variant), and performance profiles; "
+            "final training success and last evaluation both."
+        ),
+    ] = False,
 ) -> None:
-    """Final success rate per task and variant (mean, IQM, 95% bootstrap CIs) as Markdown + CSV."""
-    from dldsctl.figures.recipes import tabulate
+    """Final success rate per task and variant (mean, IQM, 95% bootstrap CIs) as Markdown + CSV.
 
-    made = tabulate(_figure(fig, profile, spec), profile, results, out or results / "figures")
+    With --aggregate: <fig>-<profile>-aggregate.md/.csv and the performance profiles
+    <fig>-<profile>-profile.png/.pdf/.csv (rliable, 95% stratified-bootstrap CIs).
+    """
+    from dldsctl.figures.recipes import tabulate, tabulate_aggregate
+
+    made = (tabulate_aggregate if aggregate else tabulate)(
+        _figure(fig, profile, spec), profile, results, out or results / "figures"
+    )
     console.print(made.text, markup=False, highlight=False)
     _warn(made.warnings)
-    console.print(f"wrote {made.paths[0]} and .csv")
+    for path in made.paths:
+        console.print(f"wrote {path}")
 
 
 # -- a trained run ----------------------------------------------------------------------------

@@ -240,3 +240,74 @@ def test_a_dry_run_says_what_the_missing_runs_cost(tmp_path):
         app, ["reproduce", "fig5", "--dry-run", "--jobs", "2", "--results", str(tmp_path)]
     )
     assert "about 0 min 24 s with --jobs 2" in r.output  # 13 + 11 on one worker, 13 on the other
+
+
+def test_table_aggregate_gives_rliables_numbers_computed_here_independently(tmp_path):
+    """4 seeds × 2 tasks × 2 variants with known scores; every point estimate is recomputed
+    here by hand (trimmed means, the optimality gap, pairwise comparisons), and every 95%
+    interval holds its estimate."""
+    rng = np.random.default_rng(3)
+    tasks = ["reach-v3", "push-v3"]
+    curves = {}  # (algo, task, seed) -> success rates of 4 iterations
+    for algo in ("ppo", "dlds"):
+        for task in tasks:
+            for seed in range(4):
+                s = list(np.round(rng.uniform(0, 1, 4), 2))
+                curves[(algo, task, seed)] = s
+                write_run(tmp_path, algo, task, seed, s)
+    spec = yaml.safe_load(SPEC.read_text())
+    spec["profiles"]["lite"]["seeds"] = 4
+    spec["figures"]["fig2"]["profiles"] = {"lite": {"tasks": tasks}}
+    spec["figures"]["fig2"]["variants"] = [
+        {"algo": "ppo", "label": "PPO"},
+        {"algo": "dlds", "label": "dLDS"},
+    ]
+    spec_path = tmp_path / "exp.yaml"
+    spec_path.write_text(yaml.safe_dump(spec))
+    args = ["table", "fig2", "--aggregate", "--results", str(tmp_path), "--spec", str(spec_path)]
+    r = runner.invoke(app, args)
+    assert r.exit_code == 0, r.output
+    with open(tmp_path / "figures" / "fig2-lite-aggregate.csv") as f:
+        rows = list(csv.DictReader(f))
+    got = {(x["kind"], x["measure"], x["task"], x["variant"], x["statistic"]): x for x in rows}
+
+    def scores(algo: str, measure: str) -> np.ndarray:  # (runs, tasks)
+        pick = (lambda s: np.mean(s[-3:])) if measure == "train" else (lambda s: s[-1])
+        return np.array([[pick(curves[(algo, t, seed)]) for t in tasks] for seed in range(4)])
+
+    def middle_mean(x: np.ndarray) -> float:  # IQM: drop the lowest and highest quarter
+        x = np.sort(x.ravel())
+        q = len(x) // 4
+        return float(x[q : len(x) - q].mean())
+
+    def p_improve(x: np.ndarray, y: np.ndarray) -> float:
+        per_task = []
+        for j in range(x.shape[1]):
+            a, b = x[:, j][:, None], y[:, j][None, :]
+            per_task.append(((a > b) + 0.5 * (a == b)).mean())
+        return float(np.mean(per_task))
+
+    labels = {"ppo": "PPO", "dlds": "dLDS"}
+    for measure in ("train", "eval"):
+        for algo, label in labels.items():
+            x = scores(algo, measure)
+            expect = {
+                ("aggregate", "all", "iqm"): middle_mean(x),
+                ("aggregate", "all", "optimality_gap"): float(np.mean(1 - np.minimum(x, 1))),
+            }
+            for j, task in enumerate(tasks):
+                expect[("task", task, "mean")] = float(x[:, j].mean())
+                expect[("task", task, "iqm")] = middle_mean(x[:, j])
+            for (kind, task, stat), value in expect.items():
+                row = got[(kind, measure, task, label, stat)]
+                assert float(row["value"]) == pytest.approx(value, abs=1e-9), (measure, kind, stat)
+                assert (
+                    float(row["low"]) <= float(row["value"]) + 1e-12 <= float(row["high"]) + 2e-12
+                )
+        row = got[("improvement", measure, "all", "PPO", "P(dLDS > it)")]
+        expected = p_improve(scores("dlds", measure), scores("ppo", measure))
+        assert float(row["value"]) == pytest.approx(expected, abs=1e-9)
+        assert 0 <= float(row["low"]) <= float(row["value"]) <= float(row["high"]) <= 1
+    for ext in ("png", "pdf", "csv"):
+        assert (tmp_path / "figures" / f"fig2-lite-profile.{ext}").stat().st_size > 1000
+    assert "Probability that dLDS improves" in r.output

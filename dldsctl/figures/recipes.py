@@ -224,3 +224,105 @@ def tabulate(figure: Figure, profile: str, results: Path, out: Path) -> Tabulati
         w.writeheader()
         w.writerows(rows)
     return Tabulation(text, [markdown, table], warnings)
+
+
+AGGREGATE_COLUMNS = ["kind", "measure", "task", "variant", "statistic", "value", "low", "high"]
+
+
+def _reference(figure: Figure) -> str | None:
+    """The variant the others are compared with: the figure's first plain dLDS variant."""
+    plain = [v for v in figure.variants if v.algo == "dlds" and not v.overrides]
+    found = plain or [v for v in figure.variants if v.algo == "dlds"]
+    return found[0].label if found else None
+
+
+def _cell(row: dict | None) -> str:
+    return "–" if row is None else f"{row['value']:.2f} [{row['low']:.2f}, {row['high']:.2f}]"
+
+
+def tabulate_aggregate(figure: Figure, profile: str, results: Path, out: Path) -> Tabulation:
+    """rliable's statistics of a figure (``figures/statistics.py``) as Markdown and CSV
+    (``<fig>-<profile>-aggregate.md/.csv``) and its performance profiles
+    (``<fig>-<profile>-profile.png/.pdf/.csv``). UsageError without finished runs."""
+    from dldsctl.figures import statistics as st
+
+    runs = runs_of(figure, profile, results)
+    labels = [v.label for v in figure.variants]
+    cells = st.load_cells(runs, lambda r: r.variant.label)
+    if not cells:
+        raise UsageError(
+            f"no finished runs of {figure.name} ({profile}) under {results}; "
+            f"make them with: dldsctl reproduce {figure.name} --profile {profile}"
+        )
+    tasks = list(dict.fromkeys(r.address.task for r in runs))
+    scores = st.score_set(cells, tasks, labels)
+    reference = _reference(figure)
+    rows: list[dict] = []
+    for measure in st.MEASURES:
+        rows += st.per_task(scores, measure) + st.across_tasks(scores, measure)
+        if reference is not None:
+            rows += st.improvement(scores, measure, reference)
+    find = {(r["kind"], r["measure"], r["task"], r["variant"], r["statistic"]): r for r in rows}
+    lines = [
+        f"{figure.name} ({profile}): final success, rliable, 95% stratified-bootstrap CIs "
+        f"({st.REPS} resamples), {len(scores.tasks)} task(s) × {scores.runs} run(s)",
+        "",
+        f"train: mean training success of the last {st.TRAIN_TAIL} iterations (the paper's "
+        "fig. 2); eval: the last deterministic evaluation.",
+        "",
+        "| task | variant | train mean | train IQM | eval mean | eval IQM |",
+        "|---|---|---|---|---|---|",
+    ]
+    for task in scores.tasks:
+        for v in labels:
+            got = [find.get(("task", m, task, v, s)) for m in st.MEASURES for s in ("mean", "iqm")]
+            lines.append(f"| {task} | {v} | " + " | ".join(_cell(g) for g in got) + " |")
+    lines += [
+        "",
+        f"Across the {len(scores.tasks)} tasks:",
+        "",
+        "| variant | train IQM | train optimality gap | eval IQM | eval optimality gap |",
+        "|---|---|---|---|---|",
+    ]
+    for v in labels:
+        got = [
+            find.get(("aggregate", m, "all", v, s))
+            for m in st.MEASURES
+            for s in ("iqm", "optimality_gap")
+        ]
+        lines.append(f"| {v} | " + " | ".join(_cell(g) for g in got) + " |")
+    if reference is not None:
+        lines += [
+            "",
+            f"Probability that {reference} improves on each variant (over tasks and runs):",
+            "",
+            "| variant | train | eval |",
+            "|---|---|---|",
+        ]
+        for v in labels:
+            if v == reference:
+                continue
+            got = [
+                find.get(("improvement", m, "all", v, f"P({reference} > it)")) for m in st.MEASURES
+            ]
+            lines.append(f"| {v} | " + " | ".join(_cell(g) for g in got) + " |")
+    lines += [""] + [f"note: {n}" for n in scores.notes]
+    text = "\n".join(lines).rstrip()
+    folder = ensure_writable_dir(out, "output directory ")
+    stem = folder / f"{figure.name}-{profile}-aggregate"
+    markdown, table = stem.with_suffix(".md"), stem.with_suffix(".csv")
+    markdown.write_text(text + "\n")
+    with open(table, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=AGGREGATE_COLUMNS)
+        w.writeheader()
+        w.writerows(rows)
+    profile_stem = folder / f"{figure.name}-{profile}-profile"
+    plots, profile_rows = st.write_profile_plot(
+        scores, profile_stem, f"{figure.title}: performance profiles ({profile})"
+    )
+    profile_csv = profile_stem.with_suffix(".csv")
+    with open(profile_csv, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["measure", "variant", "tau", "fraction", "low", "high"])
+        w.writerows(profile_rows)
+    return Tabulation(text, [markdown, table, *plots, profile_csv], [])

@@ -1,0 +1,231 @@
+"""The field's statistics over a figure's runs, with rliable (Agarwal et al. 2021): per task the
+final success's mean and IQM, across tasks the aggregate IQM and optimality gap, the
+probability that one variant improves on another (all with 95% stratified-bootstrap CIs), and
+performance profiles.
+
+"Final" has two readings, both reported: ``train``, the training success rate of the last
+``TRAIN_TAIL`` iterations (what the paper's fig. 2 plots), and ``eval``, the run's last
+deterministic evaluation.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from dldsctl.errors import UsageError
+from dldsctl.figures import aggregate as res
+from dldsctl.runs import store
+
+#: Iterations whose training success rates make a run's final training success (150 episodes
+#: at the default schedule of 50 episodes an iteration).
+TRAIN_TAIL = 3
+#: Bootstrap resamples of every interval (rliable's default is 50,000; 2,000 keep a figure of
+#: 105 runs within seconds, and the intervals move in the third digit).
+REPS = 2000
+#: The two readings of "final".
+MEASURES = ("train", "eval")
+#: Thresholds τ of the performance profiles.
+TAUS = np.linspace(0.0, 1.0, 41)
+
+
+def final_scores(frame: pd.DataFrame) -> dict[str, float]:
+    """A finished run's final training success (mean of the last ``TRAIN_TAIL`` iterations)
+    and its last deterministic evaluation (absent when it never evaluated)."""
+    out = {"train": float(frame["success_rate"].tail(TRAIN_TAIL).mean())}
+    evaluated = frame["eval_success_rate"].dropna()
+    if len(evaluated):
+        out["eval"] = float(evaluated.iloc[-1])
+    return out
+
+
+@dataclass
+class ScoreSet:
+    """Final scores of a figure's finished runs: ``scores[measure][variant]`` is a (runs,
+    tasks) matrix over ``tasks``, the same number of runs in every cell; ``notes`` says what
+    was left out to make it rectangular."""
+
+    tasks: list[str]
+    variants: list[str]
+    scores: dict[str, dict[str, np.ndarray]]
+    runs: int
+    notes: list[str] = field(default_factory=list)
+
+
+def score_set(cells: dict[tuple[str, str], list[dict[str, float]]], tasks, variants) -> ScoreSet:
+    """``cells[(task, variant)]``: the final scores of that cell's finished runs, in seed order.
+
+    Only tasks where every variant has a run enter; every cell gives its first r runs, r the
+    fewest runs of any cell there (rliable's stratified bootstrap resamples runs per task).
+    """
+    notes = []
+    kept = [t for t in tasks if all(cells.get((t, v)) for v in variants)]
+    for t in tasks:
+        if t not in kept:
+            notes.append(f"{t}: left out of the aggregate (a variant has no finished run)")
+    if not kept:
+        raise UsageError("no task where every variant has a finished run; nothing to aggregate")
+    runs = min(len(cells[(t, v)]) for t in kept for v in variants)
+    for t in kept:
+        for v in variants:
+            extra = len(cells[(t, v)]) - runs
+            if extra:
+                notes.append(f"{t} / {v}: {extra} run(s) beyond the {runs} of every cell left out")
+    scores: dict[str, dict[str, np.ndarray]] = {m: {} for m in MEASURES}
+    for m in MEASURES:
+        for v in variants:
+            columns = []
+            for t in kept:
+                values = [run.get(m, np.nan) for run in cells[(t, v)][:runs]]
+                columns.append(values)
+            matrix = np.array(columns, dtype=float).T  # (runs, tasks)
+            if np.isnan(matrix).any():
+                notes.append(f"{m}: {v} has runs without an evaluation; {m} left out for it")
+                continue
+            scores[m][v] = matrix
+    return ScoreSet(kept, list(variants), scores, runs, notes)
+
+
+def interval(score_dict: dict[str, np.ndarray], func, seed: int = 0) -> dict[str, tuple]:
+    """rliable's point estimate and 95% stratified-bootstrap interval of ``func`` per key."""
+    from rliable import library as rly
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", "random_state is deprecated", FutureWarning)
+        points, cis = rly.get_interval_estimates(
+            score_dict, func, reps=REPS, random_state=np.random.RandomState(seed)
+        )
+    return {k: (np.atleast_1d(points[k]), cis[k]) for k in score_dict}
+
+
+def per_task(scores: ScoreSet, measure: str) -> list[dict]:
+    """Per task and variant: mean and IQM of the final scores with 95% bootstrap CIs."""
+    from rliable import metrics
+
+    rows = []
+    for j, task in enumerate(scores.tasks):
+        single = {v: m[:, j : j + 1] for v, m in scores.scores[measure].items()}
+        if not single:
+            continue
+        both = interval(
+            single, lambda x: np.array([metrics.aggregate_mean(x), metrics.aggregate_iqm(x)])
+        )
+        for v, (point, ci) in both.items():
+            rows.append(_row("task", measure, task, v, "mean", (point[:1], ci[:, :1])))
+            rows.append(_row("task", measure, task, v, "iqm", (point[1:], ci[:, 1:])))
+    return rows
+
+
+def across_tasks(scores: ScoreSet, measure: str) -> list[dict]:
+    """Per variant over all tasks: the aggregate IQM and optimality gap with 95% CIs."""
+    from rliable import metrics
+
+    found = scores.scores[measure]
+    if not found:
+        return []
+    both = interval(
+        found,
+        lambda x: np.array([metrics.aggregate_iqm(x), metrics.aggregate_optimality_gap(x)]),
+    )
+    rows = []
+    for v, (point, ci) in both.items():
+        rows.append(_row("aggregate", measure, "all", v, "iqm", (point[:1], ci[:, :1])))
+        rows.append(_row("aggregate", measure, "all", v, "optimality_gap", (point[1:], ci[:, 1:])))
+    return rows
+
+
+def improvement(scores: ScoreSet, measure: str, reference: str) -> list[dict]:
+    """P(reference > baseline) over tasks with 95% CIs, for every other variant."""
+    from rliable import metrics
+
+    found = scores.scores[measure]
+    if reference not in found:
+        return []
+    pairs = {v: (found[reference], found[v]) for v in found if v != reference}
+    if not pairs:
+        return []
+    est = interval(pairs, metrics.probability_of_improvement)
+    return [_row("improvement", measure, "all", v, f"P({reference} > it)", est[v]) for v in pairs]
+
+
+def _row(kind: str, measure: str, task: str, variant: str, statistic: str, estimate) -> dict:
+    point, ci = estimate
+    return {
+        "kind": kind,
+        "measure": measure,
+        "task": task,
+        "variant": variant,
+        "statistic": statistic,
+        "value": float(np.ravel(point)[0]),
+        "low": float(np.ravel(ci[0])[0]),
+        "high": float(np.ravel(ci[1])[0]),
+    }
+
+
+def profiles(scores: ScoreSet, measure: str) -> tuple[dict, dict]:
+    """rliable's performance profiles (fraction of runs with final score > τ, τ in ``TAUS``)
+    with 95% CIs; the bootstrap's global NumPy seed is set and restored around it."""
+    from rliable import library as rly
+
+    found = scores.scores[measure]
+    state = np.random.get_state()
+    np.random.seed(0)
+    try:
+        return rly.create_performance_profile(found, TAUS, reps=REPS)
+    finally:
+        np.random.set_state(state)
+
+
+def load_cells(runs, variants_of) -> dict[tuple[str, str], list[dict[str, float]]]:
+    """Final scores of every finished run, grouped by (task, variant label)."""
+    cells: dict[tuple[str, str], list[dict[str, float]]] = {}
+    for r in runs:
+        frame = res.load_metrics(r.directory)
+        if frame is None or store.run_state(r.directory) != "done":
+            continue
+        cells.setdefault((r.address.task, variants_of(r)), []).append(final_scores(frame))
+    return cells
+
+
+def write_profile_plot(scores: ScoreSet, stem: Path, title: str) -> tuple[list[Path], list[list]]:
+    """The performance profiles of both measures side by side (PNG, PDF); returns the paths and
+    the CSV rows (measure, variant, tau, fraction, low, high)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(MEASURES), figsize=(11, 4), sharey=True)
+    rows = []
+    colors = plt.get_cmap("tab10")
+    for ax, measure in zip(axes, MEASURES, strict=True):
+        if not scores.scores[measure]:
+            ax.set_title(f"{measure}: no runs")
+            continue
+        points, cis = profiles(scores, measure)
+        for i, v in enumerate(scores.variants):
+            if v not in points:
+                continue
+            ax.plot(TAUS, points[v], color=colors(i % 10), label=v)
+            ax.fill_between(TAUS, cis[v][0], cis[v][1], color=colors(i % 10), alpha=0.15)
+            rows += [
+                [measure, v, float(t), float(p), float(lo), float(hi)]
+                for t, p, lo, hi in zip(TAUS, points[v], cis[v][0], cis[v][1], strict=True)
+            ]
+        label = "final training success" if measure == "train" else "last evaluation success"
+        ax.set_title(f"{label} ({len(scores.tasks)} tasks × {scores.runs} runs)")
+        ax.set_xlabel("τ")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("fraction of runs with final score > τ")
+    axes[0].legend(fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    paths = [stem.with_suffix(".png"), stem.with_suffix(".pdf")]
+    for p in paths:
+        fig.savefig(p, dpi=120)
+    plt.close(fig)
+    return paths, rows
