@@ -306,7 +306,14 @@ def tabulate_aggregate(figure: Figure, profile: str, results: Path, out: Path) -
                 find.get(("improvement", m, "all", v, f"P({reference} > it)")) for m in st.MEASURES
             ]
             lines.append(f"| {v} | " + " | ".join(_cell(g) for g in got) + " |")
-    lines += [""] + [f"note: {n}" for n in scores.notes]
+    notes = list(scores.notes)
+    if scores.runs < 4:
+        notes.append(
+            f"with {scores.runs} runs a task, a task's IQM is its mean (a 25% trim of "
+            f"{scores.runs} runs removes none); across tasks it trims "
+            f"{len(scores.tasks) * scores.runs} runs"
+        )
+    lines += [""] + [f"note: {n}" for n in notes]
     text = "\n".join(lines).rstrip()
     folder = ensure_writable_dir(out, "output directory ")
     stem = folder / f"{figure.name}-{profile}-aggregate"
