@@ -59,16 +59,22 @@ class ScoreSet:
 def score_set(cells: dict[tuple[str, str], list[dict[str, float]]], tasks, variants) -> ScoreSet:
     """``cells[(task, variant)]``: the final scores of that cell's finished runs, in seed order.
 
-    Only tasks where every variant has a run enter; every cell gives its first r runs, r the
-    fewest runs of any cell there (rliable's stratified bootstrap resamples runs per task).
+    rliable's stratified bootstrap resamples runs per task, so every cell must give the same
+    number of runs r: the most that any cell has, where tasks with a cell short of it are left
+    out (a figure still being run), or, when no task would stay, the fewest of any cell.
     """
     notes = []
-    kept = [t for t in tasks if all(cells.get((t, v)) for v in variants)]
+    complete = [t for t in tasks if all(cells.get((t, v)) for v in variants)]
+    if not complete:
+        raise UsageError("no task where every variant has a finished run; nothing to aggregate")
+    most = max(len(cells[(t, v)]) for t in complete for v in variants)
+    kept = [t for t in complete if all(len(cells[(t, v)]) >= most for v in variants)]
+    if not kept:
+        kept = complete
     for t in tasks:
         if t not in kept:
-            notes.append(f"{t}: left out of the aggregate (a variant has no finished run)")
-    if not kept:
-        raise UsageError("no task where every variant has a finished run; nothing to aggregate")
+            reason = "a variant has no finished run" if t not in complete else "runs unfinished"
+            notes.append(f"{t}: left out of the aggregate ({reason})")
     runs = min(len(cells[(t, v)]) for t in kept for v in variants)
     for t in kept:
         for v in variants:
