@@ -311,3 +311,16 @@ def test_table_aggregate_gives_rliables_numbers_computed_here_independently(tmp_
     for ext in ("png", "pdf", "csv"):
         assert (tmp_path / "figures" / f"fig2-lite-profile.{ext}").stat().st_size > 1000
     assert "Probability that dLDS improves" in r.output
+
+
+def test_a_task_still_being_run_is_left_out_of_the_aggregate_not_shrinking_the_others():
+    from dldsctl.figures.statistics import score_set
+
+    run = {"train": 0.5, "eval": 1.0}
+    cells = {("a", "PPO"): [run] * 3, ("a", "dLDS"): [run] * 3}
+    cells.update({("b", "PPO"): [run] * 3, ("b", "dLDS"): [run] * 2})
+    scores = score_set(cells, ["a", "b", "c"], ["PPO", "dLDS"])
+    assert scores.tasks == ["a"] and scores.runs == 3
+    assert scores.scores["train"]["dLDS"].shape == (3, 1)
+    assert any("b: left out" in n and "unfinished" in n for n in scores.notes)
+    assert any("c: left out" in n and "no finished run" in n for n in scores.notes)
