@@ -51,10 +51,6 @@ class DemoSet:
     def episodes(self) -> int:
         return self.obs.shape[0]
 
-    @property
-    def steps(self) -> int:
-        return self.actions.shape[1]
-
     def success_steps(self) -> list[int | None]:
         """The step (1-based) of each episode's first success, or None."""
         return [int(np.argmax(s)) + 1 if s.any() else None for s in self.success]

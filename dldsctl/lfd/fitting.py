@@ -50,9 +50,6 @@ class Extraction:
         u, (a, b) = self.units[j], self.segments[demo][j]
         return lds.open_loop_rollout(u.r, self.ys[demo][a], u.goals[demo], b - a)
 
-    def rollout_mse(self, j: int) -> float:
-        return self.units[j].rollout_mse
-
     def _total(self, errors: list[float]) -> float:
         counts = [sum(len(p) - 1 for p in self.pieces(j)) for j in range(len(self.units))]
         return sum(e * c for e, c in zip(errors, counts, strict=True)) / sum(counts)
