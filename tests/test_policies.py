@@ -83,6 +83,30 @@ def test_eigenvalues_stay_in_range_after_training_steps():
     assert (eig.real < 0).all() and (eig.real > -1).all()
 
 
+def test_a_kl_target_stops_the_update_at_the_first_minibatch_past_it():
+    policy, cfg = policy_for("dlds")
+    ppo = PPOSettings.of({**cfg, "epochs": 3, "minibatches": 4})
+    loss = LossSettings.of(ppo, per_step=False)
+    steps = {}
+    for target in (0.0, 1e-12):
+        torch.manual_seed(0)
+        policy, cfg = policy_for("dlds")
+        opt = make_optimizer(policy, 3e-4, 1e-3)
+        ppo_update(
+            policy,
+            opt,
+            fake_batch(policy),
+            ppo,
+            loss,
+            torch.Generator().manual_seed(0),
+            target_kl=target,
+        )
+        steps[target] = opt.steps
+    # no target: every minibatch of every epoch; a tiny one: the first minibatch (KL 0 before
+    # any step) and the second, whose KL after one step is past it
+    assert steps == {0.0: 3 * 4, 1e-12: 2}
+
+
 def test_the_lds_learning_rate_is_a_separate_group():
     policy, cfg = policy_for("dlds")
     opt = make_optimizer(policy, cfg["learning_rate"], cfg["lds_learning_rate"])

@@ -153,6 +153,10 @@ def make_optimizer(
 #: The Batch fields a minibatch loss reads, in ``minibatch_loss``'s argument order.
 LOSS_FIELDS = ("obs", "hand", "step", "actions", "log_probs", "value_obs", "returns")
 
+#: The statistics of ``minibatch_loss``, in the order of its stats tensor.
+STAT_NAMES = ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")
+APPROX_KL = STAT_NAMES.index("approx_kl")
+
 
 @dataclass(frozen=True)
 class LossSettings:
@@ -251,7 +255,10 @@ def ppo_update(
     count, mb = settings.minibatch_shape(size)
     fields = [f for f in Batch.__dataclass_fields__ if getattr(batch, f) is not None]
     stats: list[torch.Tensor] = []
+    kl_exceeded = False
     for _ in range(settings.epochs):
+        if kl_exceeded:
+            break
         order = torch.randperm(size, generator=generator)[: count * mb]
         shuffled = {name: getattr(batch, name)[order] for name in fields}
         mask_all = shuffled["mask"].view(count, mb, -1) if batch.mask is not None else None
@@ -271,11 +278,8 @@ def ppo_update(
                 loss.backward()
                 optimizer.step(settings.max_grad_norm)
                 stats.append(mb_stats)
-            if target_kl and float(stats[-1][3]) > 1.5 * target_kl:
+            if target_kl and float(stats[-1][APPROX_KL]) > 1.5 * target_kl:
+                kl_exceeded = True
                 break
-        else:
-            continue
-        break
-    names = ("policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction")
     means = torch.stack(stats).double().mean(0).tolist()
-    return dict(zip(names, means, strict=True))
+    return dict(zip(STAT_NAMES, means, strict=True))
