@@ -7,16 +7,18 @@ import json
 import numpy as np
 import pytest
 import torch
-from helpers import TINY, dldsctl, metrics_without_clock
+import yaml
+from helpers import TINY, TINY_PPO, dldsctl, metrics_without_clock, tiny_run
 
-from dldsctl.env.metaworld import EnvBatch
+from dldsctl.env.metaworld import HAND, POSITIONS, EnvBatch
 from dldsctl.lfd.demos import DemoSet, record_demos
 from dldsctl.lfd.fitting import extract
 from dldsctl.lfd.seeding import fit_demo_units, seed_units
 from dldsctl.runs.config import resolve_config
-from dldsctl.training.cloning import clone, cloning_data
+from dldsctl.runs.store import read_config
+from dldsctl.training.cloning import clone, cloning_data, shifted
 from dldsctl.training.sampler import RunningNorm, collect_round
-from dldsctl.training.trainer import build_policy
+from dldsctl.training.trainer import Trainer, build_policy
 
 
 @pytest.fixture(scope="module")
@@ -78,11 +80,70 @@ def test_a_cloned_dlds_policy_does_what_the_expert_does(assembly_demos):
         return float(((err.sum(-1) * data.mask).sum() / (4 * data.mask.sum())).sqrt())
 
     before = rms()
-    clone(policy, data, obs, epochs=50, seed=0)
+    clone(policy, data, norm, epochs=50, shift=0.0, seed=0)
     assert before > 0.5 and rms() < 0.15
     envs = EnvBatch("assembly-v3", 10, 0, stream=1)
     rnd = collect_round(envs, policy, norm, 0, 100, 0.99, deterministic=True, update_norm=False)
     assert rnd.success.mean() >= 0.7
+
+
+def test_shifted_demo_samples_move_every_position_together_and_nothing_else(assembly_demos):
+    raw = assembly_demos.obs[:, 5]  # (10, 39): step 5 of every demo
+    offsets = np.random.default_rng(0).uniform(-0.15, 0.15, (10, 2))
+    moved = shifted(raw, offsets)
+    present = [p for p in POSITIONS if np.abs(raw[:, p : p + 3]).sum() > 0]
+    assert 0 in present and 36 in present  # the hand and the goal
+    for p in POSITIONS:
+        expected = raw[:, p : p + 2] + (offsets if p in present else 0)
+        np.testing.assert_array_equal(moved[:, p : p + 2], expected)
+        np.testing.assert_array_equal(moved[:, p + 2], raw[:, p + 2])  # z stays
+    rest = [i for i in range(39) if not any(p <= i < p + 2 for p in POSITIONS)]
+    np.testing.assert_array_equal(moved[:, rest], raw[:, rest])  # quaternions, gripper, z
+    # relative geometry (what the expert's actions depend on) is unchanged
+    np.testing.assert_allclose(moved[:, 36:39] - moved[:, HAND], raw[:, 36:39] - raw[:, HAND])
+
+
+def cloned_success(cfg: dict, demos: DemoSet, episodes: int = 20) -> float:
+    """Deterministic success of the policy a demo-seeded trainer starts PPO with."""
+    trainer = Trainer(cfg, demos, fresh=True)
+    rounds = [
+        collect_round(trainer.envs, trainer.policy, trainer.norm, e, 100, 0.99, True, False)
+        for e in range(episodes // cfg["num_envs"])
+    ]
+    trainer.close()
+    return float(np.concatenate([r.success for r in rounds]).mean())
+
+
+def test_shifted_cloning_generalises_to_goals_the_demos_do_not_show(assembly_demos):
+    """10 demos show 10 goal variations; cloned as recorded for 200 epochs, the dLDS policy
+    succeeds on fewer than half of 20 new ones (it fits the 10), cloned from shifted copies
+    (the default bc_shift) on at least 0.8 (measured: 0.42 and 0.93 on 40)."""
+    base = {"demos": 10, "bc_epochs": 200}
+    plain = resolve_config("dlds", "assembly-v2", 0, 5000, {**base, "bc_shift": 0.0})
+    moved = resolve_config("dlds", "assembly-v2", 0, 5000, base)
+    assert moved["bc_shift"] == 0.15
+    assert cloned_success(plain, assembly_demos) < 0.5
+    assert cloned_success(moved, assembly_demos) >= 0.8
+
+
+def test_demo_keys_change_no_run_from_scratch(tmp_path):
+    """Without demos the demo keys name no variant and do not tell runs apart: a run stored
+    before bc_shift existed (read as 0, with bc_epochs 50) is the run of today's defaults."""
+    assert resolve_config("ppo", "reach-v2", 0, 500, {"bc_shift": 0.3})["variant"] == "ppo"
+    with_demos = resolve_config("ppo", "reach-v2", 0, 500, {"demos": 2, "bc_shift": 0.3})
+    assert with_demos["variant"] == "ppo_bc_shift=0.3_demos=2"
+    first = tiny_run(tmp_path, "--algo ppo --task reach-v2 --steps 500")
+    assert first.returncode == 0, first.stderr
+    run_dir = next(tmp_path.rglob("config.yaml")).parent
+    assert run_dir.parent.name == TINY_PPO
+    stored = yaml.safe_load((run_dir / "config.yaml").read_text())
+    del stored["bc_shift"]
+    stored["bc_epochs"] = 50
+    (run_dir / "config.yaml").write_text(yaml.safe_dump(stored))
+    assert read_config(run_dir)["bc_shift"] == 0.0
+    again = tiny_run(tmp_path, "--algo ppo --task reach-v2 --steps 500 --set bc_epochs=7")
+    assert again.returncode == 0, again.stderr
+    assert "already done, skipped" in again.stdout
 
 
 DEMO_RUN = ["--set", "demos=2", "--set", "bc_epochs=3", "--set", "critic_warmup=1", *TINY]

@@ -39,6 +39,10 @@ FAST_TASKS = PAPER_TASKS
 ACTION_SCALE = 0.01
 #: Observation layout: the hand position is obs[0:3].
 HAND = slice(0, 3)
+#: Where each xyz position of an observation starts: the hand, the two objects (each followed
+#: by its quaternion; all zeros where a task has no second object), the same three of the
+#: previous frame, and the goal.
+POSITIONS = (0, 4, 11, 18, 22, 29, 36)
 OBS_DIM = 39
 ACTION_DIM = 4
 

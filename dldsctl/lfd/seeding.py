@@ -49,14 +49,14 @@ def start_from_demos(
     cfg: dict[str, Any],
 ) -> dict[str, Any]:
     """Everything a demo-seeded run does before PPO: the units from the fit, the normaliser
-    from the demo states, the actor by behaviour cloning, the noise at ``demo_log_std``.
+    from the demo states (as recorded), the actor by behaviour cloning on shifted copies of
+    them (``bc_shift``), the noise at ``demo_log_std``.
     Returns what it did, for the run's demos.json."""
     fits = seed_units(policy, demos)
     if norm is not None:
         norm.update(data.obs)
-    obs = data.obs if norm is None else norm(data.obs)
-    obs_t = torch.as_tensor(obs, dtype=torch.float32)
-    losses = clone(policy, data, obs_t, cfg["bc_epochs"], cfg["seed"])
+    normalise = norm if norm is not None else (lambda raw: raw)
+    losses = clone(policy, data, normalise, cfg["bc_epochs"], cfg["bc_shift"], cfg["seed"])
     with torch.no_grad():
         policy.log_std.fill_(cfg["demo_log_std"])
         if policy.shared_log_std is not None:

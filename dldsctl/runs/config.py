@@ -52,7 +52,8 @@ BASE_DEFAULTS: dict[str, Any] = {
     # expert demos the run records (0: none) or, with `run --demos FILE`, the file's episodes
     "demos": 0,
     "demo_file": "",  # content digest of a `run --demos FILE`, kept in the run as demos.npz
-    "bc_epochs": 50,  # behaviour-cloning epochs over the demos before PPO
+    "bc_epochs": 200,  # behaviour-cloning epochs over the demos before PPO
+    "bc_shift": 0.15,  # metres: cloning moves each demo sample by up to this in x and y
     "demo_log_std": -3.5,  # log-std of the noise a demo-seeded policy starts with
     "demo_lr_scale": 0.1,  # factor on both learning rates of a demo-seeded run
     "critic_warmup": 2,  # first iterations of a demo-seeded run in which only the critic learns
@@ -69,6 +70,26 @@ GRAD_CLIP_CHOICES = ("global", "per-network")
 #: Keys that change how a run is computed but not a number it gives (the fast env step equals
 #: the stock one to the bit): they are stored, but neither name a run nor tell two runs apart.
 EXECUTION_KEYS = ("env",)
+#: Keys that act only in a demo-seeded run: without demos they change nothing, so they neither
+#: name a run nor tell two runs apart (a run from scratch is the same run whatever they say).
+DEMO_KEYS = (
+    "demo_file",
+    "bc_epochs",
+    "bc_shift",
+    "demo_log_std",
+    "demo_lr_scale",
+    "critic_warmup",
+    "demo_coef",
+    "demo_decay",
+    "demo_target_kl",
+)
+
+
+def inert_keys(cfg: dict[str, Any]) -> set[str]:
+    """The keys of a config (or of overrides over the defaults) that change no number it
+    gives: ``EXECUTION_KEYS``, and ``DEMO_KEYS`` without demos."""
+    return {*EXECUTION_KEYS, *(DEMO_KEYS if not cfg.get("demos") else ())}
+
 
 #: What every config key means, one line each (``dldsctl list keys``; docs/store.md's table is
 #: checked against it and the defaults by a test).
@@ -99,6 +120,7 @@ KEY_MEANINGS: dict[str, str] = {
     "demos": "expert demos that seed the run (units fitted, BC, demo term); 0: none",
     "demo_file": "digest of the `run --demos FILE` demos (the run keeps them as demos.npz)",
     "bc_epochs": "behaviour-cloning epochs over the demos before PPO (with demos)",
+    "bc_shift": "metres: cloning moves each demo sample's positions by up to this in x, y",
     "demo_log_std": "log-std of the noise a demo-seeded policy starts with (with demos)",
     "demo_lr_scale": "factor on both learning rates of a demo-seeded run (with demos)",
     "critic_warmup": "first iterations in which only the critic learns (with demos)",
@@ -124,6 +146,7 @@ ADDED_KEYS: dict[str, Any] = {
     "demos": 0,
     "demo_file": "",
     "bc_epochs": 50,
+    "bc_shift": 0.0,
     "demo_log_std": -3.5,
     "demo_lr_scale": 0.1,
     "critic_warmup": 2,
@@ -200,10 +223,11 @@ def format_value(value: Any) -> str:
 
 def variant_name(algo: str, overrides: dict[str, Any], defaults: dict[str, Any]) -> str:
     """Algorithm followed by its non-default overrides, sorted: e.g. ``dlds_units=5``."""
+    inert = inert_keys({**defaults, **overrides})
     parts = [algo] + [
         f"{k}={format_value(v)}"
         for k, v in sorted(overrides.items())
-        if v != defaults.get(k) and k not in EXECUTION_KEYS
+        if v != defaults.get(k) and k not in inert
     ]
     return "_".join(parts)
 
@@ -389,6 +413,8 @@ def _check_demo_keys(cfg: dict[str, Any]) -> None:
             raise UsageError(f"{key} must be a non-negative number, got {cfg[key]}")
     if not 0 <= cfg["demo_decay"] <= 1:
         raise UsageError(f"demo_decay must be in [0, 1], got {cfg['demo_decay']}")
+    if not (math.isfinite(cfg["bc_shift"]) and cfg["bc_shift"] >= 0):
+        raise UsageError(f"bc_shift must be a non-negative number, got {cfg['bc_shift']}")
     if not math.isfinite(cfg["demo_log_std"]):
         raise UsageError(f"demo_log_std must be a finite number, got {cfg['demo_log_std']}")
     digest = cfg["demo_file"]

@@ -30,7 +30,7 @@ from rich.table import Table
 from dldsctl.errors import UsageError
 from dldsctl.runs import store
 from dldsctl.runs.address import RunAddress
-from dldsctl.runs.config import EXECUTION_KEYS
+from dldsctl.runs.config import inert_keys
 from dldsctl.runs.stored_run import load_resumable, train_stored
 from dldsctl.training.settings import Schedule
 
@@ -56,7 +56,7 @@ class Outcome:
 
 
 def _same_run(stored: dict[str, Any], cfg: dict[str, Any]) -> bool:
-    ignore = {"total_steps", "task_requested", *EXECUTION_KEYS}
+    ignore = {"total_steps", "task_requested", *inert_keys(stored), *inert_keys(cfg)}
     return {k: v for k, v in stored.items() if k not in ignore} == {
         k: v for k, v in cfg.items() if k not in ignore
     }

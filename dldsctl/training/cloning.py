@@ -5,17 +5,26 @@ through the LDS rollout of its units) is regressed on the expert's next k action
 (those past the episode's end masked out). The same loss, weighted and decaying over the PPO
 iterations, is the demonstration term of the actor loss (DAPG-style: Rajeswaran et al. 2018
 add demo state-action pairs to the policy gradient with a weight λ₀ λ₁ⁱ).
+
+Ten demos show ten goal variations, and a policy cloned from them alone generalises poorly to
+the others (on push it misses the puck by 5-10 cm). A table-top task is nearly the same task
+moved across the table, so the cloning moves each sample: every position of its observation
+(hand, objects, goal, this frame's and the previous one's) by one random offset in x and y,
+uniform in ±``bc_shift`` metres, the expert's actions unchanged (the actions are
+displacements, and dLDS goals are relative to the hand). The demo term of PPO sees the demos
+as recorded.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 from torch import Tensor
 
-from dldsctl.env.metaworld import HAND
+from dldsctl.env.metaworld import HAND, POSITIONS
 from dldsctl.lfd.demos import DemoSet
 from dldsctl.training.policies.base import KStepPolicy
 
@@ -82,22 +91,48 @@ def demo_nll(
     return (0.5 * (z**2).sum(-1) * mask).sum() / mask.sum()
 
 
+def shifted(raw: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """Observations ``raw`` (B, 39) with every position present (not all zeros) moved by
+    ``offsets`` (B, 2) in x and y."""
+    out = raw.copy()
+    for start in POSITIONS:
+        present = np.abs(raw[:, start : start + 3]).sum(1, keepdims=True) > 0
+        out[:, start : start + 2] += offsets * present
+    return out
+
+
 def clone(
-    policy: KStepPolicy, data: CloningData, obs: Tensor, epochs: int, seed: int
+    policy: KStepPolicy,
+    data: CloningData,
+    normalise: Callable[[np.ndarray], np.ndarray],
+    epochs: int,
+    shift: float,
+    seed: int,
 ) -> list[float]:
     """Pre-train the actor network (not the LDS units, the noise or the critic) on the demos
-    by ``cloning_loss``; ``obs`` are the samples' normalised observations. Returns the loss of
-    each epoch (mean over its minibatches)."""
+    by ``cloning_loss``, each minibatch's samples moved by offsets up to ``shift`` metres
+    (``shifted``; 0: as recorded); ``normalise`` scales raw observations as the policy sees
+    them. Returns the loss of each epoch (mean over its minibatches)."""
     lds = {id(p) for p in policy.lds_parameters()}
     params = [p for p in policy.actor.parameters() if id(p) not in lds]
     optimiser = torch.optim.Adam(params, lr=BC_LEARNING_RATE)
     generator = torch.Generator().manual_seed(seed + 2)
+    obs = torch.as_tensor(normalise(data.obs), dtype=torch.float32)
     losses = []
     for _ in range(epochs):
         order = torch.randperm(len(data), generator=generator)
         total = []
         for start in range(0, len(data), BC_MINIBATCH):
-            batch = data.select(order[start : start + BC_MINIBATCH], obs)
+            index = order[start : start + BC_MINIBATCH]
+            batch = data.select(index, obs)
+            if shift:
+                offsets = (
+                    torch.rand(len(index), 2, generator=generator, dtype=torch.float64) * 2 - 1
+                ) * shift
+                moved = shifted(data.obs[index.numpy()], offsets.numpy())
+                moved_obs = torch.as_tensor(normalise(moved), dtype=torch.float32)
+                moved_hand = torch.as_tensor(moved[:, HAND], dtype=torch.float32)
+                batch = (moved_obs, moved_hand, *batch[2:])
             loss = cloning_loss(policy, *batch)
             optimiser.zero_grad()
             loss.backward()
