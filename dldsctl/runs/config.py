@@ -54,7 +54,7 @@ BASE_DEFAULTS: dict[str, Any] = {
     "demo_file": "",  # content digest of a `run --demos FILE`, kept in the run as demos.npz
     "bc_epochs": 200,  # behaviour-cloning epochs over the demos before PPO
     "bc_shift": 0.15,  # metres: cloning moves each demo sample by up to this in x and y
-    "demo_log_std": -3.5,  # log-std of the noise a demo-seeded policy starts with
+    "demo_log_std": -4.0,  # log-std of the noise a demo-seeded policy starts with
     "demo_lr_scale": 0.1,  # factor on both learning rates of a demo-seeded run
     "critic_warmup": 2,  # first iterations of a demo-seeded run in which only the critic learns
     "demo_coef": 1.0,  # weight of the demo term in the actor loss at the first PPO update
