@@ -5,7 +5,8 @@
 # the defaults, a figure's own `profiles` entry may change tasks, seeds or steps. Runs of one
 # profile live under results/<profile>/<task>/<variant>/seed-<n>/ and are shared between
 # figures: fig7 plots fig2's runs, and the dlds runs (n = 3, k = 5, residual) of fig3-fig6 and
-# fig8-fig9 are fig2's.
+# fig8-fig9 are fig2's. A figure's optional `reference` (a variant's label) is what `dldsctl
+# table FIG --aggregate` compares the other variants with; without it, its first plain dLDS.
 #
 # Profiles:
 #   paper - the paper's scale: 5 seeds, 1M env steps (10,000 episodes of 100 steps) per run.
@@ -175,6 +176,7 @@ figures:
   lfd:
     title: "Learning from 10 demonstrations: dLDS and PPO, from scratch and demo-seeded"
     metric: success_rate
+    reference: "dLDS + 10 demos"  # what `table lfd --aggregate` compares the others with
     tasks: [assembly-v2, push-v2, box-close-v2, bin-picking-v2]
     variants:
       - {algo: ppo, label: PPO}

@@ -156,6 +156,10 @@ def test_shared_runs_have_one_directory(tmp_path):
         ),
         (lambda d: d["profiles"]["lite"].update(seeds="two"), "seeds: expected an integer"),
         (lambda d: d["figures"]["fig7"].update(variants="dlds"), "fig7.variants: expected a list"),
+        (
+            lambda d: d["figures"]["lfd"].update(reference="dLDS + 11 demos"),
+            "lfd.reference: 'dLDS + 11 demos' is not a variant's label",
+        ),
     ],
 )
 def test_validation_errors_name_file_figure_and_key(tmp_path, mutate, message):
@@ -163,7 +167,8 @@ def test_validation_errors_name_file_figure_and_key(tmp_path, mutate, message):
     mutate(doc)
     path = tmp_path / "bad.yaml"
     path.write_text(yaml.safe_dump(doc))
-    fig = message.split(".")[0].split(":")[0] if message.startswith("fig") else "fig2"
+    named = message.split(".")[0].split(":")[0]
+    fig = named if named in doc["figures"] else "fig2"
     r = runner.invoke(
         app, ["reproduce", fig, "--dry-run", "--spec", str(path), "--results", str(tmp_path)]
     )
@@ -311,6 +316,18 @@ def test_table_aggregate_gives_rliables_numbers_computed_here_independently(tmp_
     for ext in ("png", "pdf", "csv"):
         assert (tmp_path / "figures" / f"fig2-lite-profile.{ext}").stat().st_size > 1000
     assert "Probability that dLDS improves" in r.output
+    # a figure's `reference` is the variant compared with the others
+    spec["figures"]["fig2"]["reference"] = "PPO"
+    spec_path.write_text(yaml.safe_dump(spec))
+    r = runner.invoke(app, args)
+    assert r.exit_code == 0, r.output
+    assert "Probability that PPO improves" in r.output
+    with open(tmp_path / "figures" / "fig2-lite-aggregate.csv") as f:
+        rows = {(x["measure"], x["variant"], x["statistic"]): x for x in csv.DictReader(f)}
+    for measure in ("train", "eval"):
+        row = rows[(measure, "dLDS", "P(PPO > it)")]
+        expected = p_improve(scores("ppo", measure), scores("dlds", measure))
+        assert float(row["value"]) == pytest.approx(expected, abs=1e-9)
 
 
 def test_a_task_still_being_run_is_left_out_of_the_aggregate_not_shrinking_the_others():

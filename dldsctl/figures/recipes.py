@@ -230,7 +230,10 @@ AGGREGATE_COLUMNS = ["kind", "measure", "task", "variant", "statistic", "value",
 
 
 def _reference(figure: Figure) -> str | None:
-    """The variant the others are compared with: the figure's first plain dLDS variant."""
+    """The variant the others are compared with: the figure's ``reference``, else its first
+    plain dLDS variant."""
+    if figure.reference is not None:
+        return figure.reference
     plain = [v for v in figure.variants if v.algo == "dlds" and not v.overrides]
     found = plain or [v for v in figure.variants if v.algo == "dlds"]
     return found[0].label if found else None

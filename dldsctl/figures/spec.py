@@ -38,6 +38,9 @@ class Figure:
     variants: list[Variant]
     seeds: int
     steps: int
+    #: the label of the variant the aggregate statistics compare the others with (``None``:
+    #: the figure's first plain dLDS variant)
+    reference: str | None = None
 
     def runs(self, profile: str) -> list[tuple[Variant, RunAddress]]:
         """Every run of the figure, task × variant × seed in that order (its experiment folder
@@ -168,7 +171,13 @@ def resolve_figure(
         }
         variants.append(Variant(algo, overrides, label))
     title = str(fig.get("title", name))
-    return Figure(name, title, metric, tasks, variants, seeds, steps)
+    reference = fig.get("reference")
+    labels = [v.label for v in variants]
+    if reference is not None and reference not in labels:
+        raise SpecError(
+            f"{fw}.reference: '{reference}' is not a variant's label (one of {', '.join(labels)})"
+        )
+    return Figure(name, title, metric, tasks, variants, seeds, steps, reference)
 
 
 def expand(figure: Figure, profile: str, results: Path) -> list[tuple[dict[str, Any], Path]]:
