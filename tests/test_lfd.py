@@ -11,6 +11,7 @@ import yaml
 from helpers import TINY, TINY_PPO, dldsctl, metrics_without_clock, tiny_run
 
 from dldsctl.env.metaworld import HAND, POSITIONS, EnvBatch
+from dldsctl.errors import UsageError
 from dldsctl.lfd.demos import DemoSet, record_demos
 from dldsctl.lfd.fitting import extract
 from dldsctl.lfd.seeding import fit_demo_units, seed_units
@@ -59,6 +60,20 @@ def test_seeding_gives_the_policy_the_units_of_the_fit(assembly_demos):
         np.testing.assert_allclose(r[j], expected[j].r, atol=1e-6)  # the fit is deterministic
     # Eq. 15 segments: unit j covers steps j·T/n … (j+1)·T/n
     assert [(f.start, f.end) for f in fits] == [(0, 34), (34, 67), (67, 100)]
+
+
+def test_seeded_units_move_the_hand_as_the_fit_whatever_the_euler_step(assembly_demos):
+    """A policy of Euler step dt moves the hand by dt · R (y − g) an env step: seeded, its R is
+    the fit's R / dt; a dt too small for the fitted eigenvalues is one line."""
+    fits = fit_demo_units(assembly_demos, 3)
+    policy = build_policy(resolve_config("dlds", "assembly-v2", 0, 5000, {"dt": 2.0}))
+    seed_units(policy, assembly_demos)
+    r = policy.lds_matrices().detach().numpy()
+    for j in range(3):
+        np.testing.assert_allclose(2.0 * r[j], fits[j].r, rtol=1e-5, atol=1e-6)  # float32
+    small = build_policy(resolve_config("dlds", "assembly-v2", 0, 5000, {"dt": 0.01}))
+    with pytest.raises(UsageError, match="dt=0.01: the demos' units contract by up to"):
+        seed_units(small, assembly_demos)
 
 
 def test_a_cloned_dlds_policy_does_what_the_expert_does(assembly_demos):

@@ -12,6 +12,7 @@ from typing import Any
 
 import torch
 
+from dldsctl.errors import UsageError
 from dldsctl.lfd.demos import DemoSet
 from dldsctl.maths import lds
 from dldsctl.maths.unit_fit import UnitFit, fit_pieces
@@ -30,14 +31,30 @@ def fit_demo_units(demos: DemoSet, units: int) -> list[UnitFit]:
 
 def seed_units(policy: KStepPolicy, demos: DemoSet) -> list[UnitFit] | None:
     """Set a policy's global units (Q_j, Λ_j of Eq. 16-17) to the fit of the demos; None for a
-    policy without global units (PPO, NDP, O-LDS)."""
+    policy without global units (PPO, NDP, O-LDS).
+
+    The fit is per env step (y_{t+1} = y_t + R (y_t − g)); a policy of Euler step dt moves the
+    hand by dt · R (y − g) a step (Eq. 18-19), so its units get the fit's R / dt: the same Q,
+    the eigenvalues divided by dt. UsageError when a fitted eigenvalue / dt leaves (−1, 0).
+    """
     eigen = getattr(policy, "eigen", None)
     if eigen is None:
         return None
     fits = fit_demo_units(demos, policy.units)
+    params = {name: torch.stack([torch.as_tensor(f.params[name]) for f in fits]) for name in eigen}
+    if policy.dt != 1:
+        scaled = lds.stable_eigenvalues(params["lam"]) / policy.dt
+        try:
+            params["lam"] = lds.eigen_logits(scaled)
+        except ValueError:
+            fastest = float(-lds.stable_eigenvalues(params["lam"]).min())
+            raise UsageError(
+                f"dt={policy.dt}: the demos' units contract by up to {fastest:.3f} a step, "
+                f"more than a unit of this dt can (use dt of at least {fastest:.3f})"
+            ) from None
     with torch.no_grad():
         for name, tensor in eigen.items():
-            tensor.copy_(torch.stack([torch.as_tensor(f.params[name]) for f in fits]))
+            tensor.copy_(params[name])
     return fits
 
 

@@ -88,6 +88,15 @@ def stable_eigenvalues(lam: Tensor) -> Tensor:
     return -(EIGEN_MARGIN + (1 - 2 * EIGEN_MARGIN) * torch.sigmoid(lam))
 
 
+def eigen_logits(eigenvalues: Tensor) -> Tensor:
+    """The Λ that ``stable_eigenvalues`` maps to ``eigenvalues`` (each in (−1, 0), inside the
+    margin); ValueError where there is none."""
+    rate = (-eigenvalues - EIGEN_MARGIN) / (1 - 2 * EIGEN_MARGIN)
+    if not bool(((rate > 0) & (rate < 1)).all()):
+        raise ValueError("eigenvalues outside (-1, 0) have no Λ")
+    return torch.logit(rate)
+
+
 def lds_matrix(params: EigenParams) -> Tensor:
     """Eq. 10 (and Eq. 17): R = Q · diag(Λ_s) · Q⁻¹ for n units at once, shape (n, m, m)."""
     # With Q = U·S·V: R = U · (S · V Λ_s Vᵀ · S⁻¹) · Uᵀ, the same product in fewer operations
