@@ -316,6 +316,10 @@ def test_table_aggregate_gives_rliables_numbers_computed_here_independently(tmp_
     for ext in ("png", "pdf", "csv"):
         assert (tmp_path / "figures" / f"fig2-lite-profile.{ext}").stat().st_size > 1000
     assert "Probability that dLDS improves" in r.output
+    # the bootstrap is seeded: the same store gives the same intervals, to the bit
+    first = (tmp_path / "figures" / "fig2-lite-aggregate.csv").read_bytes()
+    assert runner.invoke(app, args).exit_code == 0
+    assert (tmp_path / "figures" / "fig2-lite-aggregate.csv").read_bytes() == first
     # a figure's `reference` is the variant compared with the others
     spec["figures"]["fig2"]["reference"] = "PPO"
     spec_path.write_text(yaml.safe_dump(spec))

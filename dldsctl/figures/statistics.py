@@ -11,6 +11,8 @@ deterministic evaluation.
 from __future__ import annotations
 
 import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -96,11 +98,24 @@ def score_set(cells: dict[tuple[str, str], list[dict[str, float]]], tasks, varia
     return ScoreSet(kept, list(variants), scores, runs, notes)
 
 
+@contextmanager
+def global_numpy_seed(seed: int) -> Iterator[None]:
+    """NumPy's global generator seeded with ``seed`` inside, restored after: rliable's
+    stratified bootstrap draws its resamples from it (``np.random.choice``), whatever
+    ``random_state`` it is given, so this is what makes its intervals reproducible."""
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        yield
+    finally:
+        np.random.set_state(state)
+
+
 def interval(score_dict: dict[str, np.ndarray], func, seed: int = 0) -> dict[str, tuple]:
     """rliable's point estimate and 95% stratified-bootstrap interval of ``func`` per key."""
     from rliable import library as rly
 
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), global_numpy_seed(seed):
         warnings.filterwarnings("ignore", "random_state is deprecated", FutureWarning)
         points, cis = rly.get_interval_estimates(
             score_dict, func, reps=REPS, random_state=np.random.RandomState(seed)
@@ -174,16 +189,11 @@ def _row(kind: str, measure: str, task: str, variant: str, statistic: str, estim
 
 def profiles(scores: ScoreSet, measure: str) -> tuple[dict, dict]:
     """rliable's performance profiles (fraction of runs with final score > τ, τ in ``TAUS``)
-    with 95% CIs; the bootstrap's global NumPy seed is set and restored around it."""
+    with 95% CIs (``global_numpy_seed``)."""
     from rliable import library as rly
 
-    found = scores.scores[measure]
-    state = np.random.get_state()
-    np.random.seed(0)
-    try:
-        return rly.create_performance_profile(found, TAUS, reps=REPS)
-    finally:
-        np.random.set_state(state)
+    with global_numpy_seed(0):
+        return rly.create_performance_profile(scores.scores[measure], TAUS, reps=REPS)
 
 
 def load_cells(runs, variants_of) -> dict[tuple[str, str], list[dict[str, float]]]:
