@@ -49,10 +49,16 @@ def plot_figure(
         ax.axis("off")
     fig.suptitle(title)
     fig.tight_layout()
-    paths = [path_stem.with_suffix(".png"), path_stem.with_suffix(".pdf")]
-    for p in paths:  # no creation date: the same runs redraw to the same bytes
+    return save_png_pdf(fig, path_stem, dpi=110)
+
+
+def save_png_pdf(fig, stem: Path, dpi: int) -> list[Path]:
+    """``stem``.png and ``stem``.pdf of ``fig`` (then closed); the PDF without a creation
+    date, so that the same runs redraw to the same bytes."""
+    paths = [stem.with_suffix(".png"), stem.with_suffix(".pdf")]
+    for p in paths:
         metadata = {"CreationDate": None} if p.suffix == ".pdf" else None
-        fig.savefig(p, dpi=110, metadata=metadata)
+        fig.savefig(p, dpi=dpi, metadata=metadata)
     plt.close(fig)
     return paths
 

@@ -215,6 +215,8 @@ def write_profile_plot(scores: ScoreSet, stem: Path, title: str) -> tuple[list[P
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from dldsctl.figures.plots import save_png_pdf
+
     fig, axes = plt.subplots(1, len(MEASURES), figsize=(11, 4), sharey=True)
     rows = []
     colors = plt.get_cmap("tab10")
@@ -240,8 +242,4 @@ def write_profile_plot(scores: ScoreSet, stem: Path, title: str) -> tuple[list[P
     axes[0].legend(fontsize=8)
     fig.suptitle(title)
     fig.tight_layout()
-    paths = [stem.with_suffix(".png"), stem.with_suffix(".pdf")]
-    for p in paths:
-        fig.savefig(p, dpi=120)
-    plt.close(fig)
-    return paths, rows
+    return save_png_pdf(fig, stem, dpi=120), rows
