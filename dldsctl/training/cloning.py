@@ -101,6 +101,21 @@ def shifted(raw: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     return out
 
 
+def _moved(
+    batch: tuple[Tensor, ...],
+    raw: np.ndarray,
+    normalise: Callable[[np.ndarray], np.ndarray],
+    shift: float,
+    generator: torch.Generator,
+) -> tuple[Tensor, ...]:
+    """A cloning batch whose samples (raw observations ``raw``) are ``shifted`` by offsets
+    uniform in ±``shift``: new observations and hand positions, the same steps and actions."""
+    offsets = (torch.rand(len(raw), 2, generator=generator, dtype=torch.float64) * 2 - 1) * shift
+    moved = shifted(raw, offsets.numpy())
+    obs = torch.as_tensor(normalise(moved), dtype=torch.float32)
+    return (obs, torch.as_tensor(moved[:, HAND], dtype=torch.float32), *batch[2:])
+
+
 def clone(
     policy: KStepPolicy,
     data: CloningData,
@@ -126,13 +141,7 @@ def clone(
             index = order[start : start + BC_MINIBATCH]
             batch = data.select(index, obs)
             if shift:
-                offsets = (
-                    torch.rand(len(index), 2, generator=generator, dtype=torch.float64) * 2 - 1
-                ) * shift
-                moved = shifted(data.obs[index.numpy()], offsets.numpy())
-                moved_obs = torch.as_tensor(normalise(moved), dtype=torch.float32)
-                moved_hand = torch.as_tensor(moved[:, HAND], dtype=torch.float32)
-                batch = (moved_obs, moved_hand, *batch[2:])
+                batch = _moved(batch, data.obs[index.numpy()], normalise, shift, generator)
             loss = cloning_loss(policy, *batch)
             optimiser.zero_grad()
             loss.backward()
