@@ -84,7 +84,7 @@ def test_eigenvalues_stay_in_range_after_training_steps():
 
 
 def test_a_kl_target_stops_the_update_at_the_first_minibatch_past_it():
-    policy, cfg = policy_for("dlds")
+    _, cfg = policy_for("dlds")
     ppo = PPOSettings.of({**cfg, "epochs": 3, "minibatches": 4})
     loss = LossSettings.of(ppo, per_step=False)
     steps = {}

@@ -43,11 +43,11 @@ def seed_units(policy: KStepPolicy, demos: DemoSet) -> list[UnitFit] | None:
     fits = fit_demo_units(demos, policy.units)
     params = {name: torch.stack([torch.as_tensor(f.params[name]) for f in fits]) for name in eigen}
     if policy.dt != 1:
-        scaled = lds.stable_eigenvalues(params["lam"]) / policy.dt
+        fitted = lds.stable_eigenvalues(params["lam"])
         try:
-            params["lam"] = lds.eigen_logits(scaled)
+            params["lam"] = lds.eigen_logits(fitted / policy.dt)
         except ValueError:
-            fastest = float(-lds.stable_eigenvalues(params["lam"]).min())
+            fastest = float(-fitted.min())
             raise UsageError(
                 f"dt={policy.dt}: the demos' units contract by up to {fastest:.3f} a step, "
                 f"more than a unit of this dt can (use dt of at least {fastest:.3f})"
