@@ -1,5 +1,6 @@
 """The fast env step (`env: fast`) gives stock Metaworld's numbers to the bit."""
 
+import mujoco
 import numpy as np
 import pytest
 from helpers import TINY, dldsctl, metrics_without_clock
@@ -8,7 +9,9 @@ from scipy.spatial.transform import Rotation
 from dldsctl.env.fast import quat_from_matrix
 from dldsctl.env.metaworld import FAST_TASKS, EnvBatch, expert_policy
 
-NUM_ENVS, EPISODES, LENGTH = 4, 5, 100  # 2,000 env steps per task and policy
+#: 2,000 env steps per task and policy; each env meets a goal variation again, whose hand
+#: reset the fast env restores instead of simulating (``dldsctl.env.fast_reset``).
+NUM_ENVS, EPISODES, LENGTH = 4, (0, 1, 2, 0, 1), 100
 #: Tasks whose step asks whether the gripper's pads touch the object (``touching_main_object``).
 TOUCHING_TASKS = ("push-v3", "soccer-v3")
 
@@ -16,16 +19,21 @@ TOUCHING_TASKS = ("push-v3", "soccer-v3")
 @pytest.mark.parametrize("policy", ["random", "expert"])
 @pytest.mark.parametrize("task", FAST_TASKS)
 def test_fast_and_stock_steps_are_bit_identical(task, policy):
-    """Every output of every env step: observation, reward, flags and the whole info dict."""
+    """Every output of every env step and reset: observation, reward, flags, the whole info
+    dict, and after each reset MuJoCo's integration state (what the next step depends on)."""
     stock = EnvBatch(task, NUM_ENVS, seed=3, env="stock")
     fast = EnvBatch(task, NUM_ENVS, seed=3, env="fast")
     assert type(fast.envs[0]) is not type(stock.envs[0])
     rng = np.random.default_rng(7)
     expert = expert_policy(task)
     successes = touches = 0
-    for episode in range(EPISODES):
+    for episode in EPISODES:
         obs = stock.reset(episode)
         np.testing.assert_array_equal(fast.reset(episode), obs)
+        for a, b in zip(stock.envs, fast.envs, strict=True):
+            np.testing.assert_array_equal(integration_state(b), integration_state(a))
+            for name in ("xpos", "xquat", "geom_xpos", "geom_xmat"):  # what a reset's obs reads
+                np.testing.assert_array_equal(getattr(b.data, name), getattr(a.data, name))
         for _ in range(LENGTH):
             if policy == "random":
                 actions = rng.uniform(-1, 1, (NUM_ENVS, 4))
@@ -45,6 +53,13 @@ def test_fast_and_stock_steps_are_bit_identical(task, policy):
     if policy == "expert":
         assert successes > 0  # the comparison covered the states near success too
         assert touches > 0 or task not in TOUCHING_TASKS
+
+
+def integration_state(env) -> np.ndarray:
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    state = np.empty(mujoco.mj_stateSize(env.model, spec))
+    mujoco.mj_getState(env.model, env.data, state, spec)
+    return state
 
 
 def test_the_quaternion_is_scipys_bit_for_bit():

@@ -26,6 +26,7 @@ import math
 import mujoco
 import numpy as np
 
+from dldsctl.env.fast_reset import CANONICAL, ERASED, HandReset, HandResets
 from dldsctl.env.fast_rewards import gripper_caging_reward, vector_norm
 from dldsctl.env.fast_tasks import TASK_REWARDS
 
@@ -112,8 +113,50 @@ def fast_class(cls: type, task: str) -> type:
 
     task_reward = TASK_REWARDS.get(task)
 
+    from metaworld.sawyer_xyz_env import SawyerXYZEnv
+
     class FastEnv(cls):  # type: ignore[misc,valid-type]
         _fast_rotation = ROTATION_SOURCES.get(task)
+        _hand_resets = HandResets()
+        _hand_reset_call: str | None = None
+
+        def reset(
+            self, seed: int | None = None, options: dict | None = None
+        ) -> tuple[np.ndarray, dict]:
+            """``SawyerXYZEnv.reset``, statement for statement; its two hand resets go through
+            ``_reset_hand`` below (``dldsctl.env.fast_reset``)."""
+            self.curr_path_length = 0
+            self._hand_reset_call = ERASED
+            try:
+                self.reset_model()
+                self._hand_reset_call = CANONICAL  # MujocoEnv.reset: mj_resetData, reset_model
+                obs, info = super(SawyerXYZEnv, self).reset()
+            finally:
+                self._hand_reset_call = None
+            self._prev_obs = obs[:18].copy()
+            obs[18:36] = self._prev_obs
+            obs = obs.astype(np.float64)
+            return obs, info
+
+        def _reset_hand(self, steps: int = 50) -> None:
+            """Stock's hand reset, simulated once per model state (``fast_reset``)."""
+            if self._hand_reset_call == ERASED:
+                # no physics: mj_resetData erases it; the kinematics are what the rest of
+                # reset_model may read (the positions of bodies fixed to the world)
+                mujoco.mj_kinematics(self.model, self.data)
+                self.init_tcp = self.tcp_center
+                return
+            if self._hand_reset_call != CANONICAL:
+                super()._reset_hand(steps)
+                return
+            key = HandResets.key(self.model, self.hand_init_pos, steps)
+            known = self._hand_resets.get(key)
+            if known is None:
+                super()._reset_hand(steps)
+                self._hand_resets.put(key, HandReset.of(self.model, self.data))
+                return
+            known.restore(self.model, self.data)
+            self.init_tcp = self.tcp_center
 
         def _ids(self, kind: str, name: str) -> int:
             """The MuJoCo id of a body, site or geom, looked up once per env."""
@@ -221,8 +264,6 @@ def fast_class(cls: type, task: str) -> type:
                 out[4 + 7 * i : 7 + 7 * i] = obj_pos[3 * i : 3 * i + 3]
                 out[7 + 7 * i : 11 + 7 * i] = obj_quat[4 * i : 4 * i + 4]
             return out
-
-    from metaworld.sawyer_xyz_env import SawyerXYZEnv
 
     if cls._gripper_caging_reward is SawyerXYZEnv._gripper_caging_reward:
         FastEnv._gripper_caging_reward = gripper_caging_reward  # soccer has its own: kept
