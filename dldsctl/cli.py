@@ -98,9 +98,17 @@ def demo(
     stop_at_success: Annotated[
         bool, typer.Option(help="A .npy path ends at the expert's first success.")
     ] = True,
+    goals: Annotated[
+        str,
+        typer.Option(
+            help="An .npz's goal variations: spread (cover the task's 50, as training from "
+            "demos=N does) or random (each drawn from the demo stream)."
+        ),
+    ] = "spread",
 ) -> None:
-    """Record Metaworld's scripted expert on goal variations that training and evaluation
-    never draw (a stream of their own).
+    """Record Metaworld's scripted expert: an .npz on goal variations that cover the task's
+    (--goals spread) or drawn from a stream that training and evaluation never draw (random;
+    a .npy's single path is that stream's first episode).
 
     An .npz (or any --episodes above 1) holds every episode's --max-steps steps: task, obs
     (E, T+1, 39), actions (E, T, 4), hand (E, T+1, 3), rewards and success (E, T); `extract`
@@ -120,7 +128,7 @@ def demo(
         np.save(out, one.positions)
     else:
         out = out.with_suffix(".npz")
-        demos = record_demos(name, seed, episodes, max_steps)
+        demos = record_demos(name, seed, episodes, max_steps, goals=goals)
         successes, rows = demos.success_steps(), max_steps + 1
         demos.save(out)
     for i, step in enumerate(successes):

@@ -12,7 +12,7 @@ from helpers import TINY, TINY_PPO, dldsctl, metrics_without_clock, tiny_run
 
 from dldsctl.env.metaworld import HAND, POSITIONS, EnvBatch
 from dldsctl.errors import UsageError
-from dldsctl.lfd.demos import DemoSet, record_demos
+from dldsctl.lfd.demos import DEMO_STREAM, DemoSet, record_demos, spread_variations
 from dldsctl.lfd.fitting import extract
 from dldsctl.lfd.seeding import fit_demo_units, seed_units
 from dldsctl.runs.config import resolve_config
@@ -27,15 +27,31 @@ def assembly_demos() -> DemoSet:
     return record_demos("assembly-v3", seed=0, episodes=10, steps=100)
 
 
-def test_demos_hold_what_rl_needs_on_their_own_goal_stream(assembly_demos):
+def test_demos_hold_what_rl_needs_on_goal_variations_that_cover_the_task(assembly_demos):
     d = assembly_demos
     assert d.obs.shape == (10, 101, 39) and d.actions.shape == (10, 100, 4)
     assert d.rewards.shape == d.success.shape == (10, 100)
     assert np.abs(d.actions).max() <= 1.0
     assert all(s is not None and s <= 100 for s in d.success_steps())  # the expert solves it
-    # the demo stream's goals are not the training stream's first episodes
-    train = EnvBatch("assembly-v3", 1, 0, stream=0)
-    assert not np.array_equal(train.reset(0)[0], d.obs[0, 0])
+    # ten distinct goal variations, spread: no variation of the 50 is as far from all of them
+    # as one is from ten drawn from the demo stream
+    starts = d.obs[:, 0, 36:39]  # each demo's goal (assembly varies the peg, not the nut)
+    assert len({tuple(p) for p in starts.round(6)}) == 10
+    drawn = record_demos("assembly-v3", seed=0, episodes=10, steps=1, goals="random")
+    stream = EnvBatch("assembly-v3", 1, 0, stream=DEMO_STREAM)
+    np.testing.assert_array_equal(drawn.obs[3, 0], stream.reset(3)[0])  # the stream's draws
+    every = np.stack([stream.reset(0, [j])[0, 36:39] for j in range(len(stream.tasks))])
+
+    def gap(chosen: np.ndarray) -> float:  # the farthest any variation is from the chosen
+        return np.linalg.norm(every[:, None] - chosen[None], axis=-1).min(1).max()
+
+    assert gap(starts) < gap(drawn.obs[:, 0, 36:39])
+
+
+def test_spread_variations_cover_greedily_and_repeat_past_all():
+    points = np.array([[0.0], [1.0], [2.0], [10.0]])  # mean 3.25: 2.0 is nearest
+    assert spread_variations(points, 3) == [2, 3, 0]
+    assert spread_variations(points, 6) == [2, 3, 0, 1, 2, 3]
 
 
 def test_rollout_fit_halves_the_open_loop_error_at_a_similar_one_step_error(assembly_demos):
@@ -129,16 +145,18 @@ def cloned_success(cfg: dict, demos: DemoSet, episodes: int = 20) -> float:
     return float(np.concatenate([r.success for r in rounds]).mean())
 
 
-def test_shifted_cloning_generalises_to_goals_the_demos_do_not_show(assembly_demos):
-    """10 demos show 10 goal variations; cloned as recorded for 200 epochs, the dLDS policy
-    succeeds on fewer than half of 20 new ones (it fits the 10), cloned from shifted copies
-    (the default bc_shift) on at least 0.8 (measured: 0.42 and 0.93 on 40)."""
+def test_shifted_or_spread_demos_generalise_to_goals_the_demos_do_not_show(assembly_demos):
+    """10 demos drawn at random show 10 goal variations; cloned as recorded for 200 epochs,
+    the dLDS policy succeeds on fewer than half of 20 new ones (it fits the 10), cloned from
+    shifted copies (bc_shift 0.15) on at least 0.8. 10 demos spread over the variations (the
+    default) give at least 0.7 as recorded. Measured on 40: 0.42, 0.90 and 0.82."""
+    drawn = record_demos("assembly-v3", seed=0, episodes=10, steps=100, goals="random")
     base = {"demos": 10, "bc_epochs": 200}
     plain = resolve_config("dlds", "assembly-v2", 0, 5000, {**base, "bc_shift": 0.0})
-    moved = resolve_config("dlds", "assembly-v2", 0, 5000, base)
-    assert moved["bc_shift"] == 0.15
-    assert cloned_success(plain, assembly_demos) < 0.5
-    assert cloned_success(moved, assembly_demos) >= 0.8
+    moved = resolve_config("dlds", "assembly-v2", 0, 5000, {**base, "bc_shift": 0.15})
+    assert cloned_success(plain, drawn) < 0.5
+    assert cloned_success(moved, drawn) >= 0.8
+    assert cloned_success(plain, assembly_demos) >= 0.7
 
 
 def test_demo_keys_change_no_run_from_scratch(tmp_path):
@@ -232,6 +250,7 @@ def test_bad_demo_input_is_one_line_exit_2(tmp_path):
         (["--task", "reach", "--demos", _demo_file(tmp_path, "c.npz", actions=None)], "actions"),
         (["--task", "reach", "--demos", _demo_file(tmp_path, "d.npz", obs=nan_obs)], "NaN"),
         (["--task", "reach", "--set", "demo_file=abc"], "--demos FILE"),
+        (["--task", "reach", "--set", "demos=2", "--set", "demo_goals=far"], "demo_goals must"),
     ]
     for extra, message in cases:
         r = dldsctl(*run, *extra)

@@ -140,14 +140,30 @@ class EnvBatch:
         self.stream = stream
         self.num_envs = num_envs
 
-    def reset(self, episode: int) -> np.ndarray:
-        """Start episode number ``episode`` (counted per env) in every env; returns (N, 39)."""
+    def variation(self, env_index: int, episode: int) -> int:
+        """The goal variation (index into ``tasks``) of env ``env_index`` in ``episode``."""
+        rng = np.random.default_rng([self.seed, self.stream, env_index, episode])
+        return int(rng.integers(len(self.tasks)))
+
+    def reset(self, episode: int, variations: list[int] | None = None) -> np.ndarray:
+        """Start episode number ``episode`` (counted per env) in every env; returns (N, 39).
+        ``variations`` names each env's goal variation instead of drawing it."""
         obs = np.empty((self.num_envs, OBS_DIM))
         for i, env in enumerate(self.envs):
-            rng = np.random.default_rng([self.seed, self.stream, i, episode])
-            env.set_task(self.tasks[int(rng.integers(len(self.tasks)))])
+            j = self.variation(i, episode) if variations is None else variations[i]
+            env.set_task(self.tasks[j])
             obs[i] = env.reset()[0]
         return obs
+
+    def goal_vectors(self) -> np.ndarray:
+        """Each goal variation's random vector (object and goal positions), (V, d): what
+        ``set_task`` hands the env's reset."""
+        env = self.envs[0]
+        vectors = []
+        for task in self.tasks:
+            env.set_task(task)
+            vectors.append(np.array(env._last_rand_vec, dtype=np.float64))  # set by set_task
+        return np.stack(vectors)
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Apply one (N, 4) action; returns observations (N, 39), rewards (N,), successes (N,)."""

@@ -15,6 +15,7 @@ import numpy as np
 from dldsctl.env.metaworld import ACTION_DIM, HAND, OBS_DIM, EnvBatch, expert_policy
 from dldsctl.errors import UsageError
 from dldsctl.files import write_atomic
+from dldsctl.runs.config import DEMO_GOAL_CHOICES
 
 #: The EnvBatch stream of demonstrations: training draws its goal variations from stream 0 and
 #: evaluation from stream 1, so demos never replay an episode that training or evaluation sees.
@@ -70,9 +71,17 @@ class DemoSet:
         write_atomic(out, buffer.getvalue())
 
 
-def _expert_episode(envs: EnvBatch, policy, episode: int, steps: int, stop_at_success: bool):
-    """One episode of the expert in a one-env batch: rows of obs, actions, rewards, success."""
-    obs = envs.reset(episode)
+def _expert_episode(
+    envs: EnvBatch,
+    policy,
+    episode: int,
+    steps: int,
+    stop_at_success: bool,
+    variation: list[int] | None = None,
+):
+    """One episode of the expert in a one-env batch (on ``variation``, else the stream's
+    draw): rows of obs, actions, rewards, success."""
+    obs = envs.reset(episode, variation)
     rows, actions, rewards, success = [obs[0].copy()], [], [], []
     for _ in range(steps):
         action = np.clip(policy.get_action(obs[0]), -1.0, 1.0)
@@ -106,16 +115,37 @@ def record_expert(
     return demos
 
 
-def record_demos(task: str, seed: int, episodes: int, steps: int, env: str = "fast") -> DemoSet:
+def spread_variations(vectors: np.ndarray, count: int) -> list[int]:
+    """``count`` goal variations that cover the others: the one nearest the mean first, then
+    each time the one farthest from those chosen (greedy k-centre on the variations' object and
+    goal positions); past all V variations the order repeats."""
+    first = int(np.argmin(np.linalg.norm(vectors - vectors.mean(0), axis=1)))
+    order, distance = [first], np.linalg.norm(vectors - vectors[first], axis=1)
+    while len(order) < len(vectors):
+        far = int(np.argmax(np.where(np.isin(np.arange(len(vectors)), order), -1.0, distance)))
+        order.append(far)
+        distance = np.minimum(distance, np.linalg.norm(vectors - vectors[far], axis=1))
+    return [order[i % len(order)] for i in range(count)]
+
+
+def record_demos(
+    task: str, seed: int, episodes: int, steps: int, env: str = "fast", goals: str = "spread"
+) -> DemoSet:
     """``episodes`` expert episodes of exactly ``steps`` steps (no stop at success) on the goal
-    variations of MT1 seed ``seed``, drawn from the demo stream (``DEMO_STREAM``)."""
+    variations of MT1 seed ``seed``: ``goals="spread"`` picks variations that cover the 50
+    (``spread_variations``), ``"random"`` draws each from the demo stream (``DEMO_STREAM``)."""
+    if goals not in DEMO_GOAL_CHOICES:
+        choices = ", ".join(DEMO_GOAL_CHOICES)
+        raise UsageError(f"demo goals must be one of {choices}, got '{goals}'")
     policy = expert_policy(task)
     envs = EnvBatch(task, num_envs=1, seed=seed, stream=DEMO_STREAM, env=env)
+    chosen = spread_variations(envs.goal_vectors(), episodes) if goals == "spread" else None
     parts = []
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         for episode in range(episodes):
-            parts.append(_expert_episode(envs, policy, episode, steps, stop_at_success=False))
+            variation = None if chosen is None else [chosen[episode]]
+            parts.append(_expert_episode(envs, policy, episode, steps, False, variation))
     envs.close()
     obs, actions, rewards, success = (np.stack(p) for p in zip(*parts, strict=True))
     return DemoSet(task, obs, actions, rewards, success)
@@ -240,8 +270,8 @@ def file_digest(path: Path, length: int = 16) -> str:
 def demos_of_run(cfg: dict[str, Any], directory: Path) -> DemoSet | None:
     """The demos a run trains from: None without; with ``demo_file``, the run's demos.npz
     (checked against the digest); otherwise the recipe, ``demos`` expert episodes of the
-    run's seed on the demo stream, recorded again (the same numbers every time) and kept in
-    the run as demos.npz for inspection."""
+    run's seed on the goal variations ``demo_goals`` picks, recorded again (the same numbers
+    every time) and kept in the run as demos.npz for inspection."""
     if cfg["demos"] == 0:
         return None
     path = directory / RUN_DEMOS
@@ -254,7 +284,9 @@ def demos_of_run(cfg: dict[str, Any], directory: Path) -> DemoSet | None:
         if demos.episodes != cfg["demos"]:
             raise UsageError(f"{path}: {demos.episodes} episodes, the run names {cfg['demos']}")
         return demos
-    demos = record_demos(cfg["task"], cfg["seed"], cfg["demos"], cfg["episode_length"], cfg["env"])
+    demos = record_demos(
+        cfg["task"], cfg["seed"], cfg["demos"], cfg["episode_length"], cfg["env"], cfg["demo_goals"]
+    )
     if not path.exists():
         demos.save(path)
     return demos

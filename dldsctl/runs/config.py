@@ -52,6 +52,8 @@ BASE_DEFAULTS: dict[str, Any] = {
     # expert demos the run records (0: none) or, with `run --demos FILE`, the file's episodes
     "demos": 0,
     "demo_file": "",  # content digest of a `run --demos FILE`, kept in the run as demos.npz
+    # the goal variations of recorded demos: "spread" (cover the 50 variations) or "random"
+    "demo_goals": "spread",
     "bc_epochs": 200,  # behaviour-cloning epochs over the demos before PPO
     "bc_shift": 0.15,  # metres: cloning moves each demo sample by up to this in x and y
     "demo_log_std": -4.0,  # log-std of the noise a demo-seeded policy starts with
@@ -66,6 +68,8 @@ BASE_DEFAULTS: dict[str, Any] = {
 
 CREDIT_CHOICES = ("decision", "step")
 ENV_CHOICES = ("fast", "stock")
+#: How recorded demos pick their goal variations (``demo_goals``, ``dldsctl demo --goals``).
+DEMO_GOAL_CHOICES = ("spread", "random")
 GRAD_CLIP_CHOICES = ("global", "per-network")
 #: Keys that change how a run is computed but not a number it gives (the fast env step equals
 #: the stock one to the bit): they are stored, but neither name a run nor tell two runs apart.
@@ -74,6 +78,7 @@ EXECUTION_KEYS = ("env",)
 #: name a run nor tell two runs apart (a run from scratch is the same run whatever they say).
 DEMO_KEYS = (
     "demo_file",
+    "demo_goals",
     "bc_epochs",
     "bc_shift",
     "demo_log_std",
@@ -119,6 +124,7 @@ KEY_MEANINGS: dict[str, str] = {
     "env": "fast: the env step of dldsctl/env/fast.py (stock's numbers, faster); stock",
     "demos": "expert demos that seed the run (units fitted, BC, demo term); 0: none",
     "demo_file": "digest of the `run --demos FILE` demos (the run keeps them as demos.npz)",
+    "demo_goals": "spread: recorded demos cover the goal variations; random: drawn (with demos)",
     "bc_epochs": "behaviour-cloning epochs over the demos before PPO (with demos)",
     "bc_shift": "metres: cloning moves each demo sample's positions by up to this in x, y",
     "demo_log_std": "log-std of the noise a demo-seeded policy starts with (with demos)",
@@ -145,6 +151,7 @@ ADDED_KEYS: dict[str, Any] = {
     "grad_clip": "global",
     "demos": 0,
     "demo_file": "",
+    "demo_goals": "random",
     "bc_epochs": 50,
     "bc_shift": 0.0,
     "demo_log_std": -3.5,
@@ -411,6 +418,9 @@ def _check_demo_keys(cfg: dict[str, Any]) -> None:
     for key in ("demo_coef", "demo_target_kl"):
         if not (math.isfinite(cfg[key]) and cfg[key] >= 0):
             raise UsageError(f"{key} must be a non-negative number, got {cfg[key]}")
+    if cfg["demo_goals"] not in DEMO_GOAL_CHOICES:
+        choices = ", ".join(DEMO_GOAL_CHOICES)
+        raise UsageError(f"demo_goals must be one of {choices}, got {cfg['demo_goals']}")
     if not 0 <= cfg["demo_decay"] <= 1:
         raise UsageError(f"demo_decay must be in [0, 1], got {cfg['demo_decay']}")
     if not (math.isfinite(cfg["bc_shift"]) and cfg["bc_shift"] >= 0):
