@@ -10,7 +10,6 @@ deterministic evaluation.
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -101,8 +100,9 @@ def score_set(cells: dict[tuple[str, str], list[dict[str, float]]], tasks, varia
 @contextmanager
 def global_numpy_seed(seed: int) -> Iterator[None]:
     """NumPy's global generator seeded with ``seed`` inside, restored after: rliable's
-    stratified bootstrap draws its resamples from it (``np.random.choice``), whatever
-    ``random_state`` it is given, so this is what makes its intervals reproducible."""
+    stratified bootstrap draws its resamples from it (``np.random.choice``), so this is what
+    makes its intervals reproducible (a ``random_state`` argument, deprecated there, is not
+    used by its resampling: the intervals are the same bit for bit without it)."""
     state = np.random.get_state()
     np.random.seed(seed)
     try:
@@ -115,11 +115,8 @@ def interval(score_dict: dict[str, np.ndarray], func, seed: int = 0) -> dict[str
     """rliable's point estimate and 95% stratified-bootstrap interval of ``func`` per key."""
     from rliable import library as rly
 
-    with warnings.catch_warnings(), global_numpy_seed(seed):
-        warnings.filterwarnings("ignore", "random_state is deprecated", FutureWarning)
-        points, cis = rly.get_interval_estimates(
-            score_dict, func, reps=REPS, random_state=np.random.RandomState(seed)
-        )
+    with global_numpy_seed(seed):
+        points, cis = rly.get_interval_estimates(score_dict, func, reps=REPS)
     return {k: (np.atleast_1d(points[k]), cis[k]) for k in score_dict}
 
 
