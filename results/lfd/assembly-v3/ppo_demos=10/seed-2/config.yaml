@@ -32,6 +32,7 @@ compile: false
 env: fast
 demos: 10
 demo_file: ''
+demo_goals: spread
 bc_epochs: 200
 bc_shift: 0.15
 demo_log_std: -4.0
