@@ -45,9 +45,9 @@ CANONICAL = "canonical"
 #: Everything a later MuJoCo step depends on (state, controls, mocap, warm start, time).
 INTEGRATION = mujoco.mjtState.mjSTATE_INTEGRATION
 #: The model arrays a goal variation (or ``reset_mocap_welds``) may edit that the physics
-#: reads: the key of a reset. Sites are left out: they move nothing, and the goal sites' first
-#: placement in a reset can depend on the erased state (push and reach place the goal at the
-#: object's height), so keying on them would make every reset a new one.
+#: reads: the key of a reset. Sites are left out: they move nothing, and a goal site's first
+#: placement in a reset can depend on the erased state (push places it at the object's
+#: height), so keying on them would make nearly every reset a new one.
 MODEL_KEY_FIELDS = ("body_pos", "body_quat", "geom_pos", "geom_quat", "geom_size", "eq_data")
 #: mjData's position-dependent arrays, as the hand's reset physics leaves them (computed before
 #: its last MuJoCo step): what ``reset_model``, the first observation and a render may read
