@@ -157,7 +157,8 @@ class EnvBatch:
 
     def goal_vectors(self) -> np.ndarray:
         """Each goal variation's random vector (object and goal positions), (V, d): what
-        ``set_task`` hands the env's reset."""
+        ``set_task`` hands the env's reset. Leaves the first env on the last variation; the
+        next ``reset`` sets every env's variation again."""
         env = self.envs[0]
         vectors = []
         for task in self.tasks:

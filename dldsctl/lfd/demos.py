@@ -17,8 +17,8 @@ from dldsctl.errors import UsageError
 from dldsctl.files import write_atomic
 from dldsctl.runs.config import DEMO_GOAL_CHOICES
 
-#: The EnvBatch stream of demonstrations: training draws its goal variations from stream 0 and
-#: evaluation from stream 1, so demos never replay an episode that training or evaluation sees.
+#: The EnvBatch stream of demos drawn at random (``goals="random"``, ``record_expert``);
+#: training draws its goal variations from stream 0 and evaluation from stream 1.
 DEMO_STREAM = 2
 
 
@@ -121,9 +121,12 @@ def spread_variations(vectors: np.ndarray, count: int) -> list[int]:
     goal positions); past all V variations the order repeats."""
     first = int(np.argmin(np.linalg.norm(vectors - vectors.mean(0), axis=1)))
     order, distance = [first], np.linalg.norm(vectors - vectors[first], axis=1)
+    chosen = np.zeros(len(vectors), dtype=bool)
+    chosen[first] = True
     while len(order) < len(vectors):
-        far = int(np.argmax(np.where(np.isin(np.arange(len(vectors)), order), -1.0, distance)))
+        far = int(np.argmax(np.where(chosen, -1.0, distance)))
         order.append(far)
+        chosen[far] = True
         distance = np.minimum(distance, np.linalg.norm(vectors - vectors[far], axis=1))
     return [order[i % len(order)] for i in range(count)]
 
@@ -145,7 +148,10 @@ def record_demos(
         warnings.simplefilter("ignore")
         for episode in range(episodes):
             variation = None if chosen is None else [chosen[episode]]
-            parts.append(_expert_episode(envs, policy, episode, steps, False, variation))
+            episode_rows = _expert_episode(
+                envs, policy, episode, steps, stop_at_success=False, variation=variation
+            )
+            parts.append(episode_rows)
     envs.close()
     obs, actions, rewards, success = (np.stack(p) for p in zip(*parts, strict=True))
     return DemoSet(task, obs, actions, rewards, success)
