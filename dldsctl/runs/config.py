@@ -57,7 +57,8 @@ BASE_DEFAULTS: dict[str, Any] = {
     "bc_epochs": 200,  # behaviour-cloning epochs over the demos before PPO
     "bc_shift": 0.15,  # metres: cloning moves each demo sample by up to this in x and y
     "demo_log_std": -4.0,  # log-std of the noise a demo-seeded policy starts with
-    "demo_lr_scale": 0.1,  # factor on both learning rates of a demo-seeded run
+    "demo_lr_scale": 0.1,  # factor on the actor's learning rates (net, units) with demos
+    "demo_critic_lr_scale": 0.1,  # factor on the critic's learning rate with demos
     "critic_warmup": 2,  # first iterations of a demo-seeded run in which only the critic learns
     "demo_coef": 1.0,  # weight of the demo term in the actor loss at the first PPO update
     "demo_decay": 0.9,  # its factor per iteration (DAPG-style)
@@ -83,6 +84,7 @@ DEMO_KEYS = (
     "bc_shift",
     "demo_log_std",
     "demo_lr_scale",
+    "demo_critic_lr_scale",
     "critic_warmup",
     "demo_coef",
     "demo_decay",
@@ -128,7 +130,8 @@ KEY_MEANINGS: dict[str, str] = {
     "bc_epochs": "behaviour-cloning epochs over the demos before PPO (with demos)",
     "bc_shift": "metres: cloning moves each demo sample's positions by up to this in x, y",
     "demo_log_std": "log-std of the noise a demo-seeded policy starts with (with demos)",
-    "demo_lr_scale": "factor on both learning rates of a demo-seeded run (with demos)",
+    "demo_lr_scale": "factor on the actor's learning rates, net and units (with demos)",
+    "demo_critic_lr_scale": "factor on the critic's learning rate (with demos)",
     "critic_warmup": "first iterations in which only the critic learns (with demos)",
     "demo_coef": "weight of the demo term in the actor loss at the first PPO update",
     "demo_decay": "factor of the demo term's weight per iteration (DAPG-style)",
@@ -156,6 +159,7 @@ ADDED_KEYS: dict[str, Any] = {
     "bc_shift": 0.0,
     "demo_log_std": -3.5,
     "demo_lr_scale": 0.1,
+    "demo_critic_lr_scale": 0.1,
     "critic_warmup": 2,
     "demo_coef": 1.0,
     "demo_decay": 0.9,
@@ -413,8 +417,9 @@ def _check_demo_keys(cfg: dict[str, Any]) -> None:
     for key in ("demos", "bc_epochs", "critic_warmup"):
         if cfg[key] < 0:
             raise UsageError(f"{key} must be non-negative, got {cfg[key]}")
-    if not (math.isfinite(cfg["demo_lr_scale"]) and cfg["demo_lr_scale"] > 0):
-        raise UsageError(f"demo_lr_scale must be a positive number, got {cfg['demo_lr_scale']}")
+    for key in ("demo_lr_scale", "demo_critic_lr_scale"):
+        if not (math.isfinite(cfg[key]) and cfg[key] > 0):
+            raise UsageError(f"{key} must be a positive number, got {cfg[key]}")
     for key in ("demo_coef", "demo_target_kl"):
         if not (math.isfinite(cfg[key]) and cfg[key] >= 0):
             raise UsageError(f"{key} must be a non-negative number, got {cfg[key]}")

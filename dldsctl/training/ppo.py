@@ -140,13 +140,21 @@ def normalise_advantages(adv: torch.Tensor, mask: torch.Tensor | None) -> torch.
 
 
 def make_optimizer(
-    policy: KStepPolicy, lr: float, lds_lr: float, grad_clip: str = "global"
+    policy: KStepPolicy,
+    lr: float,
+    lds_lr: float,
+    grad_clip: str = "global",
+    critic_lr: float | None = None,
 ) -> FlatAdam:
-    """Adam with a separate learning rate for the policy's LDS parameters (Appendix C);
-    ``grad_clip`` "per-network" clips the critic's gradient apart from the actor's."""
+    """Adam with a separate learning rate for the policy's LDS parameters (Appendix C) and,
+    where ``critic_lr`` is given, for the critic; ``grad_clip`` "per-network" clips the
+    critic's gradient apart from the actor's."""
     lds = policy.lds_parameters()
-    apart = list(policy.critic.parameters()) if grad_clip == "per-network" else None
-    groups = {"lds": (lds, lds_lr)} if lds else None
+    critic = list(policy.critic.parameters())
+    apart = critic if grad_clip == "per-network" else None
+    groups = {"lds": (lds, lds_lr)} if lds else {}
+    if critic_lr is not None:
+        groups["critic"] = (critic, critic_lr)
     return FlatAdam(policy, lr, groups, eps=1e-5, clip_apart=apart)
 
 

@@ -62,13 +62,16 @@ class Trainer:
         if demos is not None and fresh:
             self.demo_report = start_from_demos(self.policy, self.norm, demos, self.cloning, cfg)
         # a cloned policy's noise is small, so the same parameter step moves it much further
-        # in KL: a demo-seeded run takes smaller steps (docs/method.md)
-        scale = cfg["demo_lr_scale"] if demos is not None else 1.0
+        # in KL: a demo-seeded run's actor takes smaller steps (docs/method.md)
+        seeded = demos is not None
+        scale = cfg["demo_lr_scale"] if seeded else 1.0
+        critic_scale = cfg["demo_critic_lr_scale"] if seeded else 1.0
         self.optimizer = make_optimizer(
             self.policy,
             self.settings.learning_rate * scale,
             self.settings.lds_learning_rate * scale,
             self.settings.grad_clip,
+            critic_lr=self.settings.learning_rate * critic_scale,
         )
         self.generator = torch.Generator().manual_seed(cfg["seed"] + 1)
         self.envs = EnvBatch(cfg["task"], cfg["num_envs"], cfg["seed"], stream=0, env=cfg["env"])
