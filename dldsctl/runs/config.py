@@ -62,6 +62,7 @@ BASE_DEFAULTS: dict[str, Any] = {
     "critic_warmup": 2,  # first iterations of a demo-seeded run in which only the critic learns
     "demo_coef": 1.0,  # weight of the demo term in the actor loss at the first PPO update
     "demo_decay": 0.9,  # its factor per iteration (DAPG-style)
+    "demo_shift": 0.0,  # metres: the demo term moves its samples by up to this in x and y
     # a demo-seeded run's PPO update stops once a minibatch's approximate KL exceeds 1.5 times
     # this (a trust region, as DAPG's natural gradient has; 0: off)
     "demo_target_kl": 0.01,
@@ -88,6 +89,7 @@ DEMO_KEYS = (
     "critic_warmup",
     "demo_coef",
     "demo_decay",
+    "demo_shift",
     "demo_target_kl",
 )
 
@@ -135,6 +137,7 @@ KEY_MEANINGS: dict[str, str] = {
     "critic_warmup": "first iterations in which only the critic learns (with demos)",
     "demo_coef": "weight of the demo term in the actor loss at the first PPO update",
     "demo_decay": "factor of the demo term's weight per iteration (DAPG-style)",
+    "demo_shift": "metres: the demo term moves each sample's positions by up to this in x, y",
     "demo_target_kl": "with demos: an update stops at a minibatch KL above 1.5 × this (0: off)",
     "rollout": "k, the actions one decision applies",
     "exploration": "coherent: one noise offset per decision shared by its k steps; independent",
@@ -163,6 +166,7 @@ ADDED_KEYS: dict[str, Any] = {
     "critic_warmup": 2,
     "demo_coef": 1.0,
     "demo_decay": 0.9,
+    "demo_shift": 0.0,
     "demo_target_kl": 0.01,
 }
 
@@ -428,8 +432,9 @@ def _check_demo_keys(cfg: dict[str, Any]) -> None:
         raise UsageError(f"demo_goals must be one of {choices}, got {cfg['demo_goals']}")
     if not 0 <= cfg["demo_decay"] <= 1:
         raise UsageError(f"demo_decay must be in [0, 1], got {cfg['demo_decay']}")
-    if not (math.isfinite(cfg["bc_shift"]) and cfg["bc_shift"] >= 0):
-        raise UsageError(f"bc_shift must be a non-negative number, got {cfg['bc_shift']}")
+    for key in ("bc_shift", "demo_shift"):
+        if not (math.isfinite(cfg[key]) and cfg[key] >= 0):
+            raise UsageError(f"{key} must be a non-negative number, got {cfg[key]}")
     if not math.isfinite(cfg["demo_log_std"]):
         raise UsageError(f"demo_log_std must be a finite number, got {cfg['demo_log_std']}")
     digest = cfg["demo_file"]

@@ -11,8 +11,9 @@ the others (on push it misses the puck by 5-10 cm). A table-top task is nearly t
 moved across the table, so the cloning moves each sample: every position of its observation
 (hand, objects, goal, this frame's and the previous one's) by one random offset in x and y,
 uniform in ±``bc_shift`` metres, the expert's actions unchanged (the actions are
-displacements, and dLDS goals are relative to the hand). The demo term of PPO sees the demos
-as recorded.
+displacements, and dLDS goals are relative to the hand). The demo term of PPO moves its samples
+alike (``demo_shift``): on the demos as recorded it would pull the policy back toward the
+unshifted clone, which generalises worse.
 """
 
 from __future__ import annotations
@@ -101,7 +102,7 @@ def shifted(raw: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     return out
 
 
-def _moved(
+def moved(
     batch: tuple[Tensor, ...],
     raw: np.ndarray,
     normalise: Callable[[np.ndarray], np.ndarray],
@@ -141,7 +142,7 @@ def clone(
             index = order[start : start + BC_MINIBATCH]
             batch = data.select(index, obs)
             if shift:
-                batch = _moved(batch, data.obs[index.numpy()], normalise, shift, generator)
+                batch = moved(batch, data.obs[index.numpy()], normalise, shift, generator)
             loss = cloning_loss(policy, *batch)
             optimiser.zero_grad()
             loss.backward()

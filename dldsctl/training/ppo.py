@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from dldsctl.training.cloning import BC_MINIBATCH, CloningData, demo_nll
+from dldsctl.training.cloning import BC_MINIBATCH, CloningData, demo_nll, moved
 from dldsctl.training.optim import FlatAdam
 from dldsctl.training.policies.base import KStepPolicy, entropy, log_prob, step_log_probs
 from dldsctl.training.sampler import Round
@@ -226,16 +226,24 @@ def minibatch_loss(
 @dataclass
 class DemoTerm:
     """The demo term of one iteration: the demo samples, their observations normalised as the
-    policy sees them now, and the term's weight."""
+    policy sees them now, and the term's weight; ``shift`` > 0: each drawn sample is moved by
+    an offset up to that in x and y (``cloning.moved``), observations scaled by ``normalise``."""
 
     data: CloningData
     obs: torch.Tensor
     weight: float
+    shift: float = 0.0
+    normalise: Callable[[np.ndarray], np.ndarray] | None = None
 
     def draw(self, size: int, generator: torch.Generator) -> tuple[torch.Tensor, ...]:
         """``size`` samples drawn with replacement, and the weight as a tensor."""
         index = torch.randint(len(self.data), (size,), generator=generator)
-        return (*self.data.select(index, self.obs), torch.tensor(self.weight))
+        samples = self.data.select(index, self.obs)
+        if self.shift:
+            assert self.normalise is not None, "a shifted demo term needs the normaliser"
+            raw = self.data.obs[index.numpy()]
+            samples = moved(samples, raw, self.normalise, self.shift, generator)
+        return (*samples, torch.tensor(self.weight))
 
 
 def ppo_update(

@@ -196,9 +196,10 @@ class Trainer:
         decay = cfg["demo_decay"] ** max(0, iteration - cfg["critic_warmup"])
         if decay < DEMO_TERM_FLOOR:
             return None
-        raw = self.cloning.obs
-        obs = torch.as_tensor(self.norm(raw) if self.norm else raw, dtype=torch.float32)
-        return DemoTerm(self.cloning, obs, cfg["demo_coef"] * decay)
+        normalise = self.norm if self.norm is not None else (lambda raw: raw)
+        obs = torch.as_tensor(normalise(self.cloning.obs), dtype=torch.float32)
+        weight = cfg["demo_coef"] * decay
+        return DemoTerm(self.cloning, obs, weight, cfg["demo_shift"], normalise)
 
     def check_finite(self, stats: dict[str, float], iteration: int) -> None:
         """Stop a run whose losses or parameters turned NaN or infinite, before MuJoCo sees
