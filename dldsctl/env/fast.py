@@ -84,16 +84,27 @@ def quat_from_matrix(m: np.ndarray) -> np.ndarray:
     return np.array([q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm])
 
 
-def _is_orthogonal(*m: float) -> bool:
+def _is_orthogonal(
+    m00: float,
+    m01: float,
+    m02: float,
+    m10: float,
+    m11: float,
+    m12: float,
+    m20: float,
+    m21: float,
+    m22: float,
+) -> bool:
     """Whether the row-major 3×3 ``m`` has M Mᵀ within ``_ORTHOGONAL`` of I (False on NaN)."""
-    rows = (m[0:3], m[3:6], m[6:9])
-    for i in range(3):
-        for j in range(i, 3):
-            a, b = rows[i], rows[j]
-            dot = a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-            if not abs(dot - (1.0 if i == j else 0.0)) <= _ORTHOGONAL:
-                return False
-    return True
+    tol = _ORTHOGONAL
+    return (
+        abs(m00 * m00 + m01 * m01 + m02 * m02 - 1.0) <= tol
+        and abs(m00 * m10 + m01 * m11 + m02 * m12) <= tol
+        and abs(m00 * m20 + m01 * m21 + m02 * m22) <= tol
+        and abs(m10 * m10 + m11 * m11 + m12 * m12 - 1.0) <= tol
+        and abs(m10 * m20 + m11 * m21 + m12 * m22) <= tol
+        and abs(m20 * m20 + m21 * m21 + m22 * m22 - 1.0) <= tol
+    )
 
 
 def _clip(x: np.ndarray, low: object, high: object) -> np.ndarray:
@@ -119,6 +130,7 @@ def fast_class(cls: type, task: str) -> type:
         _fast_rotation = ROTATION_SOURCES.get(task)
         _hand_resets = HandResets()
         _hand_reset_call: str | None = None
+        _fast_ids: dict[tuple[str, str], int] = {}
 
         def reset(
             self, seed: int | None = None, options: dict | None = None
@@ -159,12 +171,13 @@ def fast_class(cls: type, task: str) -> type:
             self.init_tcp = self.tcp_center
 
         def _ids(self, kind: str, name: str) -> int:
-            """The MuJoCo id of a body, site or geom, looked up once per env."""
-            cache = self.__dict__.setdefault("_fast_ids", {})
-            key = (kind, name)
-            if key not in cache:
-                cache[key] = getattr(self.model, kind)(name).id
-            return cache[key]
+            """The MuJoCo id of a body, site or geom, looked up once per env class (every env
+            of the class loads the same model file, so the ids are the same)."""
+            try:
+                return self._fast_ids[kind, name]
+            except KeyError:
+                found = self._fast_ids[kind, name] = getattr(self.model, kind)(name).id
+                return found
 
         def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
             """``SawyerXYZEnv.step``, statement for statement, on ids instead of names."""
