@@ -56,8 +56,8 @@ BASE_DEFAULTS: dict[str, Any] = {
     "demo_goals": "spread",
     "bc_epochs": 200,  # behaviour-cloning epochs over the demos before PPO
     "bc_shift": 0.15,  # metres: cloning moves each demo sample by up to this in x and y
-    "demo_log_std": -4.0,  # log-std of the noise a demo-seeded policy starts with
-    "demo_lr_scale": 0.1,  # factor on the actor's learning rates (net, units) with demos
+    "demo_log_std": -5.0,  # log-std of the noise a demo-seeded policy starts with
+    "demo_lr_scale": 0.01,  # factor on the actor's learning rates (net, units) with demos
     "demo_critic_lr_scale": 0.1,  # factor on the critic's learning rate with demos
     "critic_warmup": 2,  # first iterations of a demo-seeded run in which only the critic learns
     "demo_coef": 1.0,  # weight of the demo term in the actor loss at the first PPO update
