@@ -107,6 +107,40 @@ def test_a_kl_target_stops_the_update_at_the_first_minibatch_past_it():
     assert steps == {0.0: 3 * 4, 1e-12: 2}
 
 
+def test_a_kl_stop_that_holds_the_actor_lets_the_critic_learn_on():
+    _, cfg = policy_for("dlds")
+    ppo = PPOSettings.of({**cfg, "epochs": 3, "minibatches": 4})
+    loss = LossSettings.of(ppo, per_step=False)
+    after = {}
+    for holds in (False, True):
+        torch.manual_seed(0)
+        policy, cfg = policy_for("dlds")
+        opt = make_optimizer(policy, 3e-4, 1e-3)
+        actor = [
+            p for p in policy.parameters() if all(p is not c for c in policy.critic.parameters())
+        ]
+        ppo_update(
+            policy,
+            opt,
+            fake_batch(policy),
+            ppo,
+            loss,
+            torch.Generator().manual_seed(0),
+            target_kl=1e-12,
+            hold_on_stop=actor if holds else None,
+        )
+        after[holds] = (opt.steps, [p.detach().clone() for p in actor], policy.critic)
+    (stopped, actor_stopped, critic_stopped), (held, actor_held, critic_held) = after.values()
+    assert (stopped, held) == (2, 3 * 4)  # the critic steps through every minibatch
+    for a, b in zip(actor_stopped, actor_held, strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)  # the actor where the stop left it
+    moved = [
+        not torch.equal(a, b)
+        for a, b in zip(critic_stopped.parameters(), critic_held.parameters(), strict=True)
+    ]
+    assert all(moved)
+
+
 def test_the_lds_learning_rate_is_a_separate_group():
     policy, cfg = policy_for("dlds")
     opt = make_optimizer(policy, cfg["learning_rate"], cfg["lds_learning_rate"])

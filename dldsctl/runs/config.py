@@ -66,12 +66,17 @@ BASE_DEFAULTS: dict[str, Any] = {
     # a demo-seeded run's PPO update stops once a minibatch's approximate KL exceeds 1.5 times
     # this (a trust region, as DAPG's natural gradient has; 0: off)
     "demo_target_kl": 0.01,
+    # what that stop ends: "update" (the whole update, as SB3's target_kl) or "actor" (the
+    # actor's steps; the critic learns through the update's epochs)
+    "demo_kl_stop": "update",
 }
 
 CREDIT_CHOICES = ("decision", "step")
 ENV_CHOICES = ("fast", "stock")
 #: How recorded demos pick their goal variations (``demo_goals``, ``dldsctl demo --goals``).
 DEMO_GOAL_CHOICES = ("spread", "random")
+#: What a demo-seeded run's KL stop ends (``demo_kl_stop``).
+DEMO_KL_STOP_CHOICES = ("update", "actor")
 GRAD_CLIP_CHOICES = ("global", "per-network")
 #: Keys that change how a run is computed but not a number it gives (the fast env step equals
 #: the stock one to the bit): they are stored, but neither name a run nor tell two runs apart.
@@ -91,6 +96,7 @@ DEMO_KEYS = (
     "demo_decay",
     "demo_shift",
     "demo_target_kl",
+    "demo_kl_stop",
 )
 
 
@@ -139,6 +145,7 @@ KEY_MEANINGS: dict[str, str] = {
     "demo_decay": "factor of the demo term's weight per iteration (DAPG-style)",
     "demo_shift": "metres: the demo term moves each sample's positions by up to this in x, y",
     "demo_target_kl": "with demos: an update stops at a minibatch KL above 1.5 × this (0: off)",
+    "demo_kl_stop": "what that stop ends: update (all of it) or actor (the critic goes on)",
     "rollout": "k, the actions one decision applies",
     "exploration": "coherent: one noise offset per decision shared by its k steps; independent",
     "units": "n, the global dLDS units (unit j = ⌊t/T · n⌋, Eq. 15)",
@@ -168,6 +175,7 @@ ADDED_KEYS: dict[str, Any] = {
     "demo_decay": 0.9,
     "demo_shift": 0.0,
     "demo_target_kl": 0.01,
+    "demo_kl_stop": "update",
 }
 
 
@@ -427,6 +435,9 @@ def _check_demo_keys(cfg: dict[str, Any]) -> None:
     for key in ("demo_coef", "demo_target_kl"):
         if not (math.isfinite(cfg[key]) and cfg[key] >= 0):
             raise UsageError(f"{key} must be a non-negative number, got {cfg[key]}")
+    if cfg["demo_kl_stop"] not in DEMO_KL_STOP_CHOICES:
+        choices = ", ".join(DEMO_KL_STOP_CHOICES)
+        raise UsageError(f"demo_kl_stop must be one of {choices}, got {cfg['demo_kl_stop']}")
     if cfg["demo_goals"] not in DEMO_GOAL_CHOICES:
         choices = ", ".join(DEMO_GOAL_CHOICES)
         raise UsageError(f"demo_goals must be one of {choices}, got {cfg['demo_goals']}")

@@ -256,6 +256,7 @@ def ppo_update(
     compiled_step: Callable[..., torch.Tensor] | None = None,
     demo: DemoTerm | None = None,
     target_kl: float = 0.0,
+    hold_on_stop: list[torch.nn.Parameter] | None = None,
 ) -> dict[str, float]:
     """Clipped-surrogate PPO epochs over shuffled minibatches; returns mean loss statistics.
 
@@ -265,15 +266,16 @@ def ppo_update(
     Each epoch shuffles the whole batch once (one gather per field) and normalises the
     advantages of all its minibatches at once; the minibatches are then slices. ``demo``: each
     minibatch also draws demo samples for the demo term. ``target_kl`` > 0: the update stops
-    at the first minibatch whose approximate KL exceeds 1.5 × target_kl (as SB3's target_kl).
-    """
+    at the first minibatch whose approximate KL exceeds 1.5 × target_kl (as SB3's target_kl),
+    after that minibatch's step; with ``hold_on_stop`` only those parameters stop there (held
+    at learning rate 0) and the update goes on for the others (the critic)."""
     size = batch.obs.shape[0]
     count, mb = settings.minibatch_shape(size)
     fields = [f for f in Batch.__dataclass_fields__ if getattr(batch, f) is not None]
     stats: list[torch.Tensor] = []
     kl_exceeded = False
     for _ in range(settings.epochs):
-        if kl_exceeded:
+        if kl_exceeded and hold_on_stop is None:
             break
         order = torch.randperm(size, generator=generator)[: count * mb]
         shuffled = {name: getattr(batch, name)[order] for name in fields}
@@ -294,8 +296,11 @@ def ppo_update(
                 loss.backward()
                 optimizer.step(settings.max_grad_norm)
                 stats.append(mb_stats)
-            if target_kl and float(stats[-1][APPROX_KL]) > 1.5 * target_kl:
-                kl_exceeded = True
+            if kl_exceeded or not target_kl or float(stats[-1][APPROX_KL]) <= 1.5 * target_kl:
+                continue
+            kl_exceeded = True
+            if hold_on_stop is None:
                 break
+            optimizer.hold(hold_on_stop)
     means = torch.stack(stats).double().mean(0).tolist()
     return dict(zip(STAT_NAMES, means, strict=True))

@@ -151,6 +151,7 @@ class Trainer:
             self.compiled_step,
             self.demo_term(it),
             cfg["demo_target_kl"] if self.cloning is not None and not warm_up else 0.0,
+            self.actor_parameters() if cfg["demo_kl_stop"] == "actor" else None,
         )
         update_time = time.perf_counter() - t_update
         train_time = time.perf_counter() - start
