@@ -35,9 +35,11 @@ demo_file: ''
 demo_goals: spread
 bc_epochs: 200
 bc_shift: 0.15
-demo_log_std: -4.0
-demo_lr_scale: 0.1
+demo_log_std: -5.0
+demo_lr_scale: 0.01
+demo_critic_lr_scale: 0.1
 critic_warmup: 2
 demo_coef: 1.0
 demo_decay: 0.9
+demo_shift: 0.0
 demo_target_kl: 0.01
