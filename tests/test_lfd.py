@@ -18,6 +18,7 @@ from dldsctl.lfd.seeding import fit_demo_units, seed_units
 from dldsctl.runs.config import resolve_config
 from dldsctl.runs.store import read_config
 from dldsctl.training.cloning import clone, cloning_data, shifted
+from dldsctl.training.ppo import DemoTerm
 from dldsctl.training.sampler import RunningNorm, collect_round
 from dldsctl.training.trainer import Trainer, build_policy
 
@@ -132,6 +133,24 @@ def test_shifted_demo_samples_move_every_position_together_and_nothing_else(asse
     np.testing.assert_array_equal(moved[:, rest], raw[:, rest])  # quaternions, gripper, z
     # relative geometry (what the expert's actions depend on) is unchanged
     np.testing.assert_allclose(moved[:, 36:39] - moved[:, HAND], raw[:, 36:39] - raw[:, HAND])
+
+
+def test_a_shifted_demo_term_draws_the_same_samples_moved(assembly_demos):
+    """``demo_shift``: the demo term's draw is the plain draw with every position moved by one
+    offset per sample (the hand with it), the expert's actions and their mask unchanged."""
+    data = cloning_data(assembly_demos, 5)
+    obs = torch.as_tensor(data.obs, dtype=torch.float32)
+    plain = DemoTerm(data, obs, 1.0).draw(64, torch.Generator().manual_seed(0))
+    moved = DemoTerm(data, obs, 1.0, 0.15, lambda raw: raw).draw(
+        64, torch.Generator().manual_seed(0)
+    )
+    offset = moved[1] - plain[1]  # the hand
+    assert offset[:, :2].abs().max() <= 0.15 + 1e-6 and offset[:, :2].abs().min() > 0
+    assert offset[:, 2].abs().max() < 1e-6
+    goal_from_hand = [d[0][:, 36:39] - d[1] for d in (plain, moved)]
+    torch.testing.assert_close(*goal_from_hand)
+    for a, b in zip(plain[2:], moved[2:], strict=True):  # steps, actions, mask, weight
+        assert torch.equal(a, b)
 
 
 def cloned_success(cfg: dict, demos: DemoSet, episodes: int = 20) -> float:
