@@ -58,7 +58,8 @@ def _random_episodes(
 ) -> float:
     """Seconds for ``steps`` env steps of uniform random actions in whole episodes; with
     ``physics_only`` only MuJoCo's calls of each step are timed (``mj_step`` over the frame
-    skip, ``mj_rnePostConstraint``, ``mj_forward``)."""
+    skip, ``mj_rnePostConstraint``, ``mj_forward``), on the same motion: the hand's mocap and
+    the gripper are set from the action as a step sets them, untimed."""
     rng = np.random.default_rng(seed)
     done, episode, elapsed = 0, 0, 0.0
     while done < steps:
@@ -70,11 +71,15 @@ def _random_episodes(
                 envs.step(actions)
                 continue
             for env, action in zip(envs.envs, actions, strict=True):
+                env.set_xyz_action(action[:3])
                 env.data.ctrl[:] = [action[-1], -action[-1]]
+                physics = time.perf_counter()
                 mujoco.mj_step(env.model, env.data, nstep=env.frame_skip)
                 mujoco.mj_rnePostConstraint(env.model, env.data)
                 mujoco.mj_forward(env.model, env.data)
-        elapsed += time.perf_counter() - start
+                elapsed += time.perf_counter() - physics
+        if not physics_only:
+            elapsed += time.perf_counter() - start
         done += envs.num_envs * episode_length
         episode += 1
     return elapsed
