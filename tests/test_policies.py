@@ -83,62 +83,45 @@ def test_eigenvalues_stay_in_range_after_training_steps():
     assert (eig.real < 0).all() and (eig.real > -1).all()
 
 
-def test_a_kl_target_stops_the_update_at_the_first_minibatch_past_it():
+def kl_stopped_update(target: float, hold_actor: bool = False) -> tuple:
+    """A fresh seeded dLDS policy after one PPO update (3 epochs of 4 minibatches) with KL
+    target ``target``; ``hold_actor``: the stop holds the actor and the critic goes on.
+    Returns the policy, its optimiser and its actor's parameters."""
     _, cfg = policy_for("dlds")
     ppo = PPOSettings.of({**cfg, "epochs": 3, "minibatches": 4})
-    loss = LossSettings.of(ppo, per_step=False)
-    steps = {}
-    for target in (0.0, 1e-12):
-        torch.manual_seed(0)
-        policy, cfg = policy_for("dlds")
-        opt = make_optimizer(policy, 3e-4, 1e-3)
-        ppo_update(
-            policy,
-            opt,
-            fake_batch(policy),
-            ppo,
-            loss,
-            torch.Generator().manual_seed(0),
-            target_kl=target,
-        )
-        steps[target] = opt.steps
+    torch.manual_seed(0)
+    policy, _ = policy_for("dlds")
+    opt = make_optimizer(policy, 3e-4, 1e-3)
+    critic = {id(p) for p in policy.critic.parameters()}
+    actor = [p for p in policy.parameters() if id(p) not in critic]
+    ppo_update(
+        policy,
+        opt,
+        fake_batch(policy),
+        ppo,
+        LossSettings.of(ppo, per_step=False),
+        torch.Generator().manual_seed(0),
+        target_kl=target,
+        hold_on_stop=actor if hold_actor else None,
+    )
+    return policy, opt, actor
+
+
+def test_a_kl_target_stops_the_update_at_the_first_minibatch_past_it():
+    steps = {target: kl_stopped_update(target)[1].steps for target in (0.0, 1e-12)}
     # no target: every minibatch of every epoch; a tiny one: the first minibatch (KL 0 before
     # any step) and the second, whose KL after one step is past it
     assert steps == {0.0: 3 * 4, 1e-12: 2}
 
 
 def test_a_kl_stop_that_holds_the_actor_lets_the_critic_learn_on():
-    _, cfg = policy_for("dlds")
-    ppo = PPOSettings.of({**cfg, "epochs": 3, "minibatches": 4})
-    loss = LossSettings.of(ppo, per_step=False)
-    after = {}
-    for holds in (False, True):
-        torch.manual_seed(0)
-        policy, cfg = policy_for("dlds")
-        opt = make_optimizer(policy, 3e-4, 1e-3)
-        actor = [
-            p for p in policy.parameters() if all(p is not c for c in policy.critic.parameters())
-        ]
-        ppo_update(
-            policy,
-            opt,
-            fake_batch(policy),
-            ppo,
-            loss,
-            torch.Generator().manual_seed(0),
-            target_kl=1e-12,
-            hold_on_stop=actor if holds else None,
-        )
-        after[holds] = (opt.steps, [p.detach().clone() for p in actor], policy.critic)
-    (stopped, actor_stopped, critic_stopped), (held, actor_held, critic_held) = after.values()
-    assert (stopped, held) == (2, 3 * 4)  # the critic steps through every minibatch
-    for a, b in zip(actor_stopped, actor_held, strict=True):
-        torch.testing.assert_close(a, b, rtol=0, atol=0)  # the actor where the stop left it
-    moved = [
-        not torch.equal(a, b)
-        for a, b in zip(critic_stopped.parameters(), critic_held.parameters(), strict=True)
-    ]
-    assert all(moved)
+    stopped, stopped_opt, stopped_actor = kl_stopped_update(1e-12)
+    held, held_opt, held_actor = kl_stopped_update(1e-12, hold_actor=True)
+    assert (stopped_opt.steps, held_opt.steps) == (2, 3 * 4)  # the critic steps on
+    for a, b in zip(stopped_actor, held_actor, strict=True):
+        assert torch.equal(a, b)  # the actor where the stop left it
+    for a, b in zip(stopped.critic.parameters(), held.critic.parameters(), strict=True):
+        assert not torch.equal(a, b)
 
 
 def test_the_lds_learning_rate_is_a_separate_group():
