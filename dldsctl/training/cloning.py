@@ -11,9 +11,8 @@ the others (on push it misses the puck by 5-10 cm). A table-top task is nearly t
 moved across the table, so the cloning moves each sample: every position of its observation
 (hand, objects, goal, this frame's and the previous one's) by one random offset in x and y,
 uniform in ±``bc_shift`` metres, the expert's actions unchanged (the actions are
-displacements, and dLDS goals are relative to the hand). The demo term of PPO moves its samples
-alike (``demo_shift``): on the demos as recorded it would pull the policy back toward the
-unshifted clone, which generalises worse.
+displacements, and dLDS goals are relative to the hand). The demo term of PPO sees the demos
+as recorded, or moved alike with ``demo_shift`` (on assembly the two train the same).
 """
 
 from __future__ import annotations
