@@ -16,7 +16,7 @@ from dldsctl.errors import UsageError
 from dldsctl.lfd.demos import DemoSet
 from dldsctl.maths import lds
 from dldsctl.maths.unit_fit import UnitFit, fit_pieces
-from dldsctl.training.cloning import CloningData, clone
+from dldsctl.training.cloning import CloningData, clone, scaling
 from dldsctl.training.policies.base import KStepPolicy
 from dldsctl.training.sampler import RunningNorm
 
@@ -72,8 +72,7 @@ def start_from_demos(
     fits = seed_units(policy, demos)
     if norm is not None:
         norm.update(data.obs)
-    normalise = norm if norm is not None else (lambda raw: raw)
-    losses = clone(policy, data, normalise, cfg["bc_epochs"], cfg["bc_shift"], cfg["seed"])
+    losses = clone(policy, data, scaling(norm), cfg["bc_epochs"], cfg["bc_shift"], cfg["seed"])
     with torch.no_grad():
         policy.log_std.fill_(cfg["demo_log_std"])
         if policy.shared_log_std is not None:

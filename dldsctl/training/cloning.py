@@ -91,6 +91,11 @@ def demo_nll(
     return (0.5 * (z**2).sum(-1) * mask).sum() / mask.sum()
 
 
+def scaling(norm: Callable[[np.ndarray], np.ndarray] | None) -> Callable[[np.ndarray], np.ndarray]:
+    """How the policy scales raw observations: the run's normaliser, or as they are (none)."""
+    return norm if norm is not None else (lambda raw: raw)
+
+
 def shifted(raw: np.ndarray, offsets: np.ndarray) -> np.ndarray:
     """Observations ``raw`` (B, 39) with every position present (not all zeros) moved by
     ``offsets`` (B, 2) in x and y."""

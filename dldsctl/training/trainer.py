@@ -22,7 +22,7 @@ from dldsctl.errors import DivergedError
 from dldsctl.lfd.demos import DemoSet
 from dldsctl.lfd.seeding import start_from_demos
 from dldsctl.training.algos import get_algorithm
-from dldsctl.training.cloning import cloning_data
+from dldsctl.training.cloning import cloning_data, scaling
 from dldsctl.training.compiled import CompiledMinibatchStep
 from dldsctl.training.policies.base import KStepPolicy
 from dldsctl.training.ppo import Batch, DemoTerm, LossSettings, make_optimizer, ppo_update
@@ -140,6 +140,7 @@ class Trainer:
             rounds, self.settings.gamma, self.settings.gae_lambda, self.values_of
         )
         warm_up = self.cloning is not None and it < cfg["critic_warmup"]
+        seeded_stop_holds_actor = self.cloning is not None and cfg["demo_kl_stop"] == "actor"
         self.optimizer.hold(self.actor_parameters() if warm_up else None)
         stats = ppo_update(
             self.policy,
@@ -151,7 +152,7 @@ class Trainer:
             self.compiled_step,
             self.demo_term(it),
             cfg["demo_target_kl"] if self.cloning is not None and not warm_up else 0.0,
-            self.actor_parameters() if cfg["demo_kl_stop"] == "actor" else None,
+            self.actor_parameters() if seeded_stop_holds_actor else None,
         )
         update_time = time.perf_counter() - t_update
         train_time = time.perf_counter() - start
@@ -197,7 +198,7 @@ class Trainer:
         decay = cfg["demo_decay"] ** max(0, iteration - cfg["critic_warmup"])
         if decay < DEMO_TERM_FLOOR:
             return None
-        normalise = self.norm if self.norm is not None else (lambda raw: raw)
+        normalise = scaling(self.norm)
         obs = torch.as_tensor(normalise(self.cloning.obs), dtype=torch.float32)
         weight = cfg["demo_coef"] * decay
         return DemoTerm(self.cloning, obs, weight, cfg["demo_shift"], normalise)
