@@ -138,6 +138,7 @@ def fast_class(cls: type, task: str) -> type:
             """``SawyerXYZEnv.reset``, statement for statement; its two hand resets go through
             ``_reset_hand`` below (``dldsctl.env.fast_reset``)."""
             self.curr_path_length = 0
+            self._fast_episode: dict = {}  # fast_rewards.per_episode's store
             self._hand_reset_call = ERASED
             try:
                 self.reset_model()
@@ -226,20 +227,22 @@ def fast_class(cls: type, task: str) -> type:
             return (right + left) / 2.0
 
         def touching_object(self, object_geom_id: int) -> bool:
-            contact = self.data.contact
-            forces = self.data.efc_force
+            data = self.data
+            contact = data.contact
             left_id, right_id = (
                 self._ids("geom", "leftpad_geom"),
                 self._ids("geom", "rightpad_geom"),
             )
+            addresses = forces = None  # read only when a pad touches the object
             left = right = 0  # summed in contact order from 0, as stock's sum() does
-            geoms = zip(contact.geom1.tolist(), contact.geom2.tolist(), strict=True)
-            for (a, b), address in zip(geoms, contact.efc_address.tolist(), strict=True):
-                if object_geom_id in (a, b):
+            for index, (a, b) in enumerate(contact.geom.tolist()):
+                if object_geom_id in (a, b) and (left_id in (a, b) or right_id in (a, b)):
+                    if forces is None:
+                        addresses, forces = contact.efc_address.tolist(), data.efc_force
                     if left_id in (a, b):
-                        left = left + forces[address]
+                        left = left + forces[addresses[index]]
                     if right_id in (a, b):
-                        right = right + forces[address]
+                        right = right + forces[addresses[index]]
             return left > 0 and right > 0
 
         def compute_reward(self, action: np.ndarray, obs: np.ndarray) -> tuple:

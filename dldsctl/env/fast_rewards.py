@@ -12,10 +12,25 @@ function.
 from __future__ import annotations
 
 import math
-from typing import Any
+from collections.abc import Callable, Hashable
+from typing import Any, TypeVar
 
 import numpy as np
 from metaworld.utils import reward_utils
+
+T = TypeVar("T")
+
+
+def per_episode(env: Any, key: Hashable, compute: Callable[[], T]) -> T:
+    """``compute()`` once per episode of the fast ``env``, which empties the store at every
+    reset: for a reward's terms that read only what a reset fixes (the object's and the hand's
+    start, the target), so that each step need not compute them again."""
+    store = env._fast_episode
+    try:
+        return store[key]
+    except KeyError:
+        value = store[key] = compute()
+        return value
 
 
 def vector_norm(v: np.ndarray) -> float:
@@ -74,13 +89,18 @@ def gripper_caging_reward(
     desired_gripper_effort: float = 1.0,
     high_density: bool = False,
     medium_density: bool = False,
+    tcp: np.ndarray | None = None,
 ) -> float:
-    """``SawyerXYZEnv._gripper_caging_reward``, term for term, on floats."""
+    """``SawyerXYZEnv._gripper_caging_reward``, term for term, on floats (``tcp``: the
+    ``tcp_center`` when the caller has it)."""
     assert env.obj_init_pos is not None, "`obj_init_pos` must be initialized"
     if high_density and medium_density:
         raise ValueError("Can only be either high_density or medium_density")
-    pads_y = (float(env.get_body_com("leftpad")[1]), float(env.get_body_com("rightpad")[1]))
-    obj_y, init_y = float(obj_pos[1]), float(env.obj_init_pos[1])
+    init_y, caging_xz_margin = per_episode(
+        env, ("caging", xz_thresh), lambda: _caging_start(env, xz_thresh)
+    )
+    xpos = env.data.xpos
+    obj_y = float(obj_pos[1])
     caging_lr = [
         tolerance(
             abs(pad - obj_y),
@@ -88,16 +108,17 @@ def gripper_caging_reward(
             margin=abs(abs(pad - init_y) - pad_success_thresh),
             sigmoid="long_tail",
         )
-        for pad in pads_y
+        for pad in (
+            float(xpos[env._ids("body", "leftpad"), 1]),
+            float(xpos[env._ids("body", "rightpad"), 1]),
+        )
     ]
     caging_y = hamacher_product(*caging_lr)
-    tcp = env.tcp_center
-    xz = [0, 2]
-    init_gap = env.obj_init_pos[xz] - env.init_tcp[xz]
-    caging_xz_margin = vector_norm(init_gap) - xz_thresh
-    gap = tcp[xz] - obj_pos[xz]
+    if tcp is None:
+        tcp = env.tcp_center
+    gap = tcp - obj_pos
     caging_xz = tolerance(
-        vector_norm(gap),
+        vector_norm(gap[_XZ]),
         bounds=(0, xz_thresh),
         margin=caging_xz_margin,
         sigmoid="long_tail",
@@ -109,14 +130,26 @@ def gripper_caging_reward(
     if high_density:
         caging_and_gripping = (caging_and_gripping + caging) / 2
     if medium_density:
-        to_obj = obj_pos - tcp
-        to_obj_init = env.obj_init_pos - env.init_tcp
-        reach_margin = abs(vector_norm(to_obj_init) - object_reach_radius)
+        reach_margin = per_episode(
+            env,
+            ("reach margin", object_reach_radius),
+            lambda: abs(vector_norm(env.obj_init_pos - env.init_tcp) - object_reach_radius),
+        )
         reach = tolerance(
-            vector_norm(to_obj),
+            vector_norm(obj_pos - tcp),
             bounds=(0, object_reach_radius),
             margin=reach_margin,
             sigmoid="long_tail",
         )
         caging_and_gripping = (caging_and_gripping + reach) / 2
     return caging_and_gripping
+
+
+#: The x and z of a 3-vector, as the caging reward indexes them.
+_XZ = [0, 2]
+
+
+def _caging_start(env: Any, xz_thresh: float) -> tuple[float, float]:
+    """The caging reward's terms that a reset fixes: the object's start y and the xz margin."""
+    init_gap = env.obj_init_pos[_XZ] - env.init_tcp[_XZ]
+    return float(env.obj_init_pos[1]), vector_norm(init_gap) - xz_thresh

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from dldsctl.env.fast_rewards import hamacher_product, tolerance, vector_norm
+from dldsctl.env.fast_rewards import hamacher_product, per_episode, tolerance, vector_norm
 
 _FAUCET_OFFSET = np.array([-0.04, 0.0, 0.03])
 _SOCCER_SCALING = np.array([3.0, 1.0, 1.0])
@@ -53,9 +53,12 @@ def faucet_open(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
 def push(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
     obj = obs[4:7]
     tcp_opened = obs[3]
-    tcp_to_obj = vector_norm(obj - env.tcp_center)
+    tcp = env.tcp_center
+    tcp_to_obj = vector_norm(obj - tcp)
     target_to_obj = vector_norm(obj - env._target_pos)
-    target_to_obj_init = vector_norm(env.obj_init_pos - env._target_pos)
+    target_to_obj_init = per_episode(
+        env, "target to obj init", lambda: vector_norm(env.obj_init_pos - env._target_pos)
+    )
     in_place = tolerance(
         target_to_obj,
         bounds=(0, env.TARGET_RADIUS),
@@ -70,6 +73,7 @@ def push(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
         pad_success_thresh=0.05,
         xz_thresh=0.005,
         high_density=True,
+        tcp=tcp,
     )
     reward = 2 * object_grasped
     if tcp_to_obj < 0.02 and tcp_opened > 0:
@@ -83,7 +87,8 @@ def soccer(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
     obj = obs[4:7]
     tcp_opened = obs[3]
     target = env._target_pos
-    tcp_to_obj = vector_norm(obj - env.tcp_center)
+    tcp = env.tcp_center
+    tcp_to_obj = vector_norm(obj - tcp)
     target_to_obj = vector_norm((obj - target) * _SOCCER_SCALING)
     target_to_obj_init = vector_norm((obj - env.obj_init_pos) * _SOCCER_SCALING)
     in_place = tolerance(
@@ -95,20 +100,25 @@ def soccer(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
     goal_line = target[1] - 0.1
     if obj[1] > goal_line and abs(obj[0] - target[0]) > 0.10:
         in_place = float(np.clip(in_place - 2 * ((obj[1] - goal_line) / (1 - goal_line)), 0.0, 1.0))
-    object_grasped = soccer_caging(env, action, obj, env.OBJ_RADIUS)
+    object_grasped = soccer_caging(env, action, obj, env.OBJ_RADIUS, tcp)
     reward = (3 * object_grasped) + (6.5 * in_place)
     if target_to_obj < env.TARGET_RADIUS:
         reward = 10.0
     return (reward, tcp_to_obj, tcp_opened, vector_norm(obj - target), object_grasped, in_place)
 
 
-def soccer_caging(env: Any, action: np.ndarray, obj_pos: np.ndarray, obj_radius: float) -> float:
-    """``SawyerSoccerEnvV3._gripper_caging_reward``, term for term."""
+def soccer_caging(
+    env: Any, action: np.ndarray, obj_pos: np.ndarray, obj_radius: float, tcp: np.ndarray
+) -> float:
+    """``SawyerSoccerEnvV3._gripper_caging_reward``, term for term (``tcp``: the env's
+    ``tcp_center``)."""
     pad_margin, grip_margin, xz_margin = 0.05, obj_radius + 0.01, 0.005
-    tcp = env.tcp_center
+    xpos = env.data.xpos
+    left_pad = float(xpos[env._ids("body", "leftpad"), 1])
+    right_pad = float(xpos[env._ids("body", "rightpad"), 1])
     y = float(obj_pos[1])
-    left = float(env.get_body_com("leftpad")[1]) - y
-    right = y - float(env.get_body_com("rightpad")[1])
+    left = left_pad - y
+    right = y - right_pad
     right_margin = abs(abs(y - env.init_right_pad[1]) - pad_margin)
     left_margin = abs(abs(y - env.init_left_pad[1]) - pad_margin)
 
@@ -121,8 +131,12 @@ def soccer_caging(env: Any, action: np.ndarray, obj_pos: np.ndarray, obj_radius:
     y_gripping = hamacher_product(
         tol(right, grip_margin, right_margin), tol(left, grip_margin, left_margin)
     )
-    xz = vector_norm(_drop_y(tcp) - _drop_y(obj_pos))
-    xz_init = vector_norm(_drop_y(env.obj_init_pos) - _drop_y(env.init_tcp)) - xz_margin
+    xz = vector_norm(_without_y(tcp, obj_pos))
+    xz_init = per_episode(
+        env,
+        "soccer xz init",
+        lambda: vector_norm(_without_y(env.obj_init_pos, env.init_tcp)) - xz_margin,
+    )
     xz_caging = tolerance(xz, bounds=(0, xz_margin), margin=xz_init, sigmoid="long_tail")
     caging = hamacher_product(y_caging, xz_caging)
     gripping = y_gripping if caging > 0.95 else 0.0
@@ -248,9 +262,14 @@ def bin_picking(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
     return (reward, near_object, grasp_success, target_to_obj, object_grasped, in_place)
 
 
-def _drop_y(v: np.ndarray) -> np.ndarray:
-    """``v + [0, -v_y, 0]``, as the soccer reward zeroes a vector's y."""
-    return v + np.array([0.0, -v[1], 0.0])
+def _without_y(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``(a + [0, -a_y, 0]) - (b + [0, -b_y, 0])``, as the soccer reward drops the y of two
+    vectors before their difference: the same doubles (``x + 0.0`` is ``x`` up to the sign of a
+    zero, which no square sees; ``a_y - a_y`` is ``a_y + (-a_y)``), in two array operations."""
+    gap = a - b
+    a_y, b_y = float(a[1]), float(b[1])
+    gap[1] = (a_y - a_y) - (b_y - b_y)
+    return gap
 
 
 TaskReward = Callable[[Any, np.ndarray, np.ndarray], tuple]
