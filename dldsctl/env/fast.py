@@ -38,7 +38,7 @@ ROTATION_SOURCES: dict[str, tuple[str, str]] = {
     "soccer-v3": ("body", "soccer_ball"),
 }
 #: The hand's fixed orientation, set with every action (as ``SawyerXYZEnv.set_xyz_action`` does).
-_MOCAP_QUAT = np.array([1, 0, 1, 0])
+_MOCAP_QUAT = np.array([1.0, 0.0, 1.0, 0.0])
 #: The info of a step after MuJoCo went unstable (``SawyerXYZEnv.step``'s).
 _UNSTABLE_INFO = {
     "success": False,
@@ -204,11 +204,15 @@ def fast_class(cls: type, task: str) -> type:
             return np.array(obs, dtype=np.float64), reward, False, truncate, info
 
         def set_xyz_action(self, action: np.ndarray) -> None:
+            """Stock's mocap update, in place: every mocap moves by the clipped action, the
+            hand's (the first) is clipped to its box."""
+            data = self.data
             pos_delta = _clip(np.asarray(action), -1, 1) * self.action_scale
-            new_mocap_pos = self.data.mocap_pos + pos_delta[None]
-            new_mocap_pos[0, :] = _clip(new_mocap_pos[0, :], self.mocap_low, self.mocap_high)
-            self.data.mocap_pos = new_mocap_pos
-            self.data.mocap_quat = _MOCAP_QUAT
+            mocap = data.mocap_pos
+            np.add(mocap, pos_delta, out=mocap)
+            hand = mocap[0]
+            np.minimum(np.maximum(hand, self.mocap_low), self.mocap_high, out=hand)
+            data.mocap_quat = _MOCAP_QUAT
 
         def get_body_com(self, body_name: str) -> np.ndarray:
             return self.data.xpos[self._ids("body", body_name)]
