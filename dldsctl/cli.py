@@ -17,7 +17,7 @@ from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
-from dldsctl.errors import UsageError
+from dldsctl.errors import Interrupted, UsageError
 from dldsctl.figures import DEFAULT_FILE, DEFAULT_PROFILE
 from dldsctl.files import ensure_writable_dir
 
@@ -27,8 +27,6 @@ class _Group(typer.core.TyperGroup):
     into one line and exit code 130 (runs are left partial, to resume)."""
 
     def invoke(self, ctx):  # type: ignore[no-untyped-def]
-        from dldsctl.runs.executor import Interrupted
-
         try:
             return super().invoke(ctx)
         except UsageError as exc:
@@ -329,7 +327,7 @@ def run(
     """
     from dldsctl.env.metaworld import resolve_task
     from dldsctl.lfd.demos import RUN_DEMOS, file_digest, load_demo_set
-    from dldsctl.runs import config, executor, store
+    from dldsctl.runs import config, store
     from dldsctl.runs.address import RunAddress
 
     if steps is not None and steps <= 0:
@@ -361,6 +359,8 @@ def run(
         _note_alias(task)
     _check_tensorboard(tensorboard, backend)
     ensure_writable_dir(results, "results directory ")
+    from dldsctl.runs import executor  # torch: only once the input is known to be good
+
     job_list = [executor.Job(c, RunAddress.of(c).path(results), tensorboard) for c in cfgs]
     if demo_source is not None:
         _place_demos(demo_source, cfgs[0], [job.directory for job in job_list], backend)
@@ -516,10 +516,9 @@ def reproduce(
     the wall time for --jobs, from the rates of the store's finished runs.
     """
     from dldsctl.figures import spec as experiments
-    from dldsctl.figures.recipes import draw
-    from dldsctl.runs import executor, store
+    from dldsctl.runs import store
 
-    figure = _figure(fig, profile, spec)
+    figure = _figure(fig, profile, spec)  # a bad name or spec answers before the imports below
     runs = experiments.expand(figure, profile, results)
     if dry_run:
         table = Table(title=f"{fig} ({profile}): {len(runs)} runs, {figure.steps} env steps each")
@@ -536,6 +535,9 @@ def reproduce(
         return
     _check_tensorboard(tensorboard, backend)
     ensure_writable_dir(results, "results directory ")
+    from dldsctl.figures.recipes import draw
+    from dldsctl.runs import executor
+
     job_list = [executor.Job(cfg, d, tensorboard) for cfg, d in runs]
     outcomes = _execute(job_list, jobs, backend, scheduler, shared_results)
     _print_drawing(draw(figure, profile, results, results / "figures"))
@@ -562,9 +564,9 @@ def plot(
             raise UsageError("plot lds needs a run directory: dldsctl plot lds RUN_DIR")
         console.print(f"wrote {draw_units(run_dir, out)}")
         return
+    figure = _figure(target, profile, spec)  # before matplotlib and pandas load
     from dldsctl.figures.recipes import draw, runs_of
 
-    figure = _figure(target, profile, spec)
     drawing = draw(figure, profile, results, out or results / "figures")
     total = len(runs_of(figure, profile, results))
     if not drawing.paths:
@@ -584,10 +586,12 @@ def status(
 ) -> None:
     """Each run of a figure: done / partial (iterations, last success) / failed / missing, ETA."""
     from dldsctl.figures import spec as experiments
+
+    names = [fig] if fig else experiments.figure_names(experiments.load(spec))
+    figures = {name: _figure(name, profile, spec) for name in names}  # before pandas loads
     from dldsctl.figures.aggregate import holes_warning, run_summary
     from dldsctl.figures.recipes import runs_of
 
-    names = [fig] if fig else experiments.figure_names(experiments.load(spec))
     seen = set()
     warnings = []
     table = Table(title=f"runs of {', '.join(names)} ({profile})")
@@ -595,7 +599,7 @@ def status(
         table.add_column(col)
     style = {"done": "green", "partial": "yellow", "running": "cyan", "failed": "red"}
     for name in names:
-        for r in runs_of(_figure(name, profile, spec), profile, results):
+        for r in runs_of(figures[name], profile, results):
             if r.directory in seen:
                 continue
             seen.add(r.directory)
@@ -640,10 +644,11 @@ def table_(
     With --aggregate: <fig>-<profile>-aggregate.md/.csv and the performance profiles
     <fig>-<profile>-profile.png/.pdf/.csv (rliable, 95% stratified-bootstrap CIs).
     """
+    figure = _figure(fig, profile, spec)  # before matplotlib and pandas load
     from dldsctl.figures.recipes import tabulate, tabulate_aggregate
 
     made = (tabulate_aggregate if aggregate else tabulate)(
-        _figure(fig, profile, spec), profile, results, out or results / "figures"
+        figure, profile, results, out or results / "figures"
     )
     console.print(made.text, markup=False, highlight=False)
     _warn(made.warnings)

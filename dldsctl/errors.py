@@ -1,9 +1,10 @@
-"""The errors of dldsctl: UsageError (one line and exit code 2 at the CLI), DivergedError, and a
-"did you mean" helper for names."""
+"""The errors of dldsctl: UsageError (one line and exit code 2 at the CLI), DivergedError,
+Interrupted (Ctrl-C, exit code 130), and a "did you mean" helper for names."""
 
 from __future__ import annotations
 
 import difflib
+from typing import Any
 
 
 class UsageError(Exception):
@@ -13,6 +14,14 @@ class UsageError(Exception):
 class DivergedError(RuntimeError):
     """Training produced a non-finite loss, parameter or action: the run stops before MuJoCo
     or the checkpoint sees it (its error.log says where)."""
+
+
+class Interrupted(Exception):
+    """Ctrl-C stopped the runs; ``outcomes`` (the executor's) says where each one stands."""
+
+    def __init__(self, outcomes: list[Any]) -> None:
+        super().__init__("interrupted")
+        self.outcomes = outcomes
 
 
 def closest(name: str, choices: list[str], n: int = 3) -> str:

@@ -344,6 +344,41 @@ def test_tracebacks_become_one_line(finished, tmp_path):
     one_line_error(dldsctl("evaluate"), "Missing argument")
 
 
+#: Runs the CLI's entry point on argv, then prints its exit code and which heavy libraries
+#: it had loaded by then.
+_IMPORT_PROBE = """
+import sys
+from dldsctl.cli import main
+sys.argv = ["dldsctl", *sys.argv[1:]]
+try:
+    main()
+except SystemExit as exc:
+    heavy = [m for m in ("torch", "mujoco", "matplotlib", "pandas", "scipy") if m in sys.modules]
+    print("exit", exc.code, *heavy)
+"""
+
+
+def test_a_mistyped_name_is_answered_before_torch_or_matplotlib_load(tmp_path):
+    for args in (
+        ("run", "--algo", "ppq", "--task", "reach"),
+        ("run", "--algo", "ppo", "--task", "reach", "--set", "gama=0.9"),
+        ("run", "--algo", "ppo", "--task", "reach", "--steps", "0"),
+        ("reproduce", "fgi2"),
+        ("plot", "fgi2"),
+        ("table", "fgi2"),
+        ("status", "fgi2"),
+    ):
+        res = subprocess.run(
+            [sys.executable, "-c", _IMPORT_PROBE, *args],
+            capture_output=True,
+            text=True,
+            cwd=tmp_path,
+            timeout=120,
+        )
+        assert res.stdout.splitlines()[-1] == "exit 2", (args, res.stdout, res.stderr)
+        assert len(res.stderr.strip().splitlines()) == 1, res.stderr
+
+
 def test_extract_writes_all_three_files_or_none(tmp_path):
     one_dim = tmp_path / "line.npy"
     np.save(one_dim, np.linspace(0.0, 0.3, 40)[:, None] + 0.01 * np.sin(np.arange(40))[:, None])

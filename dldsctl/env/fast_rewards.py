@@ -16,7 +16,6 @@ from collections.abc import Callable, Hashable
 from typing import Any, TypeVar
 
 import numpy as np
-from metaworld.utils import reward_utils
 
 T = TypeVar("T")
 
@@ -48,6 +47,8 @@ def tolerance(
     """``reward_utils.tolerance`` of a scalar: 1 inside ``bounds``, a sigmoid of the distance
     in units of ``margin`` outside."""
     if sigmoid not in ("long_tail", "gaussian"):
+        from metaworld.utils import reward_utils
+
         return reward_utils.tolerance(x, bounds, margin, sigmoid, value_at_margin)
     x = float(x)
     lower, upper = bounds

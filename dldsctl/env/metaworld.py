@@ -17,7 +17,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dldsctl.env.fast import fast_class
 from dldsctl.errors import UsageError, closest
 
 log = logging.getLogger(__name__)
@@ -124,6 +123,8 @@ class EnvBatch:
         self.tasks = bench.train_tasks
         cls = bench.train_classes[task]
         if env == "fast" and task in FAST_TASKS:
+            from dldsctl.env.fast import fast_class
+
             cls = fast_class(cls, task)
         kwargs = {}
         if render_size is not None:

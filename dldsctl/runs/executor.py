@@ -27,7 +27,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from dldsctl.errors import UsageError
+from dldsctl.errors import Interrupted, UsageError
 from dldsctl.runs import store
 from dldsctl.runs.address import RunAddress
 from dldsctl.runs.config import inert_keys
@@ -259,14 +259,6 @@ class LocalBackend:
             for proc in self.children.values():
                 with contextlib.suppress(ProcessLookupError):
                     proc.send_signal(signal.SIGKILL if force else signal.SIGINT)
-
-
-class Interrupted(Exception):
-    """Ctrl-C stopped the runs; ``outcomes`` says where each one stands."""
-
-    def __init__(self, outcomes: list[Outcome]) -> None:
-        super().__init__("interrupted")
-        self.outcomes = outcomes
 
 
 def progress_fields(last: dict[str, Any] | None) -> dict[str, Any]:

@@ -2,19 +2,25 @@
 it accepts.
 
 Adding an algorithm is one entry here (plus, for a new family, a module under ``policies/``
-whose class builds itself with ``from_config``).
+whose class builds itself with ``from_config``). A family is named by its module and class and
+imported when a policy is built: checking a config's names and options needs no torch.
 """
 
 from __future__ import annotations
 
+import importlib
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from dldsctl.errors import UsageError, closest
-from dldsctl.training.policies.base import KStepPolicy
-from dldsctl.training.policies.dlds import DLDSPolicy
-from dldsctl.training.policies.gaussian import GaussianMLPPolicy
-from dldsctl.training.policies.ndp import NDPPolicy
+
+if TYPE_CHECKING:
+    from dldsctl.training.policies.base import KStepPolicy
+
+#: The policy families, as "module:class" under dldsctl.training.policies.
+GAUSSIAN_MLP = "gaussian:GaussianMLPPolicy"
+DLDS = "dlds:DLDSPolicy"
+NDP = "ndp:NDPPolicy"
 
 #: Every policy option any algorithm accepts (for "does not apply to …" messages).
 POLICY_OPTION_KEYS = ("rollout", "units", "residual", "dt", "exploration")
@@ -32,9 +38,15 @@ class Algorithm:
 
     name: str
     summary: str
-    family: type[KStepPolicy]
+    family_name: str  # "module:class" under dldsctl.training.policies
     options: dict[str, Any] = field(default_factory=dict)
     fixed: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def family(self) -> type[KStepPolicy]:
+        """The policy class (imported on first use)."""
+        module, cls = self.family_name.split(":")
+        return getattr(importlib.import_module(f"dldsctl.training.policies.{module}"), cls)
 
     def build(self, cfg: dict[str, Any], obs_dim: int) -> KStepPolicy:
         """The policy of a run's config."""
@@ -51,43 +63,43 @@ REGISTRY: dict[str, Algorithm] = {
         Algorithm(
             "ppo",
             "PPO with a diagonal Gaussian MLP over the 4-d action (k = 1)",
-            GaussianMLPPolicy,
+            GAUSSIAN_MLP,
         ),
         Algorithm(
             "ppo-multi",
             "multi-action PPO: one decision outputs k × 4 actions (§5)",
-            GaussianMLPPolicy,
+            GAUSSIAN_MLP,
             K_STEP_OPTIONS,
         ),
         Algorithm(
             "dlds",
             "deep sequenced dLDS policy: n global units, goals + residual (§4)",
-            DLDSPolicy,
+            DLDS,
             LDS_OPTIONS,
         ),
         Algorithm(
             "dlds-nores",
             "dLDS without the residual (ablation §5.2.3)",
-            DLDSPolicy,
+            DLDS,
             {**LDS_OPTIONS, "residual": False},
         ),
         Algorithm(
             "olds",
             "O-LDS: the network outputs Q and Λ at every decision (§5.2.1)",
-            DLDSPolicy,
+            DLDS,
             LDS_OPTIONS,
             {"per_decision_lds": True},
         ),
         Algorithm(
             "ndp",
             "Neural Dynamic Policy: a DMP per decision (Bahl et al. 2020)",
-            NDPPolicy,
+            NDP,
             {**K_STEP_OPTIONS, "residual": False},
         ),
         Algorithm(
             "ndp-res",
             "NDP with a learned per-step residual (§5)",
-            NDPPolicy,
+            NDP,
             {**K_STEP_OPTIONS, "residual": True},
         ),
     ]
