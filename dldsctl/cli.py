@@ -174,16 +174,17 @@ def extract(
     segment, goal, eigenvalues, R, one-step and open-loop MSE, and the closed-form fit),
     fit.npz (Q, Λ, R and the parameters of every unit) and fit.png (demo vs reconstruction).
     """
+    from dldsctl.lfd.demos import load_trajectories
+
+    ys = load_trajectories(demo_file)  # a bad file answers before torch loads
+    out_dir = ensure_writable_dir(out if out is not None else demo_file.parent, "output directory ")
     import torch
 
-    from dldsctl.lfd.demos import load_trajectories
     from dldsctl.lfd.fitfiles import write_fit
     from dldsctl.lfd.fitting import extract as fit_units
     from dldsctl.maths.lds import is_stable
 
     torch.set_num_threads(1)
-    ys = load_trajectories(demo_file)
-    out_dir = ensure_writable_dir(out if out is not None else demo_file.parent, "output directory ")
     ex = fit_units(ys, str(demo_file), units, segment, steps, lr, loss=loss)
     shape = f"T={len(ys[0])}" if len(ys) == 1 else f"{len(ys)} demos of T={len(ys[0])}"
     table = Table(

@@ -367,6 +367,7 @@ def test_a_mistyped_name_is_answered_before_torch_or_matplotlib_load(tmp_path):
         ("plot", "fgi2"),
         ("table", "fgi2"),
         ("status", "fgi2"),
+        ("extract", "no-such-demo.npy"),
     ):
         res = subprocess.run(
             [sys.executable, "-c", _IMPORT_PROBE, *args],
