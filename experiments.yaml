@@ -7,6 +7,8 @@
 # figures: fig7 plots fig2's runs, and the dlds runs (n = 3, k = 5, residual) of fig3-fig6 and
 # fig8-fig9 are fig2's. A figure's optional `reference` (a variant's label) is what `dldsctl
 # table FIG --aggregate` compares the other variants with; without it, its first plain dLDS.
+# A figure's optional `profile` is the one reproduce, plot, table and status use for it
+# without --profile (default: lite).
 #
 # Profiles:
 #   paper - the paper's scale: 5 seeds, 1M env steps (10,000 episodes of 100 steps) per run.
@@ -144,6 +146,7 @@ figures:
 
   dlds-vs-ppo:
     title: "Does dLDS learn? dLDS vs PPO (not a paper figure; profile learning)"
+    profile: learning  # what plot, table, status and reproduce use without --profile
     metric: success_rate
     tasks: [reach-v2, faucet-open-v2]
     variants:
@@ -151,6 +154,7 @@ figures:
       - {algo: dlds, label: "dLDS (n=3)"}
   ppo-reading:
     title: "32 minibatches per epoch or minibatches of 32 (Appendix C; not a paper figure; profile fidelity)"
+    profile: fidelity
     metric: success_rate
     tasks: [faucet-open-v2, push-v2]
     variants:
@@ -160,12 +164,14 @@ figures:
       - {algo: dlds, overrides: {compile: true, minibatches: 31}, label: "dLDS, minibatches of 32"}
   ppo-vs-standard:
     title: "dldsctl's PPO at Appendix C's settings (compared with a standard PPO in docs/ppo-fidelity.md; profile fidelity)"
+    profile: fidelity
     metric: success_rate
     tasks: [faucet-open-v2, reach-v2]
     variants:
       - {algo: ppo, label: "PPO (dldsctl)"}
   ppo-standard:
     title: "Appendix C's PPO settings or a standard PPO's (clip 0.2, 64-sample minibatches)"
+    profile: fidelity
     metric: success_rate
     tasks: [faucet-open-v2, push-v2]
     variants:
@@ -175,6 +181,7 @@ figures:
       - {algo: dlds, overrides: {compile: true, clip: 0.2, minibatch_size: 64}, label: "dLDS, standard"}
   lfd:
     title: "Learning from 10 demonstrations: dLDS and PPO, from scratch and demo-seeded"
+    profile: lfd
     metric: success_rate
     reference: "dLDS + 10 demos"  # what `table lfd --aggregate` compares the others with
     tasks: [assembly-v2, push-v2, box-close-v2, bin-picking-v2]

@@ -18,7 +18,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from dldsctl.errors import Interrupted, UsageError
-from dldsctl.figures import DEFAULT_FILE, DEFAULT_PROFILE
+from dldsctl.figures import DEFAULT_FILE
 from dldsctl.files import ensure_writable_dir
 
 
@@ -468,7 +468,11 @@ def bench(
 
 # -- figures ----------------------------------------------------------------------------------
 ProfileOpt = Annotated[
-    str, typer.Option(help="Profile of experiments.yaml (lite, learning, paper).")
+    str | None,
+    typer.Option(
+        help="Profile of experiments.yaml (lite, learning, paper, …) "
+        "[default: the figure's own profile key, else lite]."
+    ),
 ]
 SpecOpt = Annotated[Path, typer.Option(help="The experiments file.")]
 FigureOutOpt = Annotated[
@@ -476,7 +480,7 @@ FigureOutOpt = Annotated[
 ]
 
 
-def _figure(fig: str, profile: str, spec: Path) -> Any:
+def _figure(fig: str, profile: str | None, spec: Path) -> Any:
     from dldsctl.figures import spec as experiments
 
     return experiments.resolve_figure(experiments.load(spec), fig, profile, spec)
@@ -499,7 +503,7 @@ def _print_drawing(drawing: Any) -> None:
 @app.command()
 def reproduce(
     fig: Annotated[str, typer.Argument(help="Figure of experiments.yaml, e.g. fig2.")],
-    profile: ProfileOpt = DEFAULT_PROFILE,
+    profile: ProfileOpt = None,
     jobs: JobsOpt = None,
     dry_run: Annotated[
         bool, typer.Option(help="List every run with its state; run nothing.")
@@ -520,6 +524,7 @@ def reproduce(
     from dldsctl.runs import store
 
     figure = _figure(fig, profile, spec)  # a bad name or spec answers before the imports below
+    profile = figure.profile
     runs = experiments.expand(figure, profile, results)
     if dry_run:
         table = Table(title=f"{fig} ({profile}): {len(runs)} runs, {figure.steps} env steps each")
@@ -551,7 +556,7 @@ def plot(
     run_dir: Annotated[
         Path | None, typer.Argument(help="With 'lds': a dLDS run directory.")
     ] = None,
-    profile: ProfileOpt = DEFAULT_PROFILE,
+    profile: ProfileOpt = None,
     results: ResultsOpt = Path("results"),
     out: FigureOutOpt = None,
     spec: SpecOpt = DEFAULT_FILE,
@@ -566,6 +571,7 @@ def plot(
         console.print(f"wrote {draw_units(run_dir, out)}")
         return
     figure = _figure(target, profile, spec)  # before matplotlib and pandas load
+    profile = figure.profile
     from dldsctl.figures.recipes import draw, runs_of
 
     drawing = draw(figure, profile, results, out or results / "figures")
@@ -581,7 +587,7 @@ def plot(
 @app.command()
 def status(
     fig: Annotated[str | None, typer.Argument(help="Figure [default: every figure].")] = None,
-    profile: ProfileOpt = DEFAULT_PROFILE,
+    profile: ProfileOpt = None,
     results: ResultsOpt = Path("results"),
     spec: SpecOpt = DEFAULT_FILE,
 ) -> None:
@@ -595,12 +601,13 @@ def status(
 
     seen = set()
     warnings = []
-    table = Table(title=f"runs of {', '.join(names)} ({profile})")
+    shown = ", ".join(f"{name} ({figures[name].profile})" for name in names)
+    table = Table(title=f"runs of {shown}")
     for col in ("task", "variant", "seed", "state", "iterations", "last success", "ETA", "error"):
         table.add_column(col)
     style = {"done": "green", "partial": "yellow", "running": "cyan", "failed": "red"}
     for name in names:
-        for r in runs_of(figures[name], profile, results):
+        for r in runs_of(figures[name], figures[name].profile, results):
             if r.directory in seen:
                 continue
             seen.add(r.directory)
@@ -627,7 +634,7 @@ def status(
 @app.command("table")
 def table_(
     fig: Annotated[str, typer.Argument(help="Figure of experiments.yaml.")],
-    profile: ProfileOpt = DEFAULT_PROFILE,
+    profile: ProfileOpt = None,
     results: ResultsOpt = Path("results"),
     out: FigureOutOpt = None,
     spec: SpecOpt = DEFAULT_FILE,
@@ -649,7 +656,7 @@ def table_(
     from dldsctl.figures.recipes import tabulate, tabulate_aggregate
 
     made = (tabulate_aggregate if aggregate else tabulate)(
-        figure, profile, results, out or results / "figures"
+        figure, figure.profile, results, out or results / "figures"
     )
     console.print(made.text, markup=False, highlight=False)
     _warn(made.warnings)

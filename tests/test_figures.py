@@ -160,6 +160,7 @@ def test_shared_runs_have_one_directory(tmp_path):
             lambda d: d["figures"]["lfd"].update(reference="dLDS + 11 demos"),
             "lfd.reference: 'dLDS + 11 demos' is not a variant's label",
         ),
+        (lambda d: d["figures"]["lfd"].update(profile="lfdd"), "lfd.profile: no profile 'lfdd'"),
     ],
 )
 def test_validation_errors_name_file_figure_and_key(tmp_path, mutate, message):
@@ -202,6 +203,33 @@ def test_status_shows_each_state(tmp_path):
     assert "0.10" in partial and "min" in partial
     assert "ValueError: boom" in lines[("push-v3", "dlds-nores", "0", "failed")]
     assert ("push-v3", "dlds-nores", "1", "missing") in lines
+
+
+def test_without_profile_a_figure_uses_its_own_and_status_shows_every_figure_so(tmp_path):
+    """lfd names its profile (lfd); fig5 names none (lite)."""
+    write_run(tmp_path, "dlds", "push-v2", 0, [0.1, 0.3], profile="lfd")
+    write_run(tmp_path, "dlds", "push-v2", 1, [0.2, 0.4], profile="lite")
+    rows = {}
+    r = runner.invoke(
+        app, ["status", "--results", str(tmp_path), "--spec", str(SPEC)], terminal_width=250
+    )
+    assert r.exit_code == 0, r.output
+    assert "lfd (lfd)" in r.output and "fig5 (lite)" in r.output
+    for ln in r.output.splitlines():
+        cells = [c.strip() for c in ln.split("│")[1:5]]
+        if len(cells) == 4:
+            rows.setdefault(tuple(cells[:3]), set()).add(cells[3])
+    assert rows[("push-v3", "dlds", "0")] == {"done", "missing"}  # lfd's run; fig5's lite seed 0
+    assert rows[("push-v3", "dlds", "1")] == {"done", "missing"}  # fig5's run; lfd's seed 1
+    dry = runner.invoke(
+        app, ["reproduce", "lfd", "--dry-run", "--results", str(tmp_path), "--spec", str(SPEC)]
+    )
+    assert "lfd (lfd): 48 runs, 100000 env steps each" in dry.output, dry.output
+    lite = runner.invoke(
+        app,
+        ["reproduce", "lfd", "--dry-run", "--profile", "lite", "--results", str(tmp_path)],
+    )
+    assert "lfd (lite): 32 runs, 50000 env steps each" in lite.output, lite.output
 
 
 def test_a_profiles_overrides_reach_every_variant(tmp_path):

@@ -10,7 +10,7 @@ import yaml
 
 from dldsctl.env.metaworld import resolve_task
 from dldsctl.errors import UsageError, closest
-from dldsctl.figures import DEFAULT_FILE
+from dldsctl.figures import DEFAULT_FILE, DEFAULT_PROFILE
 from dldsctl.runs.address import RunAddress, check_name
 from dldsctl.runs.config import defaults_for, parse_value, resolve_config, variant_name
 from dldsctl.training.algos import REGISTRY
@@ -38,6 +38,7 @@ class Figure:
     variants: list[Variant]
     seeds: int
     steps: int
+    profile: str  # the profile it is resolved for (its runs' experiment folder)
     #: the label of the variant the aggregate statistics compare the others with (``None``:
     #: the figure's first plain dLDS variant)
     reference: str | None = None
@@ -119,23 +120,31 @@ def _overrides(where: str, algo: str, raw: dict[str, Any]) -> dict[str, Any]:
 
 
 def resolve_figure(
-    doc: dict[str, Any], name: str, profile: str, path: Path = DEFAULT_FILE
+    doc: dict[str, Any], name: str, profile: str | None, path: Path = DEFAULT_FILE
 ) -> Figure:
-    """Validate figure ``name`` and resolve it for ``profile``."""
+    """Validate figure ``name`` and resolve it for ``profile`` (None: the figure's own
+    ``profile`` key, else the default profile, lite)."""
 
     where = str(path)
     profiles = _expect(f"{where}: profiles", _field(where, doc, "profiles"), dict, "a mapping")
     figures = _expect(f"{where}: figures", _field(where, doc, "figures"), dict, "a mapping")
     if name not in figures:
         raise UsageError(f"{where}: no figure '{name}'{closest(name, list(figures))}")
+    fw = f"{where}: {name}"
+    fig = _expect(fw, figures[name], dict, "a mapping")
+    own_profile = _expect(f"{fw}.profile", fig.get("profile", DEFAULT_PROFILE), str, "a string")
+    if own_profile not in profiles:
+        raise SpecError(
+            f"{fw}.profile: no profile '{own_profile}'{closest(own_profile, list(profiles))}"
+        )
+    if profile is None:
+        profile = own_profile
     if profile not in profiles:
         raise UsageError(f"{where}: no profile '{profile}'{closest(profile, list(profiles))}")
     try:
         check_name(profile, "profile")  # the experiment folder of the profile's runs
     except UsageError as exc:
         raise SpecError(f"{where}: profiles: {exc}") from None
-    fw = f"{where}: {name}"
-    fig = _expect(fw, figures[name], dict, "a mapping")
     metric = _expect(f"{fw}.metric", _field(fw, fig, "metric"), str, "a string")
     if metric not in METRICS:
         raise SpecError(f"{fw}.metric: unknown metric '{metric}' (one of {', '.join(METRICS)})")
@@ -177,7 +186,7 @@ def resolve_figure(
         raise SpecError(
             f"{fw}.reference: '{reference}' is not a variant's label (one of {', '.join(labels)})"
         )
-    return Figure(name, title, metric, tasks, variants, seeds, steps, reference)
+    return Figure(name, title, metric, tasks, variants, seeds, steps, profile, reference)
 
 
 def expand(figure: Figure, profile: str, results: Path) -> list[tuple[dict[str, Any], Path]]:
