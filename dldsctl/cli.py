@@ -164,7 +164,7 @@ def extract(
         float, typer.Option(min=0.0, help="Step scale of the gradient fit (L-BFGS).")
     ] = 1.0,
     out: Annotated[
-        Path | None, typer.Option(help="Output directory [default: beside the demo].")
+        Path | None, typer.Option(help="Output directory \\[default: beside the demo].")
     ] = None,
 ) -> None:
     """Fit dLDS units to demonstrations (Algorithm 1) beside the least squares of Eq. 6.
@@ -290,7 +290,7 @@ def run(
     seeds: Annotated[int | None, typer.Option(help="Run seeds 0..N-1.")] = None,
     seed: Annotated[list[int] | None, typer.Option(help="Run this seed (repeatable).")] = None,
     steps: Annotated[
-        int | None, typer.Option(help="Env-step budget per run [default: 50000].")
+        int | None, typer.Option(help="Env-step budget per run \\[default: 50000].")
     ] = None,
     jobs: JobsOpt = None,
     results: ResultsOpt = Path("results"),
@@ -471,12 +471,12 @@ ProfileOpt = Annotated[
     str | None,
     typer.Option(
         help="Profile of experiments.yaml (lite, learning, paper, …) "
-        "[default: the figure's own profile key, else lite]."
+        "\\[default: the figure's own profile key, else lite]."
     ),
 ]
 SpecOpt = Annotated[Path, typer.Option(help="The experiments file.")]
 FigureOutOpt = Annotated[
-    Path | None, typer.Option(help="Output folder [default: <results>/figures].")
+    Path | None, typer.Option(help="Output folder \\[default: <results>/figures].")
 ]
 
 
@@ -586,7 +586,7 @@ def plot(
 
 @app.command()
 def status(
-    fig: Annotated[str | None, typer.Argument(help="Figure [default: every figure].")] = None,
+    fig: Annotated[str | None, typer.Argument(help="Figure \\[default: every figure].")] = None,
     profile: ProfileOpt = None,
     results: ResultsOpt = Path("results"),
     spec: SpecOpt = DEFAULT_FILE,

@@ -33,3 +33,22 @@ def test_the_readme_stays_a_users_page():
     assert len(readme.encode()) <= 12_500
     for doc in ("method", "store", "results", "performance", "cluster", "research-log"):
         assert f"docs/{doc}.md" in readme and (ROOT / "docs" / f"{doc}.md").is_file()
+
+
+def test_help_shows_the_defaults_it_spells_out():
+    """Square brackets in a help text are rich markup unless escaped: an unescaped
+    "[default: …]" vanishes from --help."""
+    from typer.testing import CliRunner
+
+    from dldsctl.cli import app
+
+    runner = CliRunner()
+    for command, shown in (
+        ("run", "[default: 50000]"),
+        ("plot", "[default: the figure's own profile key, else lite]"),
+        ("plot", "[default: <results>/figures]"),
+        ("status", "[default: every figure]"),
+        ("extract", "[default: beside the demo]"),
+    ):
+        out = runner.invoke(app, [command, "--help"], terminal_width=250).output
+        assert shown in " ".join(out.replace("│", " ").split()), (command, shown)
