@@ -50,5 +50,5 @@ def test_help_shows_the_defaults_it_spells_out():
         ("status", "[default: every figure]"),
         ("extract", "[default: beside the demo]"),
     ):
-        out = runner.invoke(app, [command, "--help"], terminal_width=250).output
+        out = runner.invoke(app, [command, "--help"]).output  # boxed and wrapped at 80
         assert shown in " ".join(out.replace("│", " ").split()), (command, shown)
