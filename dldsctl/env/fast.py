@@ -239,14 +239,17 @@ def fast_class(cls: type, task: str) -> type:
             )
             addresses = forces = None  # read only when a pad touches the object
             left = right = 0  # summed in contact order from 0, as stock's sum() does
-            for index, (a, b) in enumerate(contact.geom.tolist()):
-                if object_geom_id in (a, b) and (left_id in (a, b) or right_id in (a, b)):
-                    if forces is None:
-                        addresses, forces = contact.efc_address.tolist(), data.efc_force
-                    if left_id in (a, b):
-                        left = left + forces[addresses[index]]
-                    if right_id in (a, b):
-                        right = right + forces[addresses[index]]
+            for index, pair in enumerate(contact.geom.tolist()):
+                on_left, on_right = left_id in pair, right_id in pair
+                if object_geom_id not in pair or not (on_left or on_right):
+                    continue
+                if forces is None:
+                    addresses, forces = contact.efc_address.tolist(), data.efc_force
+                force = forces[addresses[index]]
+                if on_left:
+                    left = left + force
+                if on_right:
+                    right = right + force
             return left > 0 and right > 0
 
         def compute_reward(self, action: np.ndarray, obs: np.ndarray) -> tuple:

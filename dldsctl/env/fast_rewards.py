@@ -32,6 +32,12 @@ def per_episode(env: Any, key: Hashable, compute: Callable[[], T]) -> T:
         return value
 
 
+def pads_y(env: Any) -> tuple[float, float]:
+    """The y of the gripper's left and right pads (the bodies' positions, as ``get_body_com``)."""
+    xpos = env.data.xpos
+    return float(xpos[env._ids("body", "leftpad"), 1]), float(xpos[env._ids("body", "rightpad"), 1])
+
+
 def vector_norm(v: np.ndarray) -> float:
     """``np.linalg.norm`` of a float vector: the square root of the same BLAS dot product."""
     return math.sqrt(v.dot(v))
@@ -100,7 +106,6 @@ def gripper_caging_reward(
     init_y, caging_xz_margin = per_episode(
         env, ("caging", xz_thresh), lambda: _caging_start(env, xz_thresh)
     )
-    xpos = env.data.xpos
     obj_y = float(obj_pos[1])
     caging_lr = [
         tolerance(
@@ -109,10 +114,7 @@ def gripper_caging_reward(
             margin=abs(abs(pad - init_y) - pad_success_thresh),
             sigmoid="long_tail",
         )
-        for pad in (
-            float(xpos[env._ids("body", "leftpad"), 1]),
-            float(xpos[env._ids("body", "rightpad"), 1]),
-        )
+        for pad in pads_y(env)
     ]
     caging_y = hamacher_product(*caging_lr)
     if tcp is None:

@@ -11,7 +11,13 @@ from typing import Any
 
 import numpy as np
 
-from dldsctl.env.fast_rewards import hamacher_product, per_episode, tolerance, vector_norm
+from dldsctl.env.fast_rewards import (
+    hamacher_product,
+    pads_y,
+    per_episode,
+    tolerance,
+    vector_norm,
+)
 
 _FAUCET_OFFSET = np.array([-0.04, 0.0, 0.03])
 _SOCCER_SCALING = np.array([3.0, 1.0, 1.0])
@@ -113,9 +119,7 @@ def soccer_caging(
     """``SawyerSoccerEnvV3._gripper_caging_reward``, term for term (``tcp``: the env's
     ``tcp_center``)."""
     pad_margin, grip_margin, xz_margin = 0.05, obj_radius + 0.01, 0.005
-    xpos = env.data.xpos
-    left_pad = float(xpos[env._ids("body", "leftpad"), 1])
-    right_pad = float(xpos[env._ids("body", "rightpad"), 1])
+    left_pad, right_pad = pads_y(env)
     y = float(obj_pos[1])
     left = left_pad - y
     right = y - right_pad
