@@ -24,7 +24,9 @@
 #           episodes on all seven tasks, every run on the compiled minibatch step.
 #   lfd - 3 seeds, 100k env steps (1,000 episodes), Appendix C's settings: learning from
 #           demonstration (`lfd`, not a paper figure): dLDS and PPO, each from scratch and from
-#           10 expert demos (docs/method.md, "Demo-seeded training").
+#           10 expert demos (docs/method.md, "Demo-seeded training"). `lfd-slow-experts` runs
+#           the two tasks whose expert is slow at the headline profile's 3,000 episodes, its
+#           demo-seeded variants with wider noise and larger actor steps (docs/results.md).
 #   headline-standard - the same runs with a standard PPO's optimisation settings (clip 0.2,
 #           64-sample minibatches) for every algorithm alike: a profile's `overrides` apply to
 #           every variant of every figure (a variant's own overrides win). docs/ppo-fidelity.md
@@ -190,3 +192,14 @@ figures:
       - {algo: ppo, overrides: {demos: 10}, label: "PPO + 10 demos"}
       - {algo: dlds, label: "dLDS (n=3)"}
       - {algo: dlds, overrides: {demos: 10}, label: "dLDS + 10 demos"}
+  lfd-slow-experts:
+    title: "Demo-seeded RL past a slow expert: box-close and bin-picking over 3,000 episodes"
+    profile: headline
+    metric: success_rate
+    reference: "dLDS + 10 demos"
+    tasks: [box-close-v2, bin-picking-v2]
+    variants:
+      - {algo: ppo, label: PPO}
+      - {algo: ppo, overrides: {demos: 10, demo_log_std: -3, demo_lr_scale: 0.1}, label: "PPO + 10 demos"}
+      - {algo: dlds, label: "dLDS (n=3)"}
+      - {algo: dlds, overrides: {demos: 10, demo_log_std: -3, demo_lr_scale: 0.1}, label: "dLDS + 10 demos"}
