@@ -28,7 +28,7 @@ import numpy as np
 
 from dldsctl.env.fast_reset import CANONICAL, ERASED, HandReset, HandResets
 from dldsctl.env.fast_rewards import gripper_caging_reward, vector_norm
-from dldsctl.env.fast_tasks import TASK_REWARDS
+from dldsctl.env.fast_tasks import TASK_REWARDS, TASK_STATES
 
 #: Where each of the paper's tasks reads the rotation its observation turns into a quaternion
 #: through scipy: (``"geom"`` or ``"body"``, name). The others read a MuJoCo quaternion directly.
@@ -288,6 +288,8 @@ def fast_class(cls: type, task: str) -> type:
                 out[7 + 7 * i : 11 + 7 * i] = obj_quat[4 * i : 4 * i + 4]
             return out
 
+    if task in TASK_STATES:
+        FastEnv.evaluate_state = TASK_STATES[task]
     if cls._gripper_caging_reward is SawyerXYZEnv._gripper_caging_reward:
         FastEnv._gripper_caging_reward = gripper_caging_reward  # soccer has its own: kept
     if cls._get_id_main_object is SawyerXYZEnv._get_id_main_object:

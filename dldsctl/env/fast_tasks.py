@@ -276,6 +276,45 @@ def _without_y(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return gap
 
 
+def push_state(env: Any, obs: np.ndarray, action: np.ndarray) -> tuple[float, dict]:
+    """``SawyerPushEnvV3.evaluate_state`` (``caged_object_state``)."""
+    return caged_object_state(env, obs, action, env.TARGET_RADIUS)
+
+
+def soccer_state(env: Any, obs: np.ndarray, action: np.ndarray) -> tuple[float, dict]:
+    """``SawyerSoccerEnvV3.evaluate_state`` (``caged_object_state``)."""
+    return caged_object_state(env, obs, action, 0.07)
+
+
+def caged_object_state(
+    env: Any, obs: np.ndarray, action: np.ndarray, success_radius: float
+) -> tuple[float, dict]:
+    """Push's and soccer's ``evaluate_state``: the same reward and info, with the contact scan
+    of "grasp_success" last in its ``and`` instead of first. The scan reads and changes nothing,
+    and the other two terms are cheap and mostly false (the object is rarely lifted), so the
+    value is stock's and the scan runs only when it decides it."""
+    if not env._set_task_called:
+        raise RuntimeError("You must call env.set_task before using env.evaluate_state")
+    obj = obs[4:7]
+    reward, tcp_to_obj, tcp_opened, target_to_obj, object_grasped, in_place = env.compute_reward(
+        action, obs
+    )
+    assert env.obj_init_pos is not None
+    grasp_success = float(
+        (tcp_opened > 0) and (obj[2] - 0.02 > env.obj_init_pos[2]) and env.touching_main_object
+    )
+    info = {
+        "success": float(target_to_obj <= success_radius),
+        "near_object": float(tcp_to_obj <= 0.03),
+        "grasp_success": grasp_success,
+        "grasp_reward": object_grasped,
+        "in_place_reward": in_place,
+        "obj_to_target": target_to_obj,
+        "unscaled_reward": reward,
+    }
+    return reward, info
+
+
 TaskReward = Callable[[Any, np.ndarray, np.ndarray], tuple]
 
 #: The fast ``compute_reward`` of each task that has one.
@@ -288,3 +327,9 @@ TASK_REWARDS: dict[str, TaskReward] = {
     "box-close-v3": box_close,
     "bin-picking-v3": bin_picking,
 }
+
+TaskState = Callable[[Any, np.ndarray, np.ndarray], tuple[float, dict]]
+
+#: The fast ``evaluate_state`` of each task that has one (the others keep stock's, which calls
+#: the fast ``compute_reward``).
+TASK_STATES: dict[str, TaskState] = {"push-v3": push_state, "soccer-v3": soccer_state}
