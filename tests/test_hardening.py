@@ -368,6 +368,8 @@ def test_a_mistyped_name_is_answered_before_torch_or_matplotlib_load(tmp_path):
         ("table", "fgi2"),
         ("status", "fgi2"),
         ("extract", "no-such-demo.npy"),
+        ("evaluate", "no-such-run"),
+        ("render", "no-such-run"),
     ):
         res = subprocess.run(
             [sys.executable, "-c", _IMPORT_PROBE, *args],

@@ -21,8 +21,9 @@ import torch
 
 from dldsctl.errors import UsageError
 from dldsctl.files import write_atomic
+from dldsctl.runs.store import CHECKPOINT_FILE
 
-FILE = "checkpoint.pt"
+FILE = CHECKPOINT_FILE
 #: What a checkpoint holds, with the type each entry must have.
 FIELDS: dict[str, type | tuple[type, ...]] = {
     "policy": dict,

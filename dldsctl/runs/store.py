@@ -20,6 +20,9 @@ from dldsctl.errors import UsageError
 from dldsctl.files import write_atomic
 from dldsctl.runs.config import with_added_keys
 
+#: A run's latest checkpoint (``dldsctl.runs.checkpoint``), in its run directory.
+CHECKPOINT_FILE = "checkpoint.pt"
+
 METRIC_COLUMNS = [
     "iteration",
     "env_steps",
@@ -203,6 +206,6 @@ def run_state(directory: Path) -> str:
         return "running"
     if (directory / "error.log").exists():
         return "failed"
-    if (directory / "checkpoint.pt").exists() or (directory / "metrics.csv").exists():
+    if (directory / CHECKPOINT_FILE).exists() or (directory / "metrics.csv").exists():
         return "partial"
     return "missing"
