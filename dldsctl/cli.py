@@ -394,11 +394,16 @@ def _place_demos(source: Path, cfg: dict, directories: list[Path], backend: str)
 
 @app.command()
 def bench(
-    task: Annotated[str, typer.Option(help="Metaworld task.")] = "reach-v3",
+    task: Annotated[
+        list[str] | None, typer.Option(help="Metaworld task(s) (repeatable). \\[default: reach-v3]")
+    ] = None,
     algo: Annotated[
         list[str] | None, typer.Option(help="Algorithm(s) to measure (repeatable).")
     ] = None,
     steps: Annotated[int, typer.Option(min=1, help="Env steps per measurement.")] = 20_000,
+    repeat: Annotated[
+        int, typer.Option(min=1, help="Measure everything N times in turns; show the medians.")
+    ] = 1,
     set_: Annotated[
         list[str] | None, typer.Option("--set", help="Override a config key: key=value.")
     ] = None,
@@ -412,43 +417,65 @@ def bench(
     step (--set env=fast, the default; the same numbers) and MuJoCo's physics alone (the limit).
     Then, per algorithm, training env-steps/s and its ratio to the stock rate: overall and
     without the first iteration (which holds torch.compile's one-off compile under --set
-    compile=true), and where the training time goes.
+    compile=true), and where the training time goes. With several tasks and --repeat N every
+    task is measured once per round, N rounds, and each column is the median of the N (a
+    single measurement moves by up to ~20% on a shared machine; the ratios move less).
     """
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
     from dldsctl.runs.config import resolve_seeds
+    from dldsctl.training.bench import TaskBench, env_rates
     from dldsctl.training.bench import bench as measure
-    from dldsctl.training.bench import env_rates
 
     names = algo or ["ppo"]
-    cfgs = [resolve_seeds(name, task, [0], steps, set_ or [], "bench")[0] for name in names]
-    first = cfgs[0]
-    rates = env_rates(first["task"], first["num_envs"], 0, steps, first["episode_length"])
-    envs = Table(title=f"random-action env-steps/s on {first['task']}, {first['num_envs']} envs")
-    for col in ("stock", "fast", "physics only", "fast / stock", "fast time / physics time"):
+    plans = {}
+    for name in task or ["reach-v3"]:
+        cfgs = [resolve_seeds(a, name, [0], steps, set_ or [], "bench")[0] for a in names]
+        plans[cfgs[0]["task"]] = cfgs
+    found = {t: TaskBench(t) for t in plans}
+    first = next(iter(plans.values()))[0]
+    rounds = f", median of {repeat}" if repeat > 1 else ""
+    columns = (TextColumn("{task.description}"), BarColumn(), TimeElapsedColumn())
+    with Progress(*columns, console=console, transient=True) as progress:
+        job = progress.add_task("bench", total=repeat * len(plans) * (1 + len(names)))
+        for _ in range(repeat):
+            for name, cfgs in plans.items():
+                c = cfgs[0]
+                progress.update(job, description=f"{name}: random actions")
+                rates = env_rates(name, c["num_envs"], 0, steps, c["episode_length"])
+                found[name].rates.append(rates)
+                progress.advance(job)
+                for a, cfg in zip(names, cfgs, strict=True):
+                    progress.update(job, description=f"{name}: training {a}")
+                    found[name].training.setdefault(a, []).append(measure(cfg, steps, rates.stock))
+                    progress.advance(job)
+    envs = Table(title=f"random-action env-steps/s, {first['num_envs']} envs{rounds}")
+    for col in ("task", "stock", "fast", "physics only", "fast / stock"):
         envs.add_column(col)
-    envs.add_row(
-        f"{rates.stock:.0f}",
-        f"{rates.fast:.0f}",
-        f"{rates.physics:.0f}",
-        f"{rates.fast / rates.stock:.2f}",
-        f"{rates.physics / rates.fast:.2f}",
-    )
+    envs.add_column("fast time / physics time")
+    for name, measured in found.items():
+        stock, fast, physics, gain, over = measured.env_row()
+        envs.add_row(
+            name, f"{stock:.0f}", f"{fast:.0f}", f"{physics:.0f}", f"{gain:.2f}", f"{over:.2f}"
+        )
     console.print(envs)
-    table = Table(title=f"training on {first['task']} (one process, 1 thread)")
-    for col in ("algo", "env step", "train steps/s", "train / stock"):
+    table = Table(title=f"training (one process, 1 thread){rounds}")
+    for col in ("task", "algo", "env step", "train steps/s", "train / stock"):
         table.add_column(col)
     for col in ("after 1st iteration", "env", "inference", "update", "other"):
         table.add_column(col)
-    for name, cfg in zip(names, cfgs, strict=True):
-        r = measure(cfg, steps, rates.stock)
-        total = r.env_s + r.inference_s + r.update_s + r.other_s
-        table.add_row(
-            name,
-            cfg["env"],
-            f"{r.train_steps_per_s:.0f}",
-            f"{r.ratio:.2f}",
-            f"{r.later_ratio:.2f}" if r.later_ratio is not None else "-",
-            *(f"{100 * x / total:.0f}%" for x in (r.env_s, r.inference_s, r.update_s, r.other_s)),
-        )
+    for name, measured in found.items():
+        for a, cfg in zip(names, plans[name], strict=True):
+            rate, ratio, later, shares = measured.training_row(a)
+            table.add_row(
+                name,
+                a,
+                cfg["env"],
+                f"{rate:.0f}",
+                f"{ratio:.2f}",
+                f"{later:.2f}" if later is not None else "-",
+                *(f"{100 * x:.0f}%" for x in shares),
+            )
     console.print(table)
     if extract_demo is not None:
         import torch

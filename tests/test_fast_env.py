@@ -99,3 +99,27 @@ def test_the_reward_helpers_are_metaworlds_bit_for_bit(sigmoid):
             stock = reward_utils.tolerance(x, **kwargs)
             assert fast_rewards.tolerance(x, **kwargs) == stock, (x, kwargs)
         assert fast_rewards.hamacher_product(a, b) == reward_utils.hamacher_product(a, b)
+
+
+def test_bench_measures_every_task_in_turns_and_shows_the_medians():
+    res = dldsctl(
+        "bench",
+        *("--task", "reach-v2", "--task", "push-v2", "--algo", "ppo", "--algo", "dlds"),
+        *("--steps", "500", "--repeat", "2", "--set", "batch_size=500", "--set", "num_envs=5"),
+    )
+    assert res.returncode == 0, res.stderr
+    out = res.stdout
+    assert "random-action env-steps/s, 5 envs, median of 2" in out
+    assert "training (one process, 1 thread), median of 2" in out
+    env_rows = [line for line in out.splitlines() if line.startswith("│ ") and "%" not in line]
+    train_rows = [line for line in out.splitlines() if "%" in line]
+    assert [r.split("│")[1].strip() for r in env_rows] == ["reach-v3", "push-v3"]
+    tasks_algos = [tuple(c.strip() for c in r.split("│")[1:4]) for r in train_rows]
+    assert tasks_algos == [
+        ("reach-v3", "ppo", "fast"),
+        ("reach-v3", "dlds", "fast"),
+        ("push-v3", "ppo", "fast"),
+        ("push-v3", "dlds", "fast"),
+    ]
+    for row in env_rows:  # stock, fast and physics rates and their ratios (no timing asserted)
+        assert all(float(c) > 0 for c in row.split("│")[2:7])

@@ -7,8 +7,9 @@ of the same env batch, and where the training time goes (env, inference, update)
 
 from __future__ import annotations
 
+import statistics
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import mujoco
@@ -44,6 +45,13 @@ class BenchResult:
     @property
     def ratio(self) -> float:
         return self.train_steps_per_s / self.raw_steps_per_s
+
+    @property
+    def shares(self) -> tuple[float, float, float, float]:
+        """The fractions of the training time in the env, inference, the update and the rest."""
+        parts = (self.env_s, self.inference_s, self.update_s, self.other_s)
+        total = sum(parts)
+        return tuple(x / total for x in parts)  # type: ignore[return-value]
 
     @property
     def later_ratio(self) -> float | None:
@@ -133,3 +141,41 @@ def bench(cfg: dict[str, Any], steps: int, stock_rate: float) -> BenchResult:
         other_s=total - env_s - inf_s - upd_s,
         later_steps_per_s=later / (start + total - first) if later else None,
     )
+
+
+@dataclass
+class TaskBench:
+    """Every repeat's measurements on one task: the random-action rates and, per algorithm,
+    the training results; the medians are what the tables show."""
+
+    task: str
+    rates: list[EnvRates] = field(default_factory=list)
+    training: dict[str, list[BenchResult]] = field(default_factory=dict)
+
+    def env_row(self) -> tuple[float, float, float, float, float]:
+        """Medians of stock, fast and physics-only steps/s, fast / stock and fast time /
+        physics time (each ratio the median of the repeats' ratios)."""
+        return (
+            _median(r.stock for r in self.rates),
+            _median(r.fast for r in self.rates),
+            _median(r.physics for r in self.rates),
+            _median(r.fast / r.stock for r in self.rates),
+            _median(r.physics / r.fast for r in self.rates),
+        )
+
+    def training_row(self, algo: str) -> tuple[float, float, float | None, tuple[float, ...]]:
+        """Medians of training steps/s, train / stock, train / stock after the first iteration
+        and the shares of env, inference, update and the rest."""
+        results = self.training[algo]
+        later = [r.later_ratio for r in results if r.later_ratio is not None]
+        shares = [r.shares for r in results]
+        return (
+            _median(r.train_steps_per_s for r in results),
+            _median(r.ratio for r in results),
+            _median(later) if later else None,
+            tuple(_median(s[i] for s in shares) for i in range(4)),
+        )
+
+
+def _median(values: object) -> float:
+    return float(statistics.median(list(values)))  # type: ignore[call-overload]
