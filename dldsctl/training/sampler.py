@@ -118,7 +118,7 @@ def collect_round(
             norm.update(raw)
         obs = norm(raw) if norm is not None else raw
         hand = raw[:, HAND].copy()
-        with torch.no_grad():
+        with torch.inference_mode():
             obs_t = _tensor(obs)
             dist = policy.distribution(obs_t, _tensor(hand), torch.full((n,), float(t)))
             act_t = dist.mean if deterministic else dist.sample()
@@ -154,7 +154,7 @@ def collect_round(
         lengths.append(steps)
         t += steps
     t3 = time.perf_counter()
-    with torch.no_grad():
+    with torch.inference_mode():
         obs_last = norm(raw) if norm is not None else raw
         last_values = policy.value(_tensor(obs_last)).numpy()
     infer_time += time.perf_counter() - t3

@@ -47,7 +47,21 @@ class KStepGaussian:
         )
 
 
-def mlp(sizes: list[int], out_scale: float = 1.0) -> nn.Sequential:
+class TanhMLP(nn.Sequential):
+    """Linear layers with tanh between them, run by the functional ops that ``nn.Linear`` and
+    ``nn.Tanh`` call (the same numbers): a module call per layer costs more than the layer's
+    arithmetic at these sizes. The layers and their state-dict names are ``nn.Sequential``'s."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        for layer in self:
+            if isinstance(layer, nn.Linear):
+                x = nn.functional.linear(x, layer.weight, layer.bias)
+            else:
+                x = torch.tanh(x)
+        return x
+
+
+def mlp(sizes: list[int], out_scale: float = 1.0) -> TanhMLP:
     """A tanh MLP; the last layer's weights are scaled by ``out_scale`` (small for heads)."""
     layers: list[nn.Module] = []
     for i in range(len(sizes) - 1):
@@ -58,7 +72,7 @@ def mlp(sizes: list[int], out_scale: float = 1.0) -> nn.Sequential:
         layers.append(linear)
         if not last:
             layers.append(nn.Tanh())
-    return nn.Sequential(*layers)
+    return TanhMLP(*layers)
 
 
 @dataclass(frozen=True)
