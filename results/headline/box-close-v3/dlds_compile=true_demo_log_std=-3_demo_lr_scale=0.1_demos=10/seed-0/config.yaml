@@ -33,7 +33,7 @@ env: fast
 demos: 10
 demo_file: ''
 demo_goals: spread
-bc_epochs: 200
+bc_epochs: 400
 bc_shift: 0.15
 demo_log_std: -3.0
 demo_lr_scale: 0.1

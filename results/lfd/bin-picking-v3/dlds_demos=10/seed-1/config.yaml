@@ -33,7 +33,7 @@ env: fast
 demos: 10
 demo_file: ''
 demo_goals: spread
-bc_epochs: 200
+bc_epochs: 400
 bc_shift: 0.15
 demo_log_std: -5.0
 demo_lr_scale: 0.01
@@ -43,6 +43,7 @@ demo_coef: 1.0
 demo_decay: 0.9
 demo_shift: 0.0
 demo_target_kl: 0.01
+demo_kl_stop: update
 rollout: 5
 exploration: coherent
 units: 3
