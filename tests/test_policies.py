@@ -11,7 +11,13 @@ from dldsctl.maths import dmp, lds
 from dldsctl.maths.dmp import dmp_rollout, dmp_rollout_loop
 from dldsctl.runs.config import resolve_config
 from dldsctl.training.algos import REGISTRY
-from dldsctl.training.policies.base import KStepGaussian, entropy, log_prob, step_log_probs
+from dldsctl.training.policies.base import (
+    KStepGaussian,
+    entropy,
+    log_prob,
+    mlp,
+    step_log_probs,
+)
 from dldsctl.training.policies.dlds import GOAL_SCALE, unit_index
 from dldsctl.training.ppo import Batch, LossSettings, make_optimizer, ppo_update
 from dldsctl.training.settings import PPOSettings
@@ -281,3 +287,20 @@ def test_ndp_constants_are_those_of_the_ndp_release():
     pos = dmp.dmp_rollout_loop(y0, goal, weights, 100)[0, :, 0]
     assert bool((pos[1:] >= pos[:-1]).all()) and float(pos.max()) <= 1.0  # no overshoot
     assert abs(float(pos[-1]) - (1 - 6 * np.exp(-5.0))) < 2e-3
+
+
+def test_the_mlp_computes_what_its_layers_compute_to_the_bit():
+    """The MLPs skip the module call per layer; their outputs and gradients are nn.Sequential's
+    (committed runs re-run to the same metrics only if they are)."""
+    torch.manual_seed(0)
+    net = mlp([OBS_DIM, 64, 64, 7], out_scale=0.01)
+    assert [name for name, _ in net.named_parameters()][:2] == ["0.weight", "0.bias"]
+    x = torch.randn(31, OBS_DIM)
+    fast = net(x)
+    (fast**2).sum().backward()
+    grads = [p.grad.clone() for p in net.parameters()]
+    net.zero_grad()
+    plain = torch.nn.Sequential.forward(net, x)
+    (plain**2).sum().backward()
+    assert torch.equal(fast, plain)
+    assert all(torch.equal(g, p.grad) for g, p in zip(grads, net.parameters(), strict=True))

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import statistics
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -49,9 +50,13 @@ class BenchResult:
     @property
     def shares(self) -> tuple[float, float, float, float]:
         """The fractions of the training time in the env, inference, the update and the rest."""
-        parts = (self.env_s, self.inference_s, self.update_s, self.other_s)
-        total = sum(parts)
-        return tuple(x / total for x in parts)  # type: ignore[return-value]
+        total = self.env_s + self.inference_s + self.update_s + self.other_s
+        return (
+            self.env_s / total,
+            self.inference_s / total,
+            self.update_s / total,
+            self.other_s / total,
+        )
 
     @property
     def later_ratio(self) -> float | None:
@@ -177,5 +182,5 @@ class TaskBench:
         )
 
 
-def _median(values: object) -> float:
-    return float(statistics.median(list(values)))  # type: ignore[call-overload]
+def _median(values: Iterable[float]) -> float:
+    return float(statistics.median(list(values)))
