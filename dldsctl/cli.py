@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
 import sys
 from pathlib import Path
 from typing import Annotated, Any
@@ -797,15 +798,21 @@ def list_(
         raise UsageError(f"list expects algos, tasks, figures or keys, got '{what}'")
 
 
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
 def main() -> None:
     """Entry point of the `dldsctl` console script.
 
     Every error a user can cause ends as one line on stderr: UsageError and click's own usage
-    errors with exit code 2, Ctrl-C with exit code 130 (runs left partial, to resume).
+    errors with exit code 2, Ctrl-C with exit code 130 (runs left partial, to resume). SIGTERM
+    (`kill`, a job scheduler's stop) is Ctrl-C: the runs stop at once, partial, not failed.
     """
     from typer.exceptions import TyperException
 
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
+    signal.signal(signal.SIGTERM, _interrupt)
     try:
         code = app(standalone_mode=False)
     except TyperException as exc:  # click's usage errors: unknown option, missing argument, …

@@ -290,6 +290,21 @@ def test_ctrl_c_leaves_every_run_partial_and_exits_130(tmp_path, seeds, presses)
         assert done >= 1 and len(store.rows_to_resume(run, done)) == done
 
 
+def test_kill_stops_the_runs_as_ctrl_c_does(tmp_path):
+    """SIGTERM (`kill PID`) reaches the workers at once: the run stops partial, not failed one
+    iteration later, and no worker is left writing the store."""
+    proc = start_run(tmp_path, "--algo", "ppo", "--task", "reach", "--steps", "5000")
+    wait_for_rows(tmp_path, 1)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert [ln for ln in err.splitlines() if ln.strip()] == [
+        "stopped: interrupted: 1 run(s) left partial; the same command resumes them"
+    ]
+    (run,) = (p.parent for p in tmp_path.rglob("config.yaml"))
+    assert store.run_state(run) == "partial"  # "running" while a worker held its lock
+
+
 # -- 6 ---------------------------------------------------------------------------------------
 def test_a_killed_worker_fails_its_own_run_and_the_others_finish(tmp_path):
     proc = start_run(
