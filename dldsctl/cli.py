@@ -701,7 +701,9 @@ def render(
     every: Annotated[int, typer.Option(min=1, help="Keep one frame every N env steps.")] = 2,
 ) -> None:
     """Record the trained policy with MuJoCo's offscreen renderer (MUJOCO_GL=egl by default)."""
-    _require_checkpoint(run_dir)
+    from dldsctl.runs.store import require_checkpoint
+
+    require_checkpoint(run_dir)  # before torch and MuJoCo load
     from dldsctl.runs.render import render_run
 
     ensure_writable_dir(out.parent, "output directory ")
@@ -719,7 +721,9 @@ def evaluate(
 
     The periodic evaluation in metrics.csv uses 10 episodes; this gives a tighter number.
     """
-    _require_checkpoint(run_dir)
+    from dldsctl.runs.store import require_checkpoint
+
+    require_checkpoint(run_dir)  # before torch and MuJoCo load
     from dldsctl.runs.trained import evaluate_run
 
     result = evaluate_run(run_dir, episodes, seed)
@@ -727,14 +731,6 @@ def evaluate(
         f"{run_dir}: success {result.success_rate:.2f} over {result.episodes} deterministic "
         f"episodes, mean return {result.mean_return:.1f}"
     )
-
-
-def _require_checkpoint(run_dir: Path) -> None:
-    """A folder without a checkpoint is answered before torch and MuJoCo load."""
-    from dldsctl.runs.store import CHECKPOINT_FILE
-
-    if not (run_dir / CHECKPOINT_FILE).is_file():
-        raise UsageError(f"{run_dir}: no {CHECKPOINT_FILE} (not a run directory?)")
 
 
 @app.command("convert-checkpoint")

@@ -23,6 +23,15 @@ from dldsctl.runs.config import with_added_keys
 #: A run's latest checkpoint (``dldsctl.runs.checkpoint``), in its run directory.
 CHECKPOINT_FILE = "checkpoint.pt"
 
+
+def require_checkpoint(directory: Path) -> Path:
+    """The checkpoint file of a run directory; UsageError where there is none."""
+    path = directory / CHECKPOINT_FILE
+    if not path.is_file():
+        raise UsageError(f"{directory}: no {CHECKPOINT_FILE} (not a run directory?)")
+    return path
+
+
 METRIC_COLUMNS = [
     "iteration",
     "env_steps",

@@ -11,9 +11,9 @@ import numpy as np
 import torch
 
 from dldsctl.env.metaworld import OBS_DIM, EnvBatch
-from dldsctl.errors import UsageError
 from dldsctl.runs import checkpoint
 from dldsctl.runs.config import check_config, with_added_keys
+from dldsctl.runs.store import require_checkpoint
 from dldsctl.training.policies.base import KStepPolicy
 from dldsctl.training.sampler import RunningNorm, deterministic_round
 from dldsctl.training.trainer import build_policy
@@ -24,10 +24,9 @@ EVALUATE_STREAM = 3
 
 def load_trained(run_dir: Path) -> tuple[dict[str, Any], KStepPolicy, RunningNorm | None]:
     """The config, policy and observation normaliser of a run's latest checkpoint."""
-    state = checkpoint.load(run_dir) if run_dir.is_dir() else None
-    if state is None:
-        raise UsageError(f"{run_dir}: no checkpoint.pt (not a run directory?)")
-    path = run_dir / checkpoint.FILE
+    path = require_checkpoint(run_dir)
+    state = checkpoint.load(run_dir)
+    assert state is not None  # the file exists
     cfg = check_config(with_added_keys(state["config"]), f"{path}: its config: ")
     torch.set_num_threads(1)
     policy = build_policy(cfg)
