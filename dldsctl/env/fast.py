@@ -27,16 +27,35 @@ import mujoco
 import numpy as np
 
 from dldsctl.env.fast_reset import CANONICAL, ERASED, HandReset, HandResets
-from dldsctl.env.fast_rewards import gripper_caging_reward, vector_norm
+from dldsctl.env.fast_rewards import gripper_caging_reward, per_episode, vector_norm
 from dldsctl.env.fast_tasks import TASK_REWARDS, TASK_STATES
 
-#: Where each of the paper's tasks reads the rotation its observation turns into a quaternion
-#: through scipy: (``"geom"`` or ``"body"``, name). The others read a MuJoCo quaternion directly.
-ROTATION_SOURCES: dict[str, tuple[str, str]] = {
-    "reach-v3": ("geom", "objGeom"),
-    "push-v3": ("geom", "objGeom"),
-    "soccer-v3": ("body", "soccer_ball"),
+#: Where each of the paper's tasks reads its object for the observation: the position's
+#: (``"body"`` or ``"site"``, name), and the orientation's: ``"xquat"`` (a body's quaternion,
+#: read as it is) or ``"geom_xmat"``/``"xmat"`` (a rotation matrix that stock turns into a
+#: quaternion through scipy).
+OBJECT_SOURCES: dict[str, tuple[tuple[str, str], tuple[str, str]]] = {
+    "faucet-open-v3": (("site", "handleStartOpen"), ("xquat", "faucetBase")),
+    "reach-v3": (("body", "obj"), ("geom_xmat", "objGeom")),
+    "soccer-v3": (("body", "soccer_ball"), ("xmat", "soccer_ball")),
+    "assembly-v3": (("site", "RoundNut-8"), ("xquat", "RoundNut")),
+    "push-v3": (("body", "obj"), ("geom_xmat", "objGeom")),
+    "box-close-v3": (("body", "top_link"), ("xquat", "top_link")),
+    "bin-picking-v3": (("body", "obj"), ("xquat", "obj")),
 }
+#: What faucet-open's ``_get_pos_objects`` adds to the handle's site.
+_FAUCET_HANDLE = np.array([0.0, 0.0, -0.01])
+#: The id kind of each orientation source.
+_ORIENTATION_KIND = {"xquat": "body", "geom_xmat": "geom", "xmat": "body"}
+#: The observation's length: hand (3), gripper (1), object padding (14), the previous of those
+#: (18), the goal (3).
+_OBS_LEN = 39
+#: ``np.clip``'s ufunc, called directly (``np.clip`` reaches it through three Python layers).
+try:
+    _CLIP = np._core.umath.clip  # NumPy 2
+except AttributeError:  # NumPy 1
+    _CLIP = np.core.umath.clip
+
 #: The hand's fixed orientation, set with every action (as ``SawyerXYZEnv.set_xyz_action`` does).
 _MOCAP_QUAT = np.array([1.0, 0.0, 1.0, 0.0])
 #: The info of a step after MuJoCo went unstable (``SawyerXYZEnv.step``'s).
@@ -107,11 +126,6 @@ def _is_orthogonal(
     )
 
 
-def _clip(x: np.ndarray, low: object, high: object) -> np.ndarray:
-    """``np.clip(x, low, high)`` for float arrays by its two ufuncs (NaN stays NaN, as there)."""
-    return np.minimum(np.maximum(x, low), high)
-
-
 def _main_object_id(env: object) -> int:
     """``SawyerXYZEnv._get_id_main_object``: the id of the geom "objGeom"."""
     return env._ids("geom", "objGeom")  # type: ignore[attr-defined]
@@ -127,7 +141,7 @@ def fast_class(cls: type, task: str) -> type:
     from metaworld.sawyer_xyz_env import SawyerXYZEnv
 
     class FastEnv(cls):  # type: ignore[misc,valid-type]
-        _fast_rotation = ROTATION_SOURCES.get(task)
+        _fast_position, _fast_orientation = OBJECT_SOURCES[task]
         _hand_resets = HandResets()
         _hand_reset_call: str | None = None
         _fast_ids: dict[tuple[str, str], int] = {}
@@ -181,38 +195,61 @@ def fast_class(cls: type, task: str) -> type:
                 return found
 
         def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
-            """``SawyerXYZEnv.step``, statement for statement, on ids instead of names."""
+            """``SawyerXYZEnv.step``, statement for statement, on ids instead of names, less
+            its re-positioning of the target sites before ``mj_forward``, which recomputes
+            every site's position from the model (the sites are set only where stock returns
+            without ``mj_forward``)."""
             assert len(action) == 4, f"Actions should be size 4, got {len(action)}"
             self.set_xyz_action(action[:3])
             if self.curr_path_length >= self.max_path_length:
                 raise ValueError("You must reset the env manually once truncate==True")
             data = self.data
-            data.ctrl[:] = [action[-1], -action[-1]]
+            grip = action[-1]
+            ctrl = data.ctrl
+            ctrl[0], ctrl[1] = grip, -grip  # stock's data.ctrl[:] = [grip, -grip] (two actuators)
             mujoco.mj_step(self.model, data, nstep=self.frame_skip)
             mujoco.mj_rnePostConstraint(self.model, data)
             self.curr_path_length += 1
-            for name, pos in self._target_site_config:
-                data.site_xpos[self._ids("site", name)] = pos[:3]
             if self._did_see_sim_exception:  # as stock: the last stable observation, no reward
+                for name, pos in self._target_site_config:
+                    data.site_xpos[self._ids("site", name)] = pos[:3]
                 return self._last_stable_obs, 0.0, False, False, dict(_UNSTABLE_INFO)
             mujoco.mj_forward(self.model, data)
             space = self.sawyer_observation_space
-            obs = _clip(self._get_obs(), space.low, space.high)
+            obs = _CLIP(self._get_obs(), space.low, space.high)
             self._last_stable_obs = obs
             reward, info = self.evaluate_state(obs, action)
             truncate = self.curr_path_length == self.max_path_length
             return np.array(obs, dtype=np.float64), reward, False, truncate, info
 
         def set_xyz_action(self, action: np.ndarray) -> None:
-            """Stock's mocap update, in place: every mocap moves by the clipped action, the
-            hand's (the first) is clipped to its box."""
+            """Stock's mocap update: every mocap moves by the clipped action, the hand's (the
+            first) is clipped to its box. On floats for a float64 action and one mocap (the
+            same operations as stock's arrays), else on arrays, in place."""
             data = self.data
-            pos_delta = _clip(np.asarray(action), -1, 1) * self.action_scale
+            action = np.asarray(action)
             mocap = data.mocap_pos
-            np.add(mocap, pos_delta, out=mocap)
-            hand = mocap[0]
-            np.minimum(np.maximum(hand, self.mocap_low), self.mocap_high, out=hand)
-            data.mocap_quat = _MOCAP_QUAT
+            if action.dtype != np.float64 or action.shape != (3,) or len(mocap) != 1:
+                pos_delta = _CLIP(action, -1, 1) * self.action_scale
+                np.add(mocap, pos_delta, out=mocap)
+                hand = mocap[0]
+                _CLIP(hand, self.mocap_low, self.mocap_high, out=hand)
+                data.mocap_quat = _MOCAP_QUAT
+                return
+            scale = self.action_scale
+            (x, y, z) = mocap[0].tolist()
+            (dx, dy, dz) = action.tolist()
+            (low_x, low_y, low_z), (high_x, high_y, high_z) = per_episode(
+                self, "mocap box", lambda: (self.mocap_low.tolist(), self.mocap_high.tolist())
+            )
+            # np.clip: max then min, NaN kept (max/min return their first argument then)
+            x = min(max(x + min(max(dx, -1.0), 1.0) * scale, low_x), high_x)
+            y = min(max(y + min(max(dy, -1.0), 1.0) * scale, low_y), high_y)
+            z = min(max(z + min(max(dz, -1.0), 1.0) * scale, low_z), high_z)
+            mocap[0, 0], mocap[0, 1], mocap[0, 2] = x, y, z
+            if self.curr_path_length == 0:
+                # only this method sets the mocap's orientation, to the same value every time
+                data.mocap_quat = _MOCAP_QUAT
 
         def get_body_com(self, body_name: str) -> np.ndarray:
             return self.data.xpos[self._ids("body", body_name)]
@@ -259,34 +296,54 @@ def fast_class(cls: type, task: str) -> type:
             return task_reward(self, action, obs)
 
         def _get_quat_objects(self) -> np.ndarray:
-            if self._fast_rotation is None:
-                return super()._get_quat_objects()
-            kind, name = self._fast_rotation
-            mats = self.data.geom_xmat if kind == "geom" else self.data.xmat
-            return quat_from_matrix(mats[self._ids(kind, name)])
+            kind, name = self._fast_orientation
+            if kind == "xquat":
+                return self.data.xquat[self._ids("body", name)]
+            mats = self.data.geom_xmat if kind == "geom_xmat" else self.data.xmat
+            return quat_from_matrix(mats[self._ids(_ORIENTATION_KIND[kind], name)])
+
+        def _get_pos_objects(self) -> np.ndarray:
+            kind, name = self._fast_position
+            if kind == "body":
+                return self.data.xpos[self._ids("body", name)]
+            position = self.data.site_xpos[self._ids("site", name)]
+            return position + _FAUCET_HANDLE if task == "faucet-open-v3" else position
 
         def _get_obs(self) -> np.ndarray:
-            pos_goal = self._get_pos_goal()
+            """Stock's observation (hand, gripper, object, the previous of those, goal), each
+            part written where ``np.hstack`` puts it."""
+            out = np.empty(_OBS_LEN)
+            self._observe_current(out)
+            out[18:36] = self._prev_obs
             if self._partially_observable:
-                pos_goal = np.zeros_like(pos_goal)
-            curr_obs = self._get_curr_obs_combined_no_goal()
-            obs = np.concatenate((curr_obs, self._prev_obs, pos_goal))  # stock's np.hstack
-            self._prev_obs = curr_obs
-            return obs
+                out[36:39] = 0.0
+            else:
+                out[36:39] = self._get_pos_goal()
+            self._prev_obs = out[:18].copy()
+            return out
 
         def _get_curr_obs_combined_no_goal(self) -> np.ndarray:
+            out = np.empty(18)
+            self._observe_current(out)
+            return out
+
+        def _observe_current(self, out: np.ndarray) -> None:
+            """Write stock's ``_get_curr_obs_combined_no_goal`` into ``out[:18]``."""
             xpos = self.data.xpos
+            out[0:3] = xpos[self._ids("body", "hand")]
             gap = xpos[self._ids("body", "rightclaw")] - xpos[self._ids("body", "leftclaw")]
-            apart = min(max(vector_norm(gap) / 0.1, 0.0), 1.0)
+            out[3] = min(max(vector_norm(gap) / 0.1, 0.0), 1.0)
             obj_pos = self._get_pos_objects()
             obj_quat = self._get_quat_objects()
-            out = np.zeros(4 + self._obs_obj_max_len)
-            out[0:3] = self.get_endeff_pos()
-            out[3] = apart
+            if len(obj_pos) == 3:
+                out[4:7] = obj_pos
+                out[7:11] = obj_quat
+                out[11:18] = 0.0
+                return
+            out[4:18] = 0.0
             for i in range(len(obj_pos) // 3):
                 out[4 + 7 * i : 7 + 7 * i] = obj_pos[3 * i : 3 * i + 3]
                 out[7 + 7 * i : 11 + 7 * i] = obj_quat[4 * i : 4 * i + 4]
-            return out
 
     if task in TASK_STATES:
         FastEnv.evaluate_state = TASK_STATES[task]

@@ -23,6 +23,7 @@ _FAUCET_OFFSET = np.array([-0.04, 0.0, 0.03])
 _SOCCER_SCALING = np.array([3.0, 1.0, 1.0])
 _Z_HEAVY = np.array([1.0, 1.0, 3.0])  # an error vector with its z weighted three times
 _LID_HANDLE = np.array([0.0, 0.0, 0.02])
+_LAID_DOWN = np.array([0.707, 0, 0, 0.707])  # the ideal quaternion of assembly's and box-close's
 
 
 def reach(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
@@ -39,7 +40,14 @@ def faucet_open(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
     target = env._target_pos
     radius = env._target_radius
     target_to_obj = vector_norm(obj - target)
-    target_to_obj_init = vector_norm(env.obj_init_pos - target)
+    target_to_obj_init, tcp_to_obj_init = per_episode(
+        env,
+        "faucet inits",
+        lambda: (
+            vector_norm(env.obj_init_pos - target),
+            vector_norm(env.obj_init_pos - env.init_tcp),
+        ),
+    )
     in_place = tolerance(
         target_to_obj,
         bounds=(0, radius),
@@ -47,7 +55,6 @@ def faucet_open(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
         sigmoid="long_tail",
     )
     tcp_to_obj = vector_norm(obj - tcp)
-    tcp_to_obj_init = vector_norm(env.obj_init_pos - env.init_tcp)
     reached = tolerance(
         tcp_to_obj, bounds=(0, 0.01), margin=abs(tcp_to_obj_init - 0.01), sigmoid="gaussian"
     )
@@ -150,11 +157,11 @@ def soccer_caging(
 def assembly(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
     hand = obs[:3]
     wrench = obs[4:7]
-    wrench_center = env._get_site_pos("RoundNut")
+    wrench_center = env.data.site_xpos[env._ids("site", "RoundNut")]  # read, not written
     wrench_threshed = wrench.copy()
     if abs(wrench[0] - hand[0]) < env.WRENCH_HANDLE_LENGTH / 2.0:
         wrench_threshed[0] = hand[0]
-    reward_quat = env._reward_quat(obs)
+    reward_quat = quat_reward(obs, 0.4)
     reward_grab = env._gripper_caging_reward(
         action,
         wrench_threshed,
@@ -169,6 +176,23 @@ def assembly(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
     if success:
         reward = 10.0
     return (reward, reward_grab, reward_quat, reward_in_place, success)
+
+
+def quat_reward(obs: np.ndarray, tolerated: float) -> float:
+    """Assembly's and box-close's ``_reward_quat``: 1 for the object's ideal orientation, falling
+    linearly to 0 at a quaternion error of ``tolerated``."""
+    error = vector_norm(obs[7:11] - _LAID_DOWN)
+    return max(1.0 - error / tolerated, 0.0)
+
+
+def grab_effort(action: np.ndarray) -> float:
+    """``SawyerBoxCloseEnvV3._reward_grab_effort``: the gripper command mapped to [0, 1]; on a
+    float when the action is float64 (NumPy computes a float32 action's in float32)."""
+    action = np.asarray(action)
+    if action.dtype != np.float64:
+        return float(np.clip(((np.clip(action[3], -1, 1) + 1.0) / 2.0), 0.0, 1.0))
+    grip = float(action[3])
+    return min(max((min(max(grip, -1.0), 1.0) + 1.0) / 2.0, 0.0), 1.0)
 
 
 def _assembly_position(wrench_center: np.ndarray, target_pos: np.ndarray) -> tuple[float, bool]:
@@ -189,8 +213,8 @@ def _assembly_position(wrench_center: np.ndarray, target_pos: np.ndarray) -> tup
 
 
 def box_close(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
-    reward_grab = env._reward_grab_effort(action)
-    reward_quat = env._reward_quat(obs)
+    reward_grab = grab_effort(action)
+    reward_quat = quat_reward(obs, 0.2)
     ready_to_lift, lifted = _box_close_position(obs, env._target_pos)
     reward = sum((2.0 * hamacher_product(reward_grab, ready_to_lift), 8.0 * lifted))
     success = bool(vector_norm(obs[4:7] - env._target_pos) < 0.08)
