@@ -6,8 +6,10 @@ answer at once instead of after torch, MuJoCo and matplotlib have loaded (second
 
 from __future__ import annotations
 
+import inspect
 import logging
 import os
+import re
 import signal
 import sys
 from pathlib import Path
@@ -796,6 +798,30 @@ def list_(
 
 def _interrupt(signum: int, frame: object) -> None:
     raise KeyboardInterrupt
+
+
+_LIST_ITEM = re.compile(r"^(- |\* |\d+\. )")
+
+
+def _reflowed(doc: str) -> str:
+    """A command's docstring with each paragraph and each list item on one line: Typer's rich
+    mode keeps a docstring's line breaks, which a terminal narrower than the source's lines
+    turns into ragged text."""
+    paragraphs = []
+    for paragraph in inspect.cleandoc(doc).split("\n\n"):
+        lines: list[str] = []
+        for line in paragraph.splitlines():
+            line = line.strip()
+            if lines and not _LIST_ITEM.match(line):
+                lines[-1] = f"{lines[-1]} {line}"
+            else:
+                lines.append(line)
+        paragraphs.append("\n".join(lines))
+    return "\n\n".join(paragraphs)
+
+
+for _command in app.registered_commands:
+    _command.help = _reflowed(_command.help or inspect.getdoc(_command.callback) or "")
 
 
 def main() -> None:

@@ -52,3 +52,19 @@ def test_help_shows_the_defaults_it_spells_out():
     ):
         out = runner.invoke(app, [command, "--help"]).output  # boxed and wrapped at 80
         assert shown in " ".join(out.replace("│", " ").split()), (command, shown)
+
+
+def test_help_wraps_a_paragraph_to_the_terminal_not_to_the_source_lines():
+    """A command's docstring is wrapped at ~95 columns in the source; --help shows each of its
+    paragraphs as one text that the terminal wraps, not the source's lines."""
+    from typer.testing import CliRunner
+
+    from dldsctl.cli import app
+
+    wide = CliRunner().invoke(app, ["run", "--help"], env={"COLUMNS": "400"}).output
+    lines = [line.strip() for line in wide.splitlines()]
+    assert any(
+        line.startswith("Finished runs are skipped")
+        and line.endswith("the same command resumes them.")
+        for line in lines
+    ), wide
