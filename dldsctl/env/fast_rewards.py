@@ -52,17 +52,13 @@ def tolerance(
 ) -> float:
     """``reward_utils.tolerance`` of a scalar: 1 inside ``bounds``, a sigmoid of the distance
     in units of ``margin`` outside."""
-    if sigmoid not in ("long_tail", "gaussian"):
+    if sigmoid == "long_tail" and value_at_margin == _VALUE_AT_MARGIN:
+        return long_tail(x, bounds[0], bounds[1], margin)
+    if sigmoid != "gaussian":
         from metaworld.utils import reward_utils
 
         return reward_utils.tolerance(x, bounds, margin, sigmoid, value_at_margin)
-    x = float(x)
-    lower, upper = bounds
-    if lower > upper:
-        raise ValueError("Lower bound must be <= upper bound.")
-    if margin < 0:
-        raise ValueError(f"`margin` must be non-negative. Current value: {margin}")
-    in_bounds = lower <= x and x <= upper
+    x, lower, upper, in_bounds = _checked(x, bounds[0], bounds[1], margin)
     if margin == 0:
         return 1.0 if in_bounds else 0.0
     if in_bounds:
@@ -70,11 +66,38 @@ def tolerance(
     d = (lower - x if x < lower else x - upper) / float(margin)
     if not 0 < value_at_margin < 1:
         raise ValueError(f"`value_at_1` must be strictly between 0 and 1, got {value_at_margin}.")
-    if sigmoid == "long_tail":
-        scaled = d * math.sqrt(1 / value_at_margin - 1)
-        return 1 / (math.pow(scaled, 2) + 1)
     scale = float(np.sqrt(-2 * np.log(value_at_margin)))
     return float(np.exp(-0.5 * math.pow(d * scale, 2)))
+
+
+#: The value at the margin that every Metaworld reward asks for (``tolerance``'s default).
+_VALUE_AT_MARGIN = 0.1
+#: The long-tail sigmoid's scale at that value, as ``tolerance`` computes it at every call.
+_LONG_TAIL_SCALE = math.sqrt(1 / _VALUE_AT_MARGIN - 1)
+
+
+def long_tail(x: float, lower: float, upper: float, margin: float) -> float:
+    """``tolerance(x, bounds=(lower, upper), margin=margin, sigmoid="long_tail")``, the same
+    double, without the keyword call and the sigmoid's dispatch (several calls an env step)."""
+    x, lower, upper, in_bounds = _checked(x, lower, upper, margin)
+    if margin == 0:
+        return 1.0 if in_bounds else 0.0
+    if in_bounds:
+        return 1.0
+    d = (lower - x if x < lower else x - upper) / float(margin)
+    return 1 / (math.pow(d * _LONG_TAIL_SCALE, 2) + 1)
+
+
+def _checked(
+    x: float, lower: float, upper: float, margin: float
+) -> tuple[float, float, float, bool]:
+    """``tolerance``'s checks of its arguments; ``x`` as a float and whether it is in bounds."""
+    x = float(x)
+    if lower > upper:
+        raise ValueError("Lower bound must be <= upper bound.")
+    if margin < 0:
+        raise ValueError(f"`margin` must be non-negative. Current value: {margin}")
+    return x, lower, upper, lower <= x and x <= upper
 
 
 def hamacher_product(a: float, b: float) -> float:
@@ -108,11 +131,11 @@ def gripper_caging_reward(
     )
     obj_y = float(obj_pos[1])
     caging_lr = [
-        tolerance(
+        long_tail(
             abs(pad - obj_y),
-            bounds=(obj_radius, pad_success_thresh),
-            margin=abs(abs(pad - init_y) - pad_success_thresh),
-            sigmoid="long_tail",
+            obj_radius,
+            pad_success_thresh,
+            abs(abs(pad - init_y) - pad_success_thresh),
         )
         for pad in pads_y(env)
     ]
@@ -120,12 +143,7 @@ def gripper_caging_reward(
     if tcp is None:
         tcp = env.tcp_center
     gap = tcp - obj_pos
-    caging_xz = tolerance(
-        vector_norm(gap[_XZ]),
-        bounds=(0, xz_thresh),
-        margin=caging_xz_margin,
-        sigmoid="long_tail",
-    )
+    caging_xz = long_tail(vector_norm(gap[_XZ]), 0, xz_thresh, caging_xz_margin)
     gripper_closed = min(max(0, action[-1]), desired_gripper_effort) / desired_gripper_effort
     caging = hamacher_product(caging_y, caging_xz)
     gripping = gripper_closed if caging > 0.97 else 0.0
@@ -138,12 +156,7 @@ def gripper_caging_reward(
             ("reach margin", object_reach_radius),
             lambda: abs(vector_norm(env.obj_init_pos - env.init_tcp) - object_reach_radius),
         )
-        reach = tolerance(
-            vector_norm(obj_pos - tcp),
-            bounds=(0, object_reach_radius),
-            margin=reach_margin,
-            sigmoid="long_tail",
-        )
+        reach = long_tail(vector_norm(obj_pos - tcp), 0, object_reach_radius, reach_margin)
         caging_and_gripping = (caging_and_gripping + reach) / 2
     return caging_and_gripping
 

@@ -13,6 +13,7 @@ import numpy as np
 
 from dldsctl.env.fast_rewards import (
     hamacher_product,
+    long_tail,
     pads_y,
     per_episode,
     tolerance,
@@ -30,7 +31,7 @@ def reach(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
     target = env._target_pos
     tcp_to_target = vector_norm(env.tcp_center - target)
     margin = vector_norm(env.hand_init_pos - target)
-    in_place = tolerance(tcp_to_target, bounds=(0, 0.05), margin=margin, sigmoid="long_tail")
+    in_place = long_tail(tcp_to_target, 0, 0.05, margin)
     return (10 * in_place, tcp_to_target, in_place)
 
 
@@ -48,12 +49,7 @@ def faucet_open(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
             vector_norm(env.obj_init_pos - env.init_tcp),
         ),
     )
-    in_place = tolerance(
-        target_to_obj,
-        bounds=(0, radius),
-        margin=abs(target_to_obj_init - radius),
-        sigmoid="long_tail",
-    )
+    in_place = long_tail(target_to_obj, 0, radius, abs(target_to_obj_init - radius))
     tcp_to_obj = vector_norm(obj - tcp)
     reached = tolerance(
         tcp_to_obj, bounds=(0, 0.01), margin=abs(tcp_to_obj_init - 0.01), sigmoid="gaussian"
@@ -72,12 +68,7 @@ def push(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
     target_to_obj_init = per_episode(
         env, "target to obj init", lambda: vector_norm(env.obj_init_pos - env._target_pos)
     )
-    in_place = tolerance(
-        target_to_obj,
-        bounds=(0, env.TARGET_RADIUS),
-        margin=target_to_obj_init,
-        sigmoid="long_tail",
-    )
+    in_place = long_tail(target_to_obj, 0, env.TARGET_RADIUS, target_to_obj_init)
     object_grasped = env._gripper_caging_reward(
         action,
         obj,
@@ -104,12 +95,7 @@ def soccer(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
     tcp_to_obj = vector_norm(obj - tcp)
     target_to_obj = vector_norm((obj - target) * _SOCCER_SCALING)
     target_to_obj_init = vector_norm((obj - env.obj_init_pos) * _SOCCER_SCALING)
-    in_place = tolerance(
-        target_to_obj,
-        bounds=(0, env.TARGET_RADIUS),
-        margin=target_to_obj_init,
-        sigmoid="long_tail",
-    )
+    in_place = long_tail(target_to_obj, 0, env.TARGET_RADIUS, target_to_obj_init)
     goal_line = target[1] - 0.1
     if obj[1] > goal_line and abs(obj[0] - target[0]) > 0.10:
         in_place = float(np.clip(in_place - 2 * ((obj[1] - goal_line) / (1 - goal_line)), 0.0, 1.0))
@@ -134,7 +120,7 @@ def soccer_caging(
     left_margin = abs(abs(y - env.init_left_pad[1]) - pad_margin)
 
     def tol(x: float, upper: float, margin: float) -> float:
-        return tolerance(x, bounds=(obj_radius, upper), margin=margin, sigmoid="long_tail")
+        return long_tail(x, obj_radius, upper, margin)
 
     y_caging = hamacher_product(
         tol(right, pad_margin, right_margin), tol(left, pad_margin, left_margin)
@@ -148,7 +134,7 @@ def soccer_caging(
         "soccer xz init",
         lambda: vector_norm(_without_y(env.obj_init_pos, env.init_tcp)) - xz_margin,
     )
-    xz_caging = tolerance(xz, bounds=(0, xz_margin), margin=xz_init, sigmoid="long_tail")
+    xz_caging = long_tail(xz, 0, xz_margin, xz_init)
     caging = hamacher_product(y_caging, xz_caging)
     gripping = y_gripping if caging > 0.95 else 0.0
     return (caging + gripping) / 2
@@ -206,8 +192,8 @@ def _assembly_position(wrench_center: np.ndarray, target_pos: np.ndarray) -> tup
         target_height = 0.02 * np.log(radius - threshold) + 0.2
     pos_error[2] = target_height - wrench_center[2]
     lifted = wrench_center[2] > 0.02 or radius < threshold
-    in_place = 0.1 * float(lifted) + 0.9 * tolerance(
-        vector_norm(pos_error * _Z_HEAVY), bounds=(0, 0.02), margin=0.4, sigmoid="long_tail"
+    in_place = 0.1 * float(lifted) + 0.9 * long_tail(
+        vector_norm(pos_error * _Z_HEAVY), 0, 0.02, 0.4
     )
     return in_place, success
 
@@ -230,17 +216,11 @@ def _box_close_position(obs: np.ndarray, target_pos: np.ndarray) -> tuple[float,
     lid = obs[4:7] + _LID_HANDLE
     radius = vector_norm(hand[:2] - lid[:2])
     floor = 0.0 if radius <= 0.02 else 0.04 * np.log(radius - 0.02) + 0.4
-    above_floor = (
-        1.0
-        if hand[2] >= floor
-        else tolerance(floor - hand[2], bounds=(0.0, 0.01), margin=floor / 2.0, sigmoid="long_tail")
-    )
-    in_place = tolerance(vector_norm(hand - lid), bounds=(0, 0.02), margin=0.5, sigmoid="long_tail")
+    above_floor = 1.0 if hand[2] >= floor else long_tail(floor - hand[2], 0.0, 0.01, floor / 2.0)
+    in_place = long_tail(vector_norm(hand - lid), 0, 0.02, 0.5)
     ready_to_lift = hamacher_product(above_floor, in_place)
     to_box = vector_norm((target_pos - lid) * _Z_HEAVY)
-    lifted = 0.2 * float(lid[2] > 0.04) + 0.8 * tolerance(
-        to_box, bounds=(0, 0.05), margin=0.25, sigmoid="long_tail"
-    )
+    lifted = 0.2 * float(lid[2] > 0.04) + 0.8 * long_tail(to_box, 0, 0.05, 0.25)
     return ready_to_lift, lifted
 
 
@@ -250,24 +230,7 @@ def bin_picking(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
     target_to_obj = vector_norm(obj - env._target_pos)
     if env._target_to_obj_init is None:
         env._target_to_obj_init = target_to_obj
-    in_place = tolerance(
-        target_to_obj,
-        bounds=(0, env.TARGET_RADIUS),
-        margin=env._target_to_obj_init,
-        sigmoid="long_tail",
-    )
-    radii = [
-        vector_norm(hand[:2] - env.obj_init_pos[:2]),
-        vector_norm(hand[:2] - env._target_pos[:2]),
-    ]
-    floor = min([0.02 * np.log(r - 0.03) + 0.2 if r > 0.03 else 0.0 for r in radii])
-    above_floor = (
-        1.0
-        if hand[2] >= floor
-        else tolerance(
-            max(floor - hand[2], 0.0), bounds=(0.0, 0.01), margin=0.05, sigmoid="long_tail"
-        )
-    )
+    in_place = long_tail(target_to_obj, 0, env.TARGET_RADIUS, env._target_to_obj_init)
     object_grasped = env._gripper_caging_reward(
         action,
         obj,
@@ -284,10 +247,23 @@ def bin_picking(env: Any, action: np.ndarray, obs: np.ndarray) -> tuple:
     lifted = bool(obj[2] - 0.02 > env.obj_init_pos[2])
     grasp_success = near_object and lifted and not pinched_without_obj
     if grasp_success:
-        reward += 1.0 + 5.0 * hamacher_product(above_floor, in_place)
+        reward += 1.0 + 5.0 * hamacher_product(_bin_picking_above_floor(env, hand), in_place)
     if target_to_obj < env.TARGET_RADIUS:
         reward = 10.0
     return (reward, near_object, grasp_success, target_to_obj, object_grasped, in_place)
+
+
+def _bin_picking_above_floor(env: Any, hand: np.ndarray) -> float:
+    """Bin-picking's "above floor" term, which its reward reads only once the object is
+    grasped: stock computes it at every step, to the same value (it cannot raise)."""
+    radii = [
+        vector_norm(hand[:2] - env.obj_init_pos[:2]),
+        vector_norm(hand[:2] - env._target_pos[:2]),
+    ]
+    floor = min([0.02 * np.log(r - 0.03) + 0.2 if r > 0.03 else 0.0 for r in radii])
+    if hand[2] >= floor:
+        return 1.0
+    return long_tail(max(floor - hand[2], 0.0), 0.0, 0.01, 0.05)
 
 
 def _without_y(a: np.ndarray, b: np.ndarray) -> np.ndarray:
