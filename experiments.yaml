@@ -26,7 +26,8 @@
 #           demonstration (`lfd`, not a paper figure): dLDS and PPO, each from scratch and from
 #           10 expert demos (docs/method.md, "Demo-seeded training"). `lfd-slow-experts` runs
 #           the two tasks whose expert is slow at the headline profile's 3,000 episodes, its
-#           demo-seeded variants with wider noise and larger actor steps (docs/results.md).
+#           demo-seeded variants with wider noise and larger actor steps (docs/results.md);
+#           with --profile paper, 3 seeds at the paper's 10,000 episodes.
 #   headline-standard - the same runs with a standard PPO's optimisation settings (clip 0.2,
 #           64-sample minibatches) for every algorithm alike: a profile's `overrides` apply to
 #           every variant of every figure (a variant's own overrides win). docs/ppo-fidelity.md
@@ -198,6 +199,7 @@ figures:
     metric: success_rate
     reference: "dLDS + 10 demos"
     tasks: [box-close-v2, bin-picking-v2]
+    profiles: {paper: {seeds: 3}}  # 10,000 episodes: --profile paper
     variants:
       - {algo: ppo, label: PPO}
       - {algo: ppo, overrides: {demos: 10, demo_log_std: -3, demo_lr_scale: 0.1}, label: "PPO + 10 demos"}
