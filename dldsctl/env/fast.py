@@ -146,13 +146,17 @@ def fast_class(cls: type, task: str) -> type:
         _hand_reset_call: str | None = None
         _fast_ids: dict[tuple[str, str], int] = {}
 
+        def __init__(self, *args: object, **kwargs: object) -> None:
+            self._fast_episode: dict = {}  # fast_rewards.per_episode's store, emptied by reset
+            super().__init__(*args, **kwargs)
+
         def reset(
             self, seed: int | None = None, options: dict | None = None
         ) -> tuple[np.ndarray, dict]:
             """``SawyerXYZEnv.reset``, statement for statement; its two hand resets go through
             ``_reset_hand`` below (``dldsctl.env.fast_reset``)."""
             self.curr_path_length = 0
-            self._fast_episode: dict = {}  # fast_rewards.per_episode's store
+            self._fast_episode = {}
             self._hand_reset_call = ERASED
             try:
                 self.reset_model()
