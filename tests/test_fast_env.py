@@ -55,6 +55,25 @@ def test_fast_and_stock_steps_are_bit_identical(task, policy):
         assert touches > 0 or task not in TOUCHING_TASKS
 
 
+@pytest.mark.parametrize("task", ["push-v3", "box-close-v3"])
+def test_a_float32_action_steps_as_stock_steps_it(task):
+    """NumPy computes a float32 action's mocap update and box-close's grab effort in float32;
+    the fast step's float path is for float64 actions, and a float32 one gets stock's
+    numbers too."""
+    stock = EnvBatch(task, 1, seed=5, env="stock")
+    fast = EnvBatch(task, 1, seed=5, env="fast")
+    rng = np.random.default_rng(11)
+    for episode in (0, 1):
+        np.testing.assert_array_equal(fast.reset(episode), stock.reset(episode))
+        for _ in range(LENGTH):
+            action = rng.uniform(-1.5, 1.5, 4).astype(np.float32)
+            *outputs, info = stock.envs[0].step(action)
+            *fast_outputs, fast_info = fast.envs[0].step(action)
+            np.testing.assert_array_equal(fast_outputs[0], outputs[0])
+            assert fast_outputs[1:] == outputs[1:]
+            assert fast_info == info
+
+
 def integration_state(env) -> np.ndarray:
     spec = mujoco.mjtState.mjSTATE_INTEGRATION
     state = np.empty(mujoco.mj_stateSize(env.model, spec))
