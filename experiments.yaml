@@ -194,7 +194,7 @@ figures:
       - {algo: dlds, label: "dLDS (n=3)"}
       - {algo: dlds, overrides: {demos: 10}, label: "dLDS + 10 demos"}
   lfd-slow-experts:
-    title: "Demo-seeded RL where the expert is slow: box-close and bin-picking over 3,000 episodes"
+    title: "Demo-seeded RL where the expert is slow: box-close and bin-picking"
     profile: headline
     metric: success_rate
     reference: "dLDS + 10 demos"
