@@ -797,6 +797,7 @@ def list_(
 
 
 def _interrupt(signum: int, frame: object) -> None:
+    """SIGTERM's handler: the Ctrl-C path (runs stopped at a clean point, left partial)."""
     raise KeyboardInterrupt
 
 

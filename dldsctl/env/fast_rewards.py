@@ -58,7 +58,8 @@ def tolerance(
         from metaworld.utils import reward_utils
 
         return reward_utils.tolerance(x, bounds, margin, sigmoid, value_at_margin)
-    x, lower, upper, in_bounds = _checked(x, bounds[0], bounds[1], margin)
+    lower, upper = bounds
+    x, in_bounds = _checked(x, lower, upper, margin)
     if margin == 0:
         return 1.0 if in_bounds else 0.0
     if in_bounds:
@@ -79,7 +80,7 @@ _LONG_TAIL_SCALE = math.sqrt(1 / _VALUE_AT_MARGIN - 1)
 def long_tail(x: float, lower: float, upper: float, margin: float) -> float:
     """``tolerance(x, bounds=(lower, upper), margin=margin, sigmoid="long_tail")``, the same
     double, without the keyword call and the sigmoid's dispatch (several calls an env step)."""
-    x, lower, upper, in_bounds = _checked(x, lower, upper, margin)
+    x, in_bounds = _checked(x, lower, upper, margin)
     if margin == 0:
         return 1.0 if in_bounds else 0.0
     if in_bounds:
@@ -88,16 +89,14 @@ def long_tail(x: float, lower: float, upper: float, margin: float) -> float:
     return 1 / (math.pow(d * _LONG_TAIL_SCALE, 2) + 1)
 
 
-def _checked(
-    x: float, lower: float, upper: float, margin: float
-) -> tuple[float, float, float, bool]:
+def _checked(x: float, lower: float, upper: float, margin: float) -> tuple[float, bool]:
     """``tolerance``'s checks of its arguments; ``x`` as a float and whether it is in bounds."""
     x = float(x)
     if lower > upper:
         raise ValueError("Lower bound must be <= upper bound.")
     if margin < 0:
         raise ValueError(f"`margin` must be non-negative. Current value: {margin}")
-    return x, lower, upper, lower <= x and x <= upper
+    return x, lower <= x and x <= upper
 
 
 def hamacher_product(a: float, b: float) -> float:
