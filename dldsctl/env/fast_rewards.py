@@ -58,13 +58,9 @@ def tolerance(
         from metaworld.utils import reward_utils
 
         return reward_utils.tolerance(x, bounds, margin, sigmoid, value_at_margin)
-    lower, upper = bounds
-    x, in_bounds = _checked(x, lower, upper, margin)
-    if margin == 0:
-        return 1.0 if in_bounds else 0.0
-    if in_bounds:
-        return 1.0
-    d = (lower - x if x < lower else x - upper) / float(margin)
+    settled, d = _distance(x, bounds[0], bounds[1], margin)
+    if settled is not None:
+        return settled
     if not 0 < value_at_margin < 1:
         raise ValueError(f"`value_at_1` must be strictly between 0 and 1, got {value_at_margin}.")
     scale = float(np.sqrt(-2 * np.log(value_at_margin)))
@@ -80,23 +76,27 @@ _LONG_TAIL_SCALE = math.sqrt(1 / _VALUE_AT_MARGIN - 1)
 def long_tail(x: float, lower: float, upper: float, margin: float) -> float:
     """``tolerance(x, bounds=(lower, upper), margin=margin, sigmoid="long_tail")``, the same
     double, without the keyword call and the sigmoid's dispatch (several calls an env step)."""
-    x, in_bounds = _checked(x, lower, upper, margin)
-    if margin == 0:
-        return 1.0 if in_bounds else 0.0
-    if in_bounds:
-        return 1.0
-    d = (lower - x if x < lower else x - upper) / float(margin)
+    settled, d = _distance(x, lower, upper, margin)
+    if settled is not None:
+        return settled
     return 1 / (math.pow(d * _LONG_TAIL_SCALE, 2) + 1)
 
 
-def _checked(x: float, lower: float, upper: float, margin: float) -> tuple[float, bool]:
-    """``tolerance``'s checks of its arguments; ``x`` as a float and whether it is in bounds."""
+def _distance(x: float, lower: float, upper: float, margin: float) -> tuple[float | None, float]:
+    """``tolerance``'s checks and its part before the sigmoid: (the result, 0.0) where no sigmoid
+    decides it (inside the bounds, or a zero margin), else (None, the distance from the bounds
+    in units of ``margin``)."""
     x = float(x)
     if lower > upper:
         raise ValueError("Lower bound must be <= upper bound.")
     if margin < 0:
         raise ValueError(f"`margin` must be non-negative. Current value: {margin}")
-    return x, lower <= x and x <= upper
+    in_bounds = lower <= x and x <= upper
+    if margin == 0:
+        return (1.0 if in_bounds else 0.0), 0.0
+    if in_bounds:
+        return 1.0, 0.0
+    return None, (lower - x if x < lower else x - upper) / float(margin)
 
 
 def hamacher_product(a: float, b: float) -> float:
