@@ -55,7 +55,7 @@ BASE_DEFAULTS: dict[str, Any] = {
     # the goal variations of recorded demos: "spread" (cover the 50 variations) or "random"
     "demo_goals": "spread",
     "bc_epochs": 400,  # behaviour-cloning epochs over the demos before PPO
-    "bc_shift": 0.15,  # metres: cloning moves each demo sample by up to this in x and y
+    "bc_shift": 0.05,  # metres: cloning moves each demo sample by up to this in x and y
     "demo_log_std": -5.0,  # log-std of the noise a demo-seeded policy starts with
     "demo_lr_scale": 0.01,  # factor on the actor's learning rates (net, units) with demos
     "demo_critic_lr_scale": 0.1,  # factor on the critic's learning rate with demos
