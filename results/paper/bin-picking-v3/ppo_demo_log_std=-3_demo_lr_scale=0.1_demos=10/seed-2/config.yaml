@@ -34,7 +34,7 @@ demos: 10
 demo_file: ''
 demo_goals: spread
 bc_epochs: 400
-bc_shift: 0.15
+bc_shift: 0.05
 demo_log_std: -3.0
 demo_lr_scale: 0.1
 demo_critic_lr_scale: 0.1
