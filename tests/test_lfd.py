@@ -15,6 +15,7 @@ from dldsctl.errors import UsageError
 from dldsctl.lfd.demos import DEMO_STREAM, DemoSet, record_demos, spread_variations
 from dldsctl.lfd.fitting import extract
 from dldsctl.lfd.seeding import fit_demo_units, seed_units
+from dldsctl.lfd.selection import Score, best, score, selection_envs
 from dldsctl.runs.config import resolve_config
 from dldsctl.runs.store import read_config
 from dldsctl.training.cloning import clone, cloning_data, shifted
@@ -170,12 +171,38 @@ def test_shifted_or_spread_demos_generalise_to_goals_the_demos_do_not_show(assem
     shifted copies (bc_shift 0.15) on at least 0.8. 10 demos spread over the variations (the
     default) give at least 0.7 as recorded. Measured on 40: 0.42, 0.90 and 0.82."""
     drawn = record_demos("assembly-v3", seed=0, episodes=10, steps=100, goals="random")
-    base = {"demos": 10, "bc_epochs": 200}
+    base = {"demos": 10, "bc_epochs": 200, "bc_candidates": 1}
     plain = resolve_config("dlds", "assembly-v2", 0, 5000, {**base, "bc_shift": 0.0})
     moved = resolve_config("dlds", "assembly-v2", 0, 5000, {**base, "bc_shift": 0.15})
     assert cloned_success(plain, drawn) < 0.5
     assert cloned_success(moved, drawn) >= 0.8
     assert cloned_success(plain, assembly_demos) >= 0.7
+
+
+def test_a_demo_seeded_run_goes_on_with_the_clone_that_succeeds_most(assembly_demos):
+    """Clones of the same demos differ (measured on assembly: 0.03 to 1.0 on new goals). With
+    3 candidates the run's policy is the one whose selection episodes succeed most, and it
+    scores there what demos.json says; the first candidate is the run of one candidate."""
+    base = {"demos": 10, "bc_epochs": 50}
+    cfg = resolve_config("dlds", "assembly-v2", 0, 5000, {**base, "bc_candidates": 3})
+    trainer = Trainer(cfg, assembly_demos, fresh=True)
+    picked = trainer.demo_report["selection"]
+    scores = [
+        Score(*pair) for pair in zip(picked["success"], picked["average_return"], strict=True)
+    ]
+    assert len({s.average_return for s in scores}) == 3  # three different clones
+    assert picked["chosen"] == best(scores)
+    envs = selection_envs("assembly-v3", 0, 10, "fast")
+    again = score(trainer.policy, trainer.norm, envs, 100)
+    assert again == scores[picked["chosen"]]
+    single = Trainer({**cfg, "bc_candidates": 1}, assembly_demos, fresh=True)
+    assert "selection" not in single.demo_report
+    assert score(single.policy, single.norm, envs, 100) == scores[0]
+    for t in (trainer, single):
+        t.close()
+    envs.close()
+    # most successes first, then the higher return, then the first of equals
+    assert best([Score(0.5, 10.0), Score(0.7, 1.0), Score(0.7, 5.0), Score(0.7, 5.0)]) == 2
 
 
 def test_demo_keys_change_no_run_from_scratch(tmp_path):
@@ -209,6 +236,7 @@ def test_a_demo_seeded_run_keeps_its_demos_resumes_and_reruns_exactly(tmp_path):
     assert run_dir.parent.name.startswith("dlds_") and "demos=2" in run_dir.parent.name
     report = json.loads((run_dir / "demos.json").read_text())
     assert report["episodes"] == 2 and len(report["units"]) == 3
+    assert len(report["selection"]["success"]) == 4  # bc_candidates' default
     assert np.load(run_dir / "demos.npz")["actions"].shape == (2, 100, 4)
     # stopped after 2 iterations and resumed: the same CSV as one uninterrupted run
     part = dldsctl(*args, "--steps", "1000", "--results", str(tmp_path / "cut"))

@@ -8,12 +8,15 @@ j·T/n … (j+1)·T/n), and unit j is fitted to segment j of every demo by the r
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
+import numpy as np
 import torch
 
 from dldsctl.errors import UsageError
 from dldsctl.lfd.demos import DemoSet
+from dldsctl.lfd.selection import SELECTION_EPISODES, best, score, selection_envs
 from dldsctl.maths import lds
 from dldsctl.maths.unit_fit import UnitFit, fit_pieces
 from dldsctl.training.cloning import CloningData, clone, scaling
@@ -29,9 +32,12 @@ def fit_demo_units(demos: DemoSet, units: int) -> list[UnitFit]:
     return fit_pieces(pieces, segments, loss="rollout")
 
 
-def seed_units(policy: KStepPolicy, demos: DemoSet) -> list[UnitFit] | None:
-    """Set a policy's global units (Q_j, Λ_j of Eq. 16-17) to the fit of the demos; None for a
-    policy without global units (PPO, NDP, O-LDS).
+def seed_units(
+    policy: KStepPolicy, demos: DemoSet, fits: list[UnitFit] | None = None
+) -> list[UnitFit] | None:
+    """Set a policy's global units (Q_j, Λ_j of Eq. 16-17) to the fit of the demos (``fits``
+    when given: ``fit_demo_units`` of them); None for a policy without global units (PPO, NDP,
+    O-LDS).
 
     The fit is per env step (y_{t+1} = y_t + R (y_t − g)); a policy of Euler step dt moves the
     hand by dt · R (y − g) a step (Eq. 18-19), so its units get the fit's R / dt: the same Q,
@@ -40,7 +46,7 @@ def seed_units(policy: KStepPolicy, demos: DemoSet) -> list[UnitFit] | None:
     eigen = getattr(policy, "eigen", None)
     if eigen is None:
         return None
-    fits = fit_demo_units(demos, policy.units)
+    fits = fits if fits is not None else fit_demo_units(demos, policy.units)
     params = {name: torch.stack([torch.as_tensor(f.params[name]) for f in fits]) for name in eigen}
     if policy.dt != 1:
         fitted = lds.stable_eigenvalues(params["lam"])
@@ -64,27 +70,74 @@ def start_from_demos(
     demos: DemoSet,
     data: CloningData,
     cfg: dict[str, Any],
-) -> dict[str, Any]:
-    """Everything a demo-seeded run does before PPO: the units from the fit, the normaliser
-    from the demo states (as recorded), the actor by behaviour cloning on shifted copies of
-    them (``bc_shift``), the noise at ``demo_log_std``.
-    Returns what it did, for the run's demos.json."""
-    fits = seed_units(policy, demos)
+    build: Callable[[dict[str, Any]], KStepPolicy],
+) -> tuple[KStepPolicy, dict[str, Any]]:
+    """Everything a demo-seeded run does before PPO: the normaliser from the demo states (as
+    recorded); then ``bc_candidates`` policies (``policy`` and more from ``build`` of a config
+    whose seed is the candidate's), each with the units from the fit, the actor cloned on
+    shifted copies of the demos (``bc_shift``) and the noise at ``demo_log_std``; the one whose
+    selection episodes succeed most (``lfd/selection.py``) goes on.
+    Returns that policy and what was done, for the run's demos.json."""
     if norm is not None:
         norm.update(data.obs)
-    losses = clone(policy, data, scaling(norm), cfg["bc_epochs"], cfg["bc_shift"], cfg["seed"])
-    with torch.no_grad():
-        policy.log_std.fill_(cfg["demo_log_std"])
-        if policy.shared_log_std is not None:
-            policy.shared_log_std.fill_(cfg["demo_log_std"])
+    fits = None
+    candidates, losses = [], []
+    for index in range(cfg["bc_candidates"]):
+        seed = candidate_seed(cfg["seed"], index)
+        candidate = policy if index == 0 else build({**cfg, "seed": seed})
+        fits = seed_units(candidate, demos, fits)
+        losses.append(
+            clone(candidate, data, scaling(norm), cfg["bc_epochs"], cfg["bc_shift"], seed)
+        )
+        with torch.no_grad():
+            candidate.log_std.fill_(cfg["demo_log_std"])
+            if candidate.shared_log_std is not None:
+                candidate.shared_log_std.fill_(cfg["demo_log_std"])
+        candidates.append(candidate)
+    chosen, selection = _select(candidates, norm, cfg)
     report: dict[str, Any] = {
         "episodes": demos.episodes,
         "expert_success_steps": demos.success_steps(),
-        "cloning_loss": {"first_epoch": losses[0], "last_epoch": losses[-1]} if losses else None,
+        "cloning_loss": _loss_report(losses[chosen]),
     }
+    if selection is not None:
+        report["selection"] = selection
     if fits is not None:
         report["units"] = [
             {"rows": [f.start, f.end], "one_step_mse": f.one_step_mse, "rollout_mse": f.rollout_mse}
             for f in fits
         ]
-    return report
+    return candidates[chosen], report
+
+
+def candidate_seed(seed: int, index: int) -> int:
+    """The seed of cloned candidate ``index`` of a run of ``seed``: the run's own for the first
+    (a run of one candidate clones as before candidates existed), distinct ones after it."""
+    if index == 0:
+        return seed
+    return int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
+
+
+def _select(
+    candidates: list[KStepPolicy], norm: RunningNorm | None, cfg: dict[str, Any]
+) -> tuple[int, dict[str, Any] | None]:
+    """The index of the candidate that goes on, and the scores it was chosen by (None for a
+    single candidate: nothing is run)."""
+    if len(candidates) == 1:
+        return 0, None
+    envs = selection_envs(cfg["task"], cfg["seed"], cfg["num_envs"], cfg["env"])
+    try:
+        scores = [score(c, norm, envs, cfg["episode_length"]) for c in candidates]
+    finally:
+        envs.close()
+    chosen = best(scores)
+    return chosen, {
+        "episodes_per_candidate": SELECTION_EPISODES,
+        "success": [s.success for s in scores],
+        "average_return": [s.average_return for s in scores],
+        "chosen": chosen,
+    }
+
+
+def _loss_report(losses: list[float]) -> dict[str, float] | None:
+    return {"first_epoch": losses[0], "last_epoch": losses[-1]} if losses else None

@@ -56,6 +56,9 @@ BASE_DEFAULTS: dict[str, Any] = {
     "demo_goals": "spread",
     "bc_epochs": 400,  # behaviour-cloning epochs over the demos before PPO
     "bc_shift": 0.05,  # metres: cloning moves each demo sample by up to this in x and y
+    # policies cloned from different starts; the one that succeeds most in deterministic
+    # selection episodes of their own goes on to PPO (lfd/selection.py)
+    "bc_candidates": 4,
     "demo_log_std": -5.0,  # log-std of the noise a demo-seeded policy starts with
     "demo_lr_scale": 0.01,  # factor on the actor's learning rates (net, units) with demos
     "demo_critic_lr_scale": 0.1,  # factor on the critic's learning rate with demos
@@ -88,6 +91,7 @@ DEMO_KEYS = (
     "demo_goals",
     "bc_epochs",
     "bc_shift",
+    "bc_candidates",
     "demo_log_std",
     "demo_lr_scale",
     "demo_critic_lr_scale",
@@ -137,6 +141,7 @@ KEY_MEANINGS: dict[str, str] = {
     "demo_goals": "spread: recorded demos cover the goal variations; random: drawn (with demos)",
     "bc_epochs": "behaviour-cloning epochs over the demos before PPO (with demos)",
     "bc_shift": "metres: cloning moves each demo sample's positions by up to this in x, y",
+    "bc_candidates": "policies cloned; the best in 10 selection episodes goes on (with demos)",
     "demo_log_std": "log-std of the noise a demo-seeded policy starts with (with demos)",
     "demo_lr_scale": "factor on the actor's learning rates, net and units (with demos)",
     "demo_critic_lr_scale": "factor on the critic's learning rate (with demos)",
@@ -167,6 +172,7 @@ ADDED_KEYS: dict[str, Any] = {
     "demo_goals": "random",
     "bc_epochs": 50,
     "bc_shift": 0.0,
+    "bc_candidates": 1,
     "demo_log_std": -3.5,
     "demo_lr_scale": 0.1,
     "demo_critic_lr_scale": 0.1,
@@ -429,6 +435,8 @@ def _check_demo_keys(cfg: dict[str, Any]) -> None:
     for key in ("demos", "bc_epochs", "critic_warmup"):
         if cfg[key] < 0:
             raise UsageError(f"{key} must be non-negative, got {cfg[key]}")
+    if cfg["bc_candidates"] < 1:
+        raise UsageError(f"bc_candidates must be at least 1, got {cfg['bc_candidates']}")
     for key in ("demo_lr_scale", "demo_critic_lr_scale"):
         if not (math.isfinite(cfg[key]) and cfg[key] > 0):
             raise UsageError(f"{key} must be a positive number, got {cfg[key]}")

@@ -60,7 +60,9 @@ class Trainer:
         self.cloning = cloning_data(demos, self.policy.rollout) if demos is not None else None
         self.demo_report: dict[str, Any] | None = None
         if demos is not None and fresh:
-            self.demo_report = start_from_demos(self.policy, self.norm, demos, self.cloning, cfg)
+            self.policy, self.demo_report = start_from_demos(
+                self.policy, self.norm, demos, self.cloning, cfg, build_policy
+            )
         # a cloned policy's noise is small, so the same parameter step moves it much further
         # in KL: a demo-seeded run's actor takes smaller steps (docs/method.md)
         seeded = demos is not None
