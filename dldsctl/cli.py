@@ -326,8 +326,9 @@ def run(
     Ctrl-C stops every run at a clean point (exit code 130); the same command resumes them.
 
     With demonstrations (--set demos=N or --demos FILE) a run starts its policy from them: the
-    dLDS units from their fit, the actor by behaviour cloning, then PPO with a decaying demo
-    term (docs/method.md); each run keeps its demos as demos.npz.
+    dLDS units from their fit, the actor by behaviour cloning (the best of bc_candidates clones
+    in 10 deterministic episodes), then PPO with a decaying demo term (docs/method.md); each
+    run keeps its demos as demos.npz.
     """
     from dldsctl.env.metaworld import resolve_task
     from dldsctl.lfd.demos import RUN_DEMOS, file_digest, load_demo_set
