@@ -35,6 +35,7 @@ demo_file: ''
 demo_goals: spread
 bc_epochs: 400
 bc_shift: 0.05
+bc_candidates: 4
 demo_log_std: -3.0
 demo_lr_scale: 0.1
 demo_critic_lr_scale: 0.1
