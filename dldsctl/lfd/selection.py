@@ -13,11 +13,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import numpy as np
-
 from dldsctl.env.metaworld import EnvBatch
 from dldsctl.training.policies.base import KStepPolicy
-from dldsctl.training.sampler import RunningNorm, collect_round
+from dldsctl.training.sampler import RunningNorm, deterministic_episodes
 
 #: The EnvBatch stream of the selection episodes (training 0, evaluation 1, demos and render 2,
 #: ``dldsctl evaluate`` 3).
@@ -38,15 +36,10 @@ def score(
     policy: KStepPolicy, norm: RunningNorm | None, envs: EnvBatch, episode_length: int
 ) -> Score:
     """``policy`` acting deterministically in ``SELECTION_EPISODES`` episodes of ``envs``
-    (always the same ones: episode numbers from 0)."""
-    rounds = -(-SELECTION_EPISODES // envs.num_envs)
-    runs = [
-        collect_round(envs, policy, norm, r, episode_length, 1.0, True, False)
-        for r in range(rounds)
-    ]
-    success = np.concatenate([run.success for run in runs])[:SELECTION_EPISODES]
-    returns = np.concatenate([run.returns for run in runs])[:SELECTION_EPISODES]
-    return Score(float(success.mean()), float(returns.mean()))
+    (always the same ones: episode numbers from 0; the return undiscounted)."""
+    return Score(
+        *deterministic_episodes(envs, policy, norm, SELECTION_EPISODES, episode_length, 1.0)
+    )
 
 
 def best(scores: Sequence[Score]) -> int:

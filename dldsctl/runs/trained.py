@@ -7,7 +7,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 from dldsctl.env.metaworld import OBS_DIM, EnvBatch
@@ -15,7 +14,7 @@ from dldsctl.runs import checkpoint
 from dldsctl.runs.config import check_config, with_added_keys
 from dldsctl.runs.store import require_checkpoint
 from dldsctl.training.policies.base import KStepPolicy
-from dldsctl.training.sampler import RunningNorm, deterministic_round
+from dldsctl.training.sampler import RunningNorm, deterministic_episodes
 from dldsctl.training.trainer import build_policy
 
 #: Env stream of ``evaluate`` (training uses 0, the periodic evaluation 1, ``render`` 2).
@@ -54,11 +53,8 @@ def evaluate_run(run_dir: Path, episodes: int, seed: int, num_envs: int = 10) ->
     envs = EnvBatch(
         cfg["task"], min(episodes, num_envs), seed, stream=EVALUATE_STREAM, env=cfg["env"]
     )
-    success, returns = [], []
-    for episode in range(-(-episodes // envs.num_envs)):
-        rnd = deterministic_round(envs, policy, norm, cfg["episode_length"], cfg["gamma"], episode)
-        success.append(rnd.success)
-        returns.append(rnd.returns)
+    success, mean_return = deterministic_episodes(
+        envs, policy, norm, episodes, cfg["episode_length"], cfg["gamma"]
+    )
     envs.close()
-    ok = np.concatenate(success)[:episodes]
-    return Evaluation(episodes, float(ok.mean()), float(np.concatenate(returns)[:episodes].mean()))
+    return Evaluation(episodes, success, mean_return)

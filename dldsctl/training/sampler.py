@@ -198,3 +198,25 @@ def deterministic_round(
         update_norm=False,
         after_step=after_step,
     )
+
+
+def deterministic_episodes(
+    envs: EnvBatch,
+    policy: KStepPolicy,
+    norm: RunningNorm | None,
+    episodes: int,
+    episode_length: int,
+    gamma: float,
+    first_round: int = 0,
+) -> tuple[float, float]:
+    """Success rate and mean return of ``episodes`` mean-action episodes: rounds of every env
+    (episode numbers ``first_round``, ``first_round`` + 1, …), the first ``episodes`` kept."""
+    success, returns = [], []
+    for r in range(-(-episodes // envs.num_envs)):
+        rnd = deterministic_round(envs, policy, norm, episode_length, gamma, first_round + r)
+        success.append(rnd.success)
+        returns.append(rnd.returns)
+    return (
+        float(np.concatenate(success)[:episodes].mean()),
+        float(np.concatenate(returns)[:episodes].mean()),
+    )

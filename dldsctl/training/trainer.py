@@ -26,7 +26,7 @@ from dldsctl.training.cloning import cloning_data, scaling
 from dldsctl.training.compiled import CompiledMinibatchStep
 from dldsctl.training.policies.base import KStepPolicy
 from dldsctl.training.ppo import Batch, DemoTerm, LossSettings, make_optimizer, ppo_update
-from dldsctl.training.sampler import RunningNorm, collect_round
+from dldsctl.training.sampler import RunningNorm, collect_round, deterministic_episodes
 from dldsctl.training.settings import PPOSettings, Schedule
 
 #: The demo term stops once its weight falls below this fraction of demo_coef.
@@ -233,25 +233,15 @@ class Trainer:
             self.eval_envs = EnvBatch(
                 cfg["task"], min(episodes, cfg["num_envs"]), cfg["seed"], stream=1, env=cfg["env"]
             )
-        n = self.eval_envs.num_envs
-        rounds_needed = math.ceil(episodes / n)
-        success, returns = [], []
-        for r in range(rounds_needed):
-            rnd = collect_round(
-                self.eval_envs,
-                self.policy,
-                self.norm,
-                episode=it * rounds_needed + r,
-                episode_length=cfg["episode_length"],
-                gamma=self.settings.gamma,
-                deterministic=True,
-                update_norm=False,
-            )
-            success.append(rnd.success)
-            returns.append(rnd.returns)
-        return (
-            float(np.concatenate(success)[:episodes].mean()),
-            float(np.concatenate(returns)[:episodes].mean()),
+        rounds_needed = math.ceil(episodes / self.eval_envs.num_envs)
+        return deterministic_episodes(
+            self.eval_envs,
+            self.policy,
+            self.norm,
+            episodes,
+            cfg["episode_length"],
+            self.settings.gamma,
+            first_round=it * rounds_needed,
         )
 
     def close(self) -> None:
