@@ -1,8 +1,8 @@
 """Choosing among cloned policies: the clone whose deterministic episodes succeed most.
 
-Behaviour cloning from 10 demos is a lottery: two clones of the same demos, started from
-different weights and trained on different shifts, can succeed in 1.0 and 0.03 of new goal
-variations (docs/research-log.md, item 18). A demo-seeded run therefore clones ``bc_candidates``
+Behaviour cloning from 10 demos is a lottery: two clones of the same demos, trained on
+different draws of shifts and minibatches, can succeed in 1.0 and 0.03 of new goal variations
+(docs/research-log.md, item 18). A demo-seeded run therefore clones ``bc_candidates``
 policies and keeps the one that succeeds most, by the mean return on a tie, on
 ``SELECTION_EPISODES`` deterministic episodes of a stream of its own (neither training's,
 evaluation's nor the demos'). Every candidate meets the same goal variations.
