@@ -236,7 +236,7 @@ def test_a_demo_seeded_run_keeps_its_demos_resumes_and_reruns_exactly(tmp_path):
     assert run_dir.parent.name.startswith("dlds_") and "demos=2" in run_dir.parent.name
     report = json.loads((run_dir / "demos.json").read_text())
     assert report["episodes"] == 2 and len(report["units"]) == 3
-    assert len(report["selection"]["success"]) == 8  # bc_candidates' default
+    assert len(report["selection"]["success"]) == 4  # bc_candidates' default
     assert np.load(run_dir / "demos.npz")["actions"].shape == (2, 100, 4)
     # stopped after 2 iterations and resumed: the same CSV as one uninterrupted run
     part = dldsctl(*args, "--steps", "1000", "--results", str(tmp_path / "cut"))

@@ -57,8 +57,8 @@ BASE_DEFAULTS: dict[str, Any] = {
     "bc_epochs": 400,  # behaviour-cloning epochs over the demos before PPO
     "bc_shift": 0.05,  # metres: cloning moves each demo sample by up to this in x and y
     # policies cloned from different starts; the one that succeeds most in deterministic
-    # selection episodes of their own goes on to PPO (lfd/selection.py; 8: research log 19)
-    "bc_candidates": 8,
+    # selection episodes of their own goes on to PPO (lfd/selection.py)
+    "bc_candidates": 4,
     "demo_log_std": -5.0,  # log-std of the noise a demo-seeded policy starts with
     "demo_lr_scale": 0.01,  # factor on the actor's learning rates (net, units) with demos
     "demo_critic_lr_scale": 0.1,  # factor on the critic's learning rate with demos
