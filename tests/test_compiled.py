@@ -73,13 +73,15 @@ def _demo_term(k: int, size: int = 16) -> DemoTerm:
 
 @needs_compiler
 @pytest.mark.parametrize("held", [False, True])
-def test_the_demo_term_and_held_parameters_compile_to_the_eager_step(held):
-    """With the demo term in the loss, compiled equals eager; parameters on hold (a demo-seeded
-    run's critic warm-up) stay put in both while their Adam moments move."""
+def test_the_demo_terms_and_held_parameters_compile_to_the_eager_step(held):
+    """With the demo term and the anchor term in the loss, compiled equals eager; parameters
+    on hold (a demo-seeded run's critic warm-up) stay put in both while their Adam moments
+    move."""
     cfg = resolve_config("dlds", "reach-v3", 0, 1000, {"epochs": 2, "minibatches": 1})
     ppo = PPOSettings.of(cfg)
     settings = LossSettings.of(ppo, per_step=True)
     batch = _batch(cfg["rollout"])
+    batch.anchor = torch.randn(batch.actions.shape, generator=torch.Generator().manual_seed(2))
     runs = []
     for compiled in (False, True):
         policy = build_policy(cfg)
@@ -90,7 +92,10 @@ def test_the_demo_term_and_held_parameters_compile_to_the_eager_step(held):
         before = [p.detach().clone() for p in actor]
         step = CompiledMinibatchStep(policy, opt, settings, 0.5) if compiled else None
         generator = torch.Generator().manual_seed(0)
-        stats = ppo_update(policy, opt, batch, ppo, settings, generator, step, _demo_term(5))
+        demo = _demo_term(5)
+        stats = ppo_update(
+            policy, opt, batch, ppo, settings, generator, step, demo, anchor_weight=1
+        )
         moved = max(float((p - b).abs().max()) for p, b in zip(actor, before, strict=True))
         runs.append((torch.tensor(list(stats.values())), opt.flat.clone(), moved, opt.exp_avg))
     (eager_stats, eager_flat, eager_moved, moments), (stats, flat, moved, _) = runs

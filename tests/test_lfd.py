@@ -18,7 +18,7 @@ from dldsctl.lfd.seeding import fit_demo_units, seed_units
 from dldsctl.lfd.selection import Score, best, score, selection_envs
 from dldsctl.runs.config import resolve_config
 from dldsctl.runs.store import read_config
-from dldsctl.training.cloning import clone, cloning_data, shifted
+from dldsctl.training.cloning import clone, cloning_data, scaling, shifted
 from dldsctl.training.ppo import DemoTerm
 from dldsctl.training.sampler import RunningNorm, collect_round
 from dldsctl.training.trainer import Trainer, build_policy
@@ -205,6 +205,34 @@ def test_a_demo_seeded_run_goes_on_with_the_clone_that_succeeds_most(assembly_de
     assert best([Score(0.5, 10.0), Score(0.7, 1.0), Score(0.7, 5.0), Score(0.7, 5.0)]) == 2
 
 
+def test_the_anchor_holds_the_actor_near_the_policy_ppo_started_from(assembly_demos):
+    """demo_anchor: the same first PPO update (the same clone, the same batch) moves the
+    actor's means on the demo states less the larger the anchor's weight, and the reference
+    is the clone, untouched by the update."""
+    free = {"critic_warmup": 0, "demo_coef": 0.0, "demo_target_kl": 0.0, "demo_lr_scale": 1.0}
+    base = {"demos": 10, "bc_epochs": 20, "bc_candidates": 1, "batch_size": 1000, **free}
+    moved_by = {}
+    for weight in (0.0, 100.0):
+        cfg = resolve_config("dlds", "assembly-v2", 0, 1000, {**base, "demo_anchor": weight})
+        trainer = Trainer(cfg, assembly_demos, fresh=True)
+        data = trainer.cloning
+        obs = torch.as_tensor(scaling(trainer.norm)(data.obs), dtype=torch.float32)
+        hand, step = data.hand, data.step
+        with torch.no_grad():
+            start = trainer.policy.mean_actions(obs, hand, step)
+        trainer.iteration()
+        with torch.no_grad():
+            after = trainer.policy.mean_actions(obs, hand, step)
+            if weight:
+                assert torch.equal(trainer.reference.mean_actions(obs, hand, step), start)
+                assert trainer.state_dict()["reference"] is not None
+            else:
+                assert trainer.reference is None
+        moved_by[weight] = float(((after - start) ** 2).mean())
+        trainer.close()
+    assert 0 < moved_by[100.0] < 0.1 * moved_by[0.0]
+
+
 def test_demo_keys_change_no_run_from_scratch(tmp_path):
     """Without demos the demo keys name no variant and do not tell runs apart: a run stored
     before bc_shift existed (read as 0, with bc_epochs 50) is the run of today's defaults."""
@@ -229,7 +257,8 @@ DEMO_RUN = ["--set", "demos=2", "--set", "bc_epochs=3", "--set", "critic_warmup=
 
 
 def test_a_demo_seeded_run_keeps_its_demos_resumes_and_reruns_exactly(tmp_path):
-    args = ["run", "--algo", "dlds", "--task", "assembly-v2", *DEMO_RUN]
+    """With the anchor on, whose reference policy the checkpoint keeps."""
+    args = ["run", "--algo", "dlds", "--task", "assembly-v2", *DEMO_RUN, "--set", "demo_anchor=1"]
     full = dldsctl(*args, "--steps", "1500", "--results", str(tmp_path / "full"))
     assert full.returncode == 0, full.stderr
     run_dir = next((tmp_path / "full").rglob("metrics.csv")).parent

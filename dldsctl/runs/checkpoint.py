@@ -36,6 +36,10 @@ FIELDS: dict[str, type | tuple[type, ...]] = {
     "wall_time": float,
     "config": dict,
 }
+#: Entries a checkpoint may lack (written before they were added), with the types they may have.
+OPTIONAL_FIELDS: dict[str, type | tuple[type, ...]] = {
+    "reference": (dict, type(None)),  # a demo-seeded run's reference policy (demo_anchor)
+}
 #: The only globals the conversion of an old checkpoint admits: NumPy float arrays.
 _NUMPY_ARRAY_GLOBALS = [
     (getattr(np, "_core", None) or np.core).multiarray._reconstruct,
@@ -164,6 +168,10 @@ def _check_fields(path: Path, state: Any) -> None:
         value = state[key]
         if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
             raise CheckpointError(f"{path}: '{key}' has the wrong type ({type(value).__name__})")
+    for key, kind in OPTIONAL_FIELDS.items():
+        if key in state and not isinstance(state[key], kind):
+            name = type(state[key]).__name__
+            raise CheckpointError(f"{path}: '{key}' has the wrong type ({name})")
 
 
 def _first_line(exc: BaseException) -> str:

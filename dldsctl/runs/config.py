@@ -66,6 +66,9 @@ BASE_DEFAULTS: dict[str, Any] = {
     "demo_coef": 1.0,  # weight of the demo term in the actor loss at the first PPO update
     "demo_decay": 0.9,  # its factor per iteration (DAPG-style)
     "demo_shift": 0.0,  # metres: the demo term moves its samples by up to this in x and y
+    # weight of the anchor term: the actor's means pulled towards those of the policy PPO
+    # started from, at the states of each batch (a KL at the current noise; 0: off)
+    "demo_anchor": 0.0,
     # a demo-seeded run's PPO update stops once a minibatch's approximate KL exceeds 1.5 times
     # this (a trust region, as DAPG's natural gradient has; 0: off)
     "demo_target_kl": 0.01,
@@ -99,6 +102,7 @@ DEMO_KEYS = (
     "demo_coef",
     "demo_decay",
     "demo_shift",
+    "demo_anchor",
     "demo_target_kl",
     "demo_kl_stop",
 )
@@ -149,6 +153,7 @@ KEY_MEANINGS: dict[str, str] = {
     "demo_coef": "weight of the demo term in the actor loss at the first PPO update",
     "demo_decay": "factor of the demo term's weight per iteration (DAPG-style)",
     "demo_shift": "metres: the demo term moves each sample's positions by up to this in x, y",
+    "demo_anchor": "weight of the pull of the actor's means to the policy PPO started from",
     "demo_target_kl": "with demos: an update stops at a minibatch KL above 1.5 × this (0: off)",
     "demo_kl_stop": "what that stop ends: update (all of it) or actor (the critic goes on)",
     "rollout": "k, the actions one decision applies",
@@ -180,6 +185,7 @@ ADDED_KEYS: dict[str, Any] = {
     "demo_coef": 1.0,
     "demo_decay": 0.9,
     "demo_shift": 0.0,
+    "demo_anchor": 0.0,
     "demo_target_kl": 0.01,
     "demo_kl_stop": "update",
 }
@@ -440,7 +446,7 @@ def _check_demo_keys(cfg: dict[str, Any]) -> None:
     for key in ("demo_lr_scale", "demo_critic_lr_scale"):
         if not (math.isfinite(cfg[key]) and cfg[key] > 0):
             raise UsageError(f"{key} must be a positive number, got {cfg[key]}")
-    for key in ("demo_coef", "demo_target_kl"):
+    for key in ("demo_coef", "demo_anchor", "demo_target_kl"):
         if not (math.isfinite(cfg[key]) and cfg[key] >= 0):
             raise UsageError(f"{key} must be a non-negative number, got {cfg[key]}")
     if cfg["demo_kl_stop"] not in DEMO_KL_STOP_CHOICES:

@@ -21,9 +21,11 @@ from dldsctl.training.optim import FlatAdam
 from dldsctl.training.policies.base import KStepPolicy
 from dldsctl.training.ppo import LOSS_FIELDS, LossSettings, minibatch_loss
 
-#: ``minibatch_loss``'s batch arguments: the LOSS_FIELDS, the advantages and the mask; any
+#: ``minibatch_loss``'s batch arguments: the LOSS_FIELDS, the advantages and the mask; then
+#: the anchor term's two (reference mean actions and weight, both None without it); any
 #: tensors after them are the demo term's.
 BATCH_ARGUMENTS = len(LOSS_FIELDS) + 2
+ANCHOR_ARGUMENTS = 2
 
 
 class _Loss(nn.Module):
@@ -34,8 +36,11 @@ class _Loss(nn.Module):
         self.policy, self.settings = policy, settings
 
     def forward(self, *tensors: Tensor | None) -> tuple[Tensor, Tensor]:
-        batch, demo = tensors[:BATCH_ARGUMENTS], tensors[BATCH_ARGUMENTS:]
-        return minibatch_loss(self.policy, *batch, self.settings, demo or None)
+        batch = tensors[:BATCH_ARGUMENTS]
+        anchor = tensors[BATCH_ARGUMENTS : BATCH_ARGUMENTS + ANCHOR_ARGUMENTS]
+        demo = tensors[BATCH_ARGUMENTS + ANCHOR_ARGUMENTS :]
+        anchored = anchor if anchor[0] is not None else None
+        return minibatch_loss(self.policy, *batch, self.settings, demo or None, anchored)
 
 
 class CompiledMinibatchStep:
@@ -75,5 +80,5 @@ class CompiledMinibatchStep:
 
     def __call__(self, *tensors: Tensor | None) -> Tensor:
         """``tensors``: ``minibatch_loss``'s batch arguments (``LOSS_FIELDS``, advantages,
-        mask), then the demo term's tensors if any."""
+        mask), the anchor term's two (or two Nones), then the demo term's tensors if any."""
         return self._step(*self._optimizer.bias_corrections(), *tensors)

@@ -18,7 +18,13 @@ import torch
 
 from dldsctl.training.cloning import BC_MINIBATCH, CloningData, demo_nll, moved
 from dldsctl.training.optim import FlatAdam
-from dldsctl.training.policies.base import KStepPolicy, entropy, log_prob, step_log_probs
+from dldsctl.training.policies.base import (
+    KStepGaussian,
+    KStepPolicy,
+    entropy,
+    log_prob,
+    step_log_probs,
+)
 from dldsctl.training.sampler import Round
 from dldsctl.training.settings import PPOSettings
 
@@ -77,6 +83,9 @@ class Batch:
     returns: torch.Tensor  # (B, c) value targets
     value_obs: torch.Tensor  # (B, c, obs_dim) the states the value targets belong to
     mask: torch.Tensor | None = None  # (B, c) terms of actions that were applied; None: all
+    # (B, k, 4) the reference policy's mean actions at the decision states (``demo_anchor``);
+    # set by the trainer, not by ``from_rounds``
+    anchor: torch.Tensor | None = None
 
     @staticmethod
     def from_rounds(
@@ -84,7 +93,7 @@ class Batch:
     ) -> Batch:
         """Decision credit, or step credit when the rounds recorded every step (needs
         ``value_fn``, the critic, for the states inside decisions)."""
-        parts: dict[str, list[np.ndarray]] = {k: [] for k in Batch.__dataclass_fields__}
+        parts: dict[str, list[np.ndarray]] = {k: [] for k in ROUND_FIELDS}
         for r in rounds:
             d, n = r.obs.shape[:2]
             parts["obs"].append(r.obs.reshape(d * n, -1))
@@ -121,6 +130,10 @@ class Batch:
         if bool((tensors["mask"] == 1).all()):
             tensors["mask"] = None
         return Batch(**tensors)
+
+
+#: The Batch fields ``from_rounds`` builds from the collected rounds.
+ROUND_FIELDS = tuple(f for f in Batch.__dataclass_fields__ if f != "anchor")
 
 
 def _masked_mean(x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
@@ -194,12 +207,15 @@ def minibatch_loss(
     mask: torch.Tensor | None,
     settings: LossSettings,
     demo: tuple[torch.Tensor, ...] | None = None,
+    anchor: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The PPO loss of one minibatch (clipped surrogate + value loss − entropy bonus) and its
     statistics (policy loss, value loss, entropy, approximate KL, clip fraction, no gradient).
 
     ``demo``: demo samples (obs, hand, step, expert actions, mask) and a weight w: w times
-    their ``demo_nll`` joins the actor's loss (the DAPG-style demo term)."""
+    their ``demo_nll`` joins the actor's loss (the DAPG-style demo term). ``anchor``: the
+    reference policy's mean actions at the minibatch's states and a weight w: w times
+    ``anchor_distance`` joins it (``demo_anchor``)."""
     clip, per_step = settings.clip, settings.per_step
     dist = policy.distribution(obs, hand, step)
     new_logp = step_log_probs(dist, actions) if per_step else log_prob(dist, actions)
@@ -216,11 +232,22 @@ def minibatch_loss(
     if demo is not None:
         *samples, weight = demo
         loss = loss + weight * demo_nll(policy, *samples)
+    if anchor is not None:
+        reference, weight = anchor
+        loss = loss + weight * anchor_distance(dist, reference)
     with torch.no_grad():
         approx_kl = _masked_mean((ratio - 1) - log_ratio, mask)
         clipped = _masked_mean(((ratio - 1).abs() > clip).float(), mask)
         stats = torch.stack([policy_loss, value_loss, ent, approx_kl, clipped])
     return loss, stats
+
+
+def anchor_distance(dist: KStepGaussian, reference: torch.Tensor) -> torch.Tensor:
+    """½ Σ over a decision's k × 4 action numbers of ((μ − μ_ref) / σ)², averaged over the
+    decisions: the KL divergence from a reference policy of the same noise σ (held constant
+    here, so the term moves the means only) to the policy, for diagonal noise."""
+    z = (dist.mean - reference) * torch.exp(-dist.log_std.detach())
+    return 0.5 * (z**2).sum((-2, -1)).mean()
 
 
 @dataclass
@@ -257,6 +284,7 @@ def ppo_update(
     demo: DemoTerm | None = None,
     target_kl: float = 0.0,
     hold_on_stop: list[torch.nn.Parameter] | None = None,
+    anchor_weight: float = 0.0,
 ) -> dict[str, float]:
     """Clipped-surrogate PPO epochs over shuffled minibatches; returns mean loss statistics.
 
@@ -268,12 +296,14 @@ def ppo_update(
     minibatch also draws demo samples for the demo term. ``target_kl`` > 0: the update stops
     at the first minibatch whose approximate KL exceeds 1.5 × target_kl (as SB3's target_kl),
     after that minibatch's step; with ``hold_on_stop`` only those parameters stop there (held
-    at learning rate 0) and the update goes on for the others (the critic)."""
+    at learning rate 0) and the update goes on for the others (the critic). A batch with
+    ``anchor`` (the reference's mean actions) adds the anchor term of weight ``anchor_weight``."""
     size = batch.obs.shape[0]
     count, mb = settings.minibatch_shape(size)
     fields = [f for f in Batch.__dataclass_fields__ if getattr(batch, f) is not None]
     stats: list[torch.Tensor] = []
     kl_exceeded = False
+    weight = torch.tensor(anchor_weight)
     for _ in range(settings.epochs):
         if kl_exceeded and hold_on_stop is None:
             break
@@ -288,10 +318,14 @@ def ppo_update(
             mask = mask_all[i] if mask_all is not None else None
             tensors = (*(shuffled[name][part] for name in LOSS_FIELDS), adv_all[i], mask)
             demo_tensors = demo.draw(max(mb, BC_MINIBATCH), generator) if demo else None
+            anchor = (shuffled["anchor"][part], weight) if batch.anchor is not None else None
             if compiled_step is not None:
-                stats.append(compiled_step(*tensors, *(demo_tensors or ())))
+                extra = (*(anchor or (None, None)), *(demo_tensors or ()))
+                stats.append(compiled_step(*tensors, *extra))
             else:
-                loss, mb_stats = minibatch_loss(policy, *tensors, loss_settings, demo_tensors)
+                loss, mb_stats = minibatch_loss(
+                    policy, *tensors, loss_settings, demo_tensors, anchor
+                )
                 optimizer.zero_grad()
                 loss.backward()
                 optimizer.step(settings.max_grad_norm)

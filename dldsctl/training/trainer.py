@@ -10,6 +10,7 @@ uninterrupted one would.
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from typing import Any
@@ -63,6 +64,11 @@ class Trainer:
             self.policy, self.demo_report = start_from_demos(
                 self.policy, self.norm, demos, self.cloning, cfg, build_policy
             )
+        # the policy PPO starts from, frozen: the anchor term pulls the actor's means back to
+        # it (``demo_anchor``); a restored trainer gets its parameters from the checkpoint
+        self.reference: KStepPolicy | None = None
+        if demos is not None and cfg["demo_anchor"]:
+            self.reference = copy.deepcopy(self.policy).requires_grad_(False)
         # a cloned policy's noise is small, so the same parameter step moves it much further
         # in KL: a demo-seeded run's actor takes smaller steps (docs/method.md)
         seeded = demos is not None
@@ -101,10 +107,13 @@ class Trainer:
             "episodes": self.episodes,
             "wall_time": self.wall_time,
             "config": self.cfg,
+            "reference": self.reference.state_dict() if self.reference else None,
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.policy.load_state_dict(state["policy"])
+        if self.reference is not None:
+            self.reference.load_state_dict(state["reference"])
         self.optimizer.load_state_dict(state["optimizer"])
         if self.norm is not None:
             self.norm.load_state_dict(state["norm"])
@@ -144,6 +153,9 @@ class Trainer:
         warm_up = self.cloning is not None and it < cfg["critic_warmup"]
         seeded_stop_holds_actor = self.cloning is not None and cfg["demo_kl_stop"] == "actor"
         self.optimizer.hold(self.actor_parameters() if warm_up else None)
+        anchored = self.reference is not None and not warm_up
+        if anchored:
+            batch.anchor = self.reference_actions(batch)
         stats = ppo_update(
             self.policy,
             self.optimizer,
@@ -155,6 +167,7 @@ class Trainer:
             self.demo_term(it),
             cfg["demo_target_kl"] if self.cloning is not None and not warm_up else 0.0,
             self.actor_parameters() if seeded_stop_holds_actor else None,
+            cfg["demo_anchor"] if anchored else 0.0,
         )
         update_time = time.perf_counter() - t_update
         train_time = time.perf_counter() - start
@@ -189,6 +202,12 @@ class Trainer:
         the full-size sign steps of fresh moments)."""
         critic = {id(p) for p in self.policy.critic.parameters()}
         return [p for p in self.policy.parameters() if id(p) not in critic]
+
+    def reference_actions(self, batch: Batch) -> torch.Tensor:
+        """The reference policy's mean actions at the batch's decision states, (B, k, 4)."""
+        assert self.reference is not None
+        with torch.no_grad():
+            return self.reference.mean_actions(batch.obs, batch.hand, batch.step)
 
     def demo_term(self, iteration: int) -> DemoTerm | None:
         """The demo term of ``iteration``: weight demo_coef · demo_decay^i, i counted from the
