@@ -24,7 +24,8 @@
 #           episodes on all seven tasks, every run on the compiled minibatch step.
 #   lfd - 3 seeds, 100k env steps (1,000 episodes), Appendix C's settings: learning from
 #           demonstration (`lfd`, not a paper figure): dLDS and PPO, each from scratch and from
-#           10 expert demos (docs/method.md, "Demo-seeded training"). `lfd-slow-experts` runs
+#           10 expert demos (docs/method.md, "Demo-seeded training"; the best of 8 clones and
+#           the anchor to it, docs/results.md). `lfd-slow-experts` runs
 #           the two tasks whose expert is slow at the headline profile's 3,000 episodes, its
 #           demo-seeded variants with wider noise and larger actor steps (docs/results.md);
 #           with --profile paper, 3 seeds at the paper's 10,000 episodes.
@@ -190,9 +191,9 @@ figures:
     tasks: [assembly-v2, push-v2, box-close-v2, bin-picking-v2]
     variants:
       - {algo: ppo, label: PPO}
-      - {algo: ppo, overrides: {demos: 10}, label: "PPO + 10 demos"}
+      - {algo: ppo, overrides: {demos: 10, bc_candidates: 8, demo_anchor: 1}, label: "PPO + 10 demos"}
       - {algo: dlds, label: "dLDS (n=3)"}
-      - {algo: dlds, overrides: {demos: 10}, label: "dLDS + 10 demos"}
+      - {algo: dlds, overrides: {demos: 10, bc_candidates: 8, demo_anchor: 1}, label: "dLDS + 10 demos"}
   lfd-slow-experts:
     title: "Demo-seeded RL where the expert is slow: box-close and bin-picking"
     profile: headline
