@@ -162,16 +162,14 @@ def _unsafe_globals(path: Path) -> set[str] | None:
 def _check_fields(path: Path, state: Any) -> None:
     if not isinstance(state, dict):
         raise CheckpointError(f"{path}: not a dldsctl checkpoint (no mapping inside)")
-    for key, kind in FIELDS.items():
+    for key, kind in {**FIELDS, **OPTIONAL_FIELDS}.items():
         if key not in state:
+            if key in OPTIONAL_FIELDS:
+                continue
             raise CheckpointError(f"{path}: not a dldsctl checkpoint (no '{key}')")
         value = state[key]
         if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
             raise CheckpointError(f"{path}: '{key}' has the wrong type ({type(value).__name__})")
-    for key, kind in OPTIONAL_FIELDS.items():
-        if key in state and not isinstance(state[key], kind):
-            name = type(state[key]).__name__
-            raise CheckpointError(f"{path}: '{key}' has the wrong type ({name})")
 
 
 def _first_line(exc: BaseException) -> str:
