@@ -181,23 +181,25 @@ def test_shifted_or_spread_demos_generalise_to_goals_the_demos_do_not_show(assem
 
 def test_a_demo_seeded_run_goes_on_with_the_clone_that_succeeds_most(assembly_demos):
     """Clones of the same demos differ (measured on assembly: 0.03 to 1.0 on new goals). With
-    3 candidates the run's policy is the one whose selection episodes succeed most, and it
-    scores there what demos.json says; the first candidate is the run of one candidate."""
-    base = {"demos": 10, "bc_epochs": 50}
+    3 candidates the run's policy is the one whose selection episodes (20 asked for) succeed
+    most, and it scores there what demos.json says; the first candidate is the run of one
+    candidate."""
+    base = {"demos": 10, "bc_epochs": 50, "selection_episodes": 20}
     cfg = resolve_config("dlds", "assembly-v2", 0, 5000, {**base, "bc_candidates": 3})
     trainer = Trainer(cfg, assembly_demos, fresh=True)
     picked = trainer.demo_report["selection"]
+    assert picked["episodes_per_candidate"] == 20
     scores = [
         Score(*pair) for pair in zip(picked["success"], picked["average_return"], strict=True)
     ]
     assert len({s.average_return for s in scores}) == 3  # three different clones
     assert picked["chosen"] == best(scores)
-    envs = selection_envs("assembly-v3", 0, 10, "fast")
-    again = score(trainer.policy, trainer.norm, envs, 100)
+    envs = selection_envs("assembly-v3", 0, 10, 20, "fast")
+    again = score(trainer.policy, trainer.norm, envs, 20, 100)
     assert again == scores[picked["chosen"]]
     single = Trainer({**cfg, "bc_candidates": 1}, assembly_demos, fresh=True)
     assert "selection" not in single.demo_report
-    assert score(single.policy, single.norm, envs, 100) == scores[0]
+    assert score(single.policy, single.norm, envs, 20, 100) == scores[0]
     for t in (trainer, single):
         t.close()
     envs.close()

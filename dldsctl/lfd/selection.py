@@ -4,7 +4,7 @@ Behaviour cloning from 10 demos is a lottery: two clones of the same demos, trai
 different draws of shifts and minibatches, can succeed in 1.0 and 0.03 of new goal variations
 (docs/research-log.md, item 18). A demo-seeded run therefore clones ``bc_candidates``
 policies and keeps the one that succeeds most, by the mean return on a tie, on
-``SELECTION_EPISODES`` deterministic episodes of a stream of its own (neither training's,
+``selection_episodes`` deterministic episodes of a stream of its own (neither training's,
 evaluation's nor the demos'). Every candidate meets the same goal variations.
 """
 
@@ -20,8 +20,6 @@ from dldsctl.training.sampler import RunningNorm, deterministic_episodes
 #: The EnvBatch stream of the selection episodes (training 0, evaluation 1, demos and render 2,
 #: ``dldsctl evaluate`` 3).
 SELECTION_STREAM = 4
-#: Deterministic episodes each candidate clone is scored on.
-SELECTION_EPISODES = 10
 
 
 @dataclass(frozen=True)
@@ -33,13 +31,15 @@ class Score:
 
 
 def score(
-    policy: KStepPolicy, norm: RunningNorm | None, envs: EnvBatch, episode_length: int
+    policy: KStepPolicy,
+    norm: RunningNorm | None,
+    envs: EnvBatch,
+    episodes: int,
+    episode_length: int,
 ) -> Score:
-    """``policy`` acting deterministically in ``SELECTION_EPISODES`` episodes of ``envs``
-    (always the same ones: episode numbers from 0; the return undiscounted)."""
-    return Score(
-        *deterministic_episodes(envs, policy, norm, SELECTION_EPISODES, episode_length, 1.0)
-    )
+    """``policy`` acting deterministically in ``episodes`` episodes of ``envs`` (always the
+    same ones: episode numbers from 0; the return undiscounted)."""
+    return Score(*deterministic_episodes(envs, policy, norm, episodes, episode_length, 1.0))
 
 
 def best(scores: Sequence[Score]) -> int:
@@ -48,6 +48,7 @@ def best(scores: Sequence[Score]) -> int:
     return max(range(len(scores)), key=lambda i: (scores[i].success, scores[i].average_return))
 
 
-def selection_envs(task: str, seed: int, num_envs: int, env: str) -> EnvBatch:
-    """The envs of the selection episodes (at most ``SELECTION_EPISODES`` of them)."""
-    return EnvBatch(task, min(num_envs, SELECTION_EPISODES), seed, stream=SELECTION_STREAM, env=env)
+def selection_envs(task: str, seed: int, num_envs: int, episodes: int, env: str) -> EnvBatch:
+    """The envs of ``episodes`` selection episodes (``num_envs`` of them, at most one per
+    episode)."""
+    return EnvBatch(task, min(num_envs, episodes), seed, stream=SELECTION_STREAM, env=env)

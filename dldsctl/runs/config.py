@@ -59,6 +59,7 @@ BASE_DEFAULTS: dict[str, Any] = {
     # policies cloned from different starts; the one that succeeds most in deterministic
     # selection episodes of their own goes on to PPO (lfd/selection.py)
     "bc_candidates": 4,
+    "selection_episodes": 10,  # deterministic episodes each clone is scored on
     "demo_log_std": -5.0,  # log-std of the noise a demo-seeded policy starts with
     "demo_lr_scale": 0.01,  # factor on the actor's learning rates (net, units) with demos
     "demo_critic_lr_scale": 0.1,  # factor on the critic's learning rate with demos
@@ -95,6 +96,7 @@ DEMO_KEYS = (
     "bc_epochs",
     "bc_shift",
     "bc_candidates",
+    "selection_episodes",
     "demo_log_std",
     "demo_lr_scale",
     "demo_critic_lr_scale",
@@ -145,7 +147,8 @@ KEY_MEANINGS: dict[str, str] = {
     "demo_goals": "spread: recorded demos cover the goal variations; random: drawn (with demos)",
     "bc_epochs": "behaviour-cloning epochs over the demos before PPO (with demos)",
     "bc_shift": "metres: cloning moves each demo sample's positions by up to this in x, y",
-    "bc_candidates": "policies cloned; the best in 10 selection episodes goes on (with demos)",
+    "bc_candidates": "policies cloned; the best in its selection episodes goes on (with demos)",
+    "selection_episodes": "deterministic episodes each cloned policy is scored on (with demos)",
     "demo_log_std": "log-std of the noise a demo-seeded policy starts with (with demos)",
     "demo_lr_scale": "factor on the actor's learning rates, net and units (with demos)",
     "demo_critic_lr_scale": "factor on the critic's learning rate (with demos)",
@@ -178,6 +181,7 @@ ADDED_KEYS: dict[str, Any] = {
     "bc_epochs": 50,
     "bc_shift": 0.0,
     "bc_candidates": 1,
+    "selection_episodes": 10,
     "demo_log_std": -3.5,
     "demo_lr_scale": 0.1,
     "demo_critic_lr_scale": 0.1,
@@ -441,8 +445,9 @@ def _check_demo_keys(cfg: dict[str, Any]) -> None:
     for key in ("demos", "bc_epochs", "critic_warmup"):
         if cfg[key] < 0:
             raise UsageError(f"{key} must be non-negative, got {cfg[key]}")
-    if cfg["bc_candidates"] < 1:
-        raise UsageError(f"bc_candidates must be at least 1, got {cfg['bc_candidates']}")
+    for key in ("bc_candidates", "selection_episodes"):
+        if cfg[key] < 1:
+            raise UsageError(f"{key} must be at least 1, got {cfg[key]}")
     for key in ("demo_lr_scale", "demo_critic_lr_scale"):
         if not (math.isfinite(cfg[key]) and cfg[key] > 0):
             raise UsageError(f"{key} must be a positive number, got {cfg[key]}")
