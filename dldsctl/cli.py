@@ -327,7 +327,7 @@ def run(
 
     With demonstrations (--set demos=N or --demos FILE) a run starts its policy from them: the
     dLDS units from their fit, the actor by behaviour cloning (the best of bc_candidates clones
-    in selection_episodes deterministic episodes), then PPO with a decaying demo term (docs/method.md); each
+    in selection_episodes episodes), then PPO with a decaying demo term (docs/method.md); each
     run keeps its demos as demos.npz.
     """
     from dldsctl.env.metaworld import resolve_task

@@ -200,6 +200,17 @@ def test_a_demo_seeded_run_goes_on_with_the_clone_that_succeeds_most(assembly_de
     single = Trainer({**cfg, "bc_candidates": 1}, assembly_demos, fresh=True)
     assert "selection" not in single.demo_report
     assert score(single.policy, single.norm, envs, 20, 100) == scores[0]
+    # sampled actions: the same draws for the same noise seed, the run's own generator
+    # untouched, and a policy at noise std 1 returns less than its mean action does
+    generator = torch.get_rng_state()
+    noisy = score(single.policy, single.norm, envs, 20, 100, noise_seed=7)
+    assert torch.equal(torch.get_rng_state(), generator)
+    assert score(single.policy, single.norm, envs, 20, 100, noise_seed=7) == noisy
+    with torch.no_grad():
+        single.policy.log_std.zero_()
+        single.policy.shared_log_std.zero_()
+    loud = score(single.policy, single.norm, envs, 20, 100, noise_seed=7)
+    assert loud.average_return < scores[0].average_return
     for t in (trainer, single):
         t.close()
     envs.close()
@@ -259,8 +270,10 @@ DEMO_RUN = ["--set", "demos=2", "--set", "bc_epochs=3", "--set", "critic_warmup=
 
 
 def test_a_demo_seeded_run_keeps_its_demos_resumes_and_reruns_exactly(tmp_path):
-    """With the anchor on, whose reference policy the checkpoint keeps."""
-    args = ["run", "--algo", "dlds", "--task", "assembly-v2", *DEMO_RUN, "--set", "demo_anchor=1"]
+    """With the anchor on, whose reference policy the checkpoint keeps, and clones chosen in
+    episodes that sample their actions (noise draws of their own)."""
+    anchored = ["--set", "demo_anchor=1", "--set", "selection_noise=true"]
+    args = ["run", "--algo", "dlds", "--task", "assembly-v2", *DEMO_RUN, *anchored]
     full = dldsctl(*args, "--steps", "1500", "--results", str(tmp_path / "full"))
     assert full.returncode == 0, full.stderr
     run_dir = next((tmp_path / "full").rglob("metrics.csv")).parent
@@ -268,6 +281,7 @@ def test_a_demo_seeded_run_keeps_its_demos_resumes_and_reruns_exactly(tmp_path):
     report = json.loads((run_dir / "demos.json").read_text())
     assert report["episodes"] == 2 and len(report["units"]) == 3
     assert len(report["selection"]["success"]) == 4  # bc_candidates' default
+    assert report["selection"]["sampled_actions"] is True
     assert np.load(run_dir / "demos.npz")["actions"].shape == (2, 100, 4)
     # stopped after 2 iterations and resumed: the same CSV as one uninterrupted run
     part = dldsctl(*args, "--steps", "1000", "--results", str(tmp_path / "cut"))

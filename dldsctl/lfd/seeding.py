@@ -16,7 +16,7 @@ import torch
 
 from dldsctl.errors import UsageError
 from dldsctl.lfd.demos import DemoSet
-from dldsctl.lfd.selection import best, score, selection_envs
+from dldsctl.lfd.selection import best, noise_seed, score, selection_envs
 from dldsctl.maths import lds
 from dldsctl.maths.unit_fit import UnitFit, fit_pieces
 from dldsctl.training.cloning import CloningData, clone, scaling
@@ -126,14 +126,16 @@ def _select(
     if len(candidates) == 1:
         return 0, None
     episodes = cfg["selection_episodes"]
+    noise = noise_seed(cfg["seed"]) if cfg["selection_noise"] else None
     envs = selection_envs(cfg["task"], cfg["seed"], cfg["num_envs"], episodes, cfg["env"])
     try:
-        scores = [score(c, norm, envs, episodes, cfg["episode_length"]) for c in candidates]
+        scores = [score(c, norm, envs, episodes, cfg["episode_length"], noise) for c in candidates]
     finally:
         envs.close()
     chosen = best(scores)
     return chosen, {
         "episodes_per_candidate": episodes,
+        "sampled_actions": noise is not None,
         "success": [s.success for s in scores],
         "average_return": [s.average_return for s in scores],
         "chosen": chosen,

@@ -1,11 +1,14 @@
-"""Choosing among cloned policies: the clone whose deterministic episodes succeed most.
+"""Choosing among cloned policies: the clone whose selection episodes succeed most.
 
 Behaviour cloning from 10 demos is a lottery: two clones of the same demos, trained on
 different draws of shifts and minibatches, can succeed in 1.0 and 0.03 of new goal variations
 (docs/research-log.md, item 18). A demo-seeded run therefore clones ``bc_candidates``
 policies and keeps the one that succeeds most, by the mean return on a tie, on
-``selection_episodes`` deterministic episodes of a stream of its own (neither training's,
-evaluation's nor the demos'). Every candidate meets the same goal variations.
+``selection_episodes`` episodes of a stream of its own (neither training's, evaluation's nor
+the demos'). The episodes act with the mean action, or, with ``selection_noise``, sample the
+clone's actions as training does: a clone that succeeds with the mean action in every episode
+can still fail in some of them with noise as small as e^-5 (item 21). Every candidate meets
+the same goal variations and the same noise draws.
 """
 
 from __future__ import annotations
@@ -13,9 +16,12 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
+import torch
+
 from dldsctl.env.metaworld import EnvBatch
 from dldsctl.training.policies.base import KStepPolicy
-from dldsctl.training.sampler import RunningNorm, deterministic_episodes
+from dldsctl.training.sampler import RunningNorm, collect_round, deterministic_episodes
 
 #: The EnvBatch stream of the selection episodes (training 0, evaluation 1, demos and render 2,
 #: ``dldsctl evaluate`` 3).
@@ -24,7 +30,7 @@ SELECTION_STREAM = 4
 
 @dataclass(frozen=True)
 class Score:
-    """A candidate's deterministic success rate and mean return over the selection episodes."""
+    """A candidate's success rate and mean return over the selection episodes."""
 
     success: float
     average_return: float
@@ -36,10 +42,29 @@ def score(
     envs: EnvBatch,
     episodes: int,
     episode_length: int,
+    noise_seed: int | None = None,
 ) -> Score:
-    """``policy`` acting deterministically in ``episodes`` episodes of ``envs`` (always the
-    same ones: episode numbers from 0; the return undiscounted)."""
-    return Score(*deterministic_episodes(envs, policy, norm, episodes, episode_length, 1.0))
+    """``policy`` acting in ``episodes`` episodes of ``envs`` (always the same ones: episode
+    numbers from 0; the return undiscounted): with the mean action, or, given ``noise_seed``,
+    sampling its actions from a torch generator seeded with it (the global one untouched)."""
+    if noise_seed is None:
+        return Score(*deterministic_episodes(envs, policy, norm, episodes, episode_length, 1.0))
+    success, returns = [], []
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(noise_seed)
+        for episode in range(-(-episodes // envs.num_envs)):
+            rnd = collect_round(envs, policy, norm, episode, episode_length, 1.0, update_norm=False)
+            success.append(rnd.success)
+            returns.append(rnd.returns)
+    return Score(
+        float(np.concatenate(success)[:episodes].mean()),
+        float(np.concatenate(returns)[:episodes].mean()),
+    )
+
+
+def noise_seed(seed: int) -> int:
+    """The seed of the selection episodes' noise draws in a run of ``seed``."""
+    return int(np.random.SeedSequence([seed, SELECTION_STREAM]).generate_state(1)[0])
 
 
 def best(scores: Sequence[Score]) -> int:

@@ -59,7 +59,10 @@ BASE_DEFAULTS: dict[str, Any] = {
     # policies cloned from different starts; the one that succeeds most in deterministic
     # selection episodes of their own goes on to PPO (lfd/selection.py)
     "bc_candidates": 4,
-    "selection_episodes": 10,  # deterministic episodes each clone is scored on
+    "selection_episodes": 10,  # episodes each clone is scored on
+    # whether those episodes sample the clone's actions (at demo_log_std), as training does,
+    # instead of acting with the mean action
+    "selection_noise": False,
     "demo_log_std": -5.0,  # log-std of the noise a demo-seeded policy starts with
     "demo_lr_scale": 0.01,  # factor on the actor's learning rates (net, units) with demos
     "demo_critic_lr_scale": 0.1,  # factor on the critic's learning rate with demos
@@ -97,6 +100,7 @@ DEMO_KEYS = (
     "bc_shift",
     "bc_candidates",
     "selection_episodes",
+    "selection_noise",
     "demo_log_std",
     "demo_lr_scale",
     "demo_critic_lr_scale",
@@ -148,7 +152,8 @@ KEY_MEANINGS: dict[str, str] = {
     "bc_epochs": "behaviour-cloning epochs over the demos before PPO (with demos)",
     "bc_shift": "metres: cloning moves each demo sample's positions by up to this in x, y",
     "bc_candidates": "policies cloned; the best in its selection episodes goes on (with demos)",
-    "selection_episodes": "deterministic episodes each cloned policy is scored on (with demos)",
+    "selection_episodes": "episodes each cloned policy is scored on (with demos)",
+    "selection_noise": "whether those episodes sample actions, as training does; else the mean",
     "demo_log_std": "log-std of the noise a demo-seeded policy starts with (with demos)",
     "demo_lr_scale": "factor on the actor's learning rates, net and units (with demos)",
     "demo_critic_lr_scale": "factor on the critic's learning rate (with demos)",
@@ -182,6 +187,7 @@ ADDED_KEYS: dict[str, Any] = {
     "bc_shift": 0.0,
     "bc_candidates": 1,
     "selection_episodes": 10,
+    "selection_noise": False,
     "demo_log_std": -3.5,
     "demo_lr_scale": 0.1,
     "demo_critic_lr_scale": 0.1,
