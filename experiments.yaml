@@ -191,9 +191,9 @@ figures:
     tasks: [assembly-v2, push-v2, box-close-v2, bin-picking-v2]
     variants:
       - {algo: ppo, label: PPO}
-      - {algo: ppo, overrides: {demos: 10, bc_candidates: 8, demo_anchor: 1}, label: "PPO + 10 demos"}
+      - {algo: ppo, overrides: {demos: 10, bc_candidates: 8, demo_anchor: 1, selection_episodes: 50, selection_noise: true}, label: "PPO + 10 demos"}
       - {algo: dlds, label: "dLDS (n=3)"}
-      - {algo: dlds, overrides: {demos: 10, bc_candidates: 8, demo_anchor: 1}, label: "dLDS + 10 demos"}
+      - {algo: dlds, overrides: {demos: 10, bc_candidates: 8, demo_anchor: 1, selection_episodes: 50, selection_noise: true, exploration: independent}, label: "dLDS + 10 demos"}
   lfd-slow-experts:
     title: "Demo-seeded RL where the expert is slow: box-close and bin-picking"
     profile: headline
