@@ -21,7 +21,7 @@ import torch
 
 from dldsctl.env.metaworld import EnvBatch
 from dldsctl.training.policies.base import KStepPolicy
-from dldsctl.training.sampler import RunningNorm, collect_round, deterministic_episodes
+from dldsctl.training.sampler import RunningNorm, scored_episodes
 
 #: The EnvBatch stream of the selection episodes (training 0, evaluation 1, demos and render 2,
 #: ``dldsctl evaluate`` 3).
@@ -47,19 +47,15 @@ def score(
     """``policy`` acting in ``episodes`` episodes of ``envs`` (always the same ones: episode
     numbers from 0; the return undiscounted): with the mean action, or, given ``noise_seed``,
     sampling its actions from a torch generator seeded with it (the global one untouched)."""
-    if noise_seed is None:
-        return Score(*deterministic_episodes(envs, policy, norm, episodes, episode_length, 1.0))
-    success, returns = [], []
+    sampled = noise_seed is not None
     with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(noise_seed)
-        for episode in range(-(-episodes // envs.num_envs)):
-            rnd = collect_round(envs, policy, norm, episode, episode_length, 1.0, update_norm=False)
-            success.append(rnd.success)
-            returns.append(rnd.returns)
-    return Score(
-        float(np.concatenate(success)[:episodes].mean()),
-        float(np.concatenate(returns)[:episodes].mean()),
-    )
+        if sampled:
+            torch.manual_seed(noise_seed)
+        return Score(
+            *scored_episodes(
+                envs, policy, norm, episodes, episode_length, 1.0, deterministic=not sampled
+            )
+        )
 
 
 def noise_seed(seed: int) -> int:

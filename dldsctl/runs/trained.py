@@ -14,7 +14,7 @@ from dldsctl.runs import checkpoint
 from dldsctl.runs.config import check_config, with_added_keys
 from dldsctl.runs.store import require_checkpoint
 from dldsctl.training.policies.base import KStepPolicy
-from dldsctl.training.sampler import RunningNorm, deterministic_episodes
+from dldsctl.training.sampler import RunningNorm, scored_episodes
 from dldsctl.training.trainer import build_policy
 
 #: Env stream of ``evaluate`` (training uses 0, the periodic evaluation 1, ``render`` 2).
@@ -53,7 +53,7 @@ def evaluate_run(run_dir: Path, episodes: int, seed: int, num_envs: int = 10) ->
     envs = EnvBatch(
         cfg["task"], min(episodes, num_envs), seed, stream=EVALUATE_STREAM, env=cfg["env"]
     )
-    success, mean_return = deterministic_episodes(
+    success, mean_return = scored_episodes(
         envs, policy, norm, episodes, cfg["episode_length"], cfg["gamma"]
     )
     envs.close()

@@ -200,7 +200,7 @@ def deterministic_round(
     )
 
 
-def deterministic_episodes(
+def scored_episodes(
     envs: EnvBatch,
     policy: KStepPolicy,
     norm: RunningNorm | None,
@@ -208,12 +208,23 @@ def deterministic_episodes(
     episode_length: int,
     gamma: float,
     first_round: int = 0,
+    deterministic: bool = True,
 ) -> tuple[float, float]:
-    """Success rate and mean return of ``episodes`` mean-action episodes: rounds of every env
+    """Success rate and mean return of ``episodes`` episodes, the normaliser frozen, with the
+    mean action (or sampled actions, from the global torch generator): rounds of every env
     (episode numbers ``first_round``, ``first_round`` + 1, …), the first ``episodes`` kept."""
     success, returns = [], []
     for r in range(-(-episodes // envs.num_envs)):
-        rnd = deterministic_round(envs, policy, norm, episode_length, gamma, first_round + r)
+        rnd = collect_round(
+            envs,
+            policy,
+            norm,
+            first_round + r,
+            episode_length,
+            gamma,
+            deterministic=deterministic,
+            update_norm=False,
+        )
         success.append(rnd.success)
         returns.append(rnd.returns)
     return (

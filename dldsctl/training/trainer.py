@@ -27,7 +27,7 @@ from dldsctl.training.cloning import cloning_data, scaling
 from dldsctl.training.compiled import CompiledMinibatchStep
 from dldsctl.training.policies.base import KStepPolicy
 from dldsctl.training.ppo import Batch, DemoTerm, LossSettings, make_optimizer, ppo_update
-from dldsctl.training.sampler import RunningNorm, collect_round, deterministic_episodes
+from dldsctl.training.sampler import RunningNorm, collect_round, scored_episodes
 from dldsctl.training.settings import PPOSettings, Schedule
 
 #: The demo term stops once its weight falls below this fraction of demo_coef.
@@ -253,7 +253,7 @@ class Trainer:
                 cfg["task"], min(episodes, cfg["num_envs"]), cfg["seed"], stream=1, env=cfg["env"]
             )
         rounds_needed = math.ceil(episodes / self.eval_envs.num_envs)
-        return deterministic_episodes(
+        return scored_episodes(
             self.eval_envs,
             self.policy,
             self.norm,
