@@ -30,41 +30,61 @@
 #           demo-seeded variants with wider noise and larger actor steps (docs/results.md);
 #           with --profile paper, 3 seeds at the paper's 10,000 episodes.
 #   headline-standard - the same runs with a standard PPO's optimisation settings (clip 0.2,
-#           64-sample minibatches) for every algorithm alike: a profile's `overrides` apply to
-#           every variant of every figure (a variant's own overrides win). docs/ppo-fidelity.md
-#           says why both stand side by side.
+#           minibatches of 64 env steps) for every algorithm alike: a profile's `overrides` apply
+#           to every variant of every figure (a variant's own overrides win), and name it.
+#           docs/ppo-fidelity.md says why both stand side by side.
+#   paper-setting - the paper's most likely setting: Appendix C's settings, one fixed goal
+#           variation per run (`goals: fixed`, Metaworld v2's single-task protocol), the paper's
+#           1M env steps (10,000 episodes), 3 seeds; fig2 on its four hard tasks and fig5.
+#
+# A profile's `defaults` are keys its committed runs were made with where today's defaults
+# differ (they predate the key): they apply to every variant that takes the key without naming
+# it. Runs made before equal starting noise started coherent k-step noise at per-step scale 1
+# plus a shared offset of 1 (`init_noise: per-step`); a minibatch_size counted decisions.
 
 profiles:
   paper:
     seeds: 5
     steps: 1000000
+    defaults: {init_noise: per-step}
   lite:
     seeds: 2
     steps: 50000
+    defaults: {init_noise: per-step}
   learning:
     seeds: 3
     steps: 200000
+    defaults: {init_noise: per-step}
   fidelity:
     seeds: 3
     steps: 300000
+    defaults: {init_noise: per-step, minibatch_unit: decisions}
   headline:
     seeds: 3
     steps: 300000
     overrides: {compile: true}
+    defaults: {init_noise: per-step}
   lfd:
     seeds: 3
     steps: 100000
+    defaults: {init_noise: per-step}
   headline-standard:
     seeds: 3
     steps: 300000
     overrides: {compile: true, clip: 0.2, minibatch_size: 64}
+  paper-setting:
+    seeds: 3
+    steps: 1000000
+    overrides: {compile: true, goals: fixed}
 
 figures:
   fig2:
     title: "Sample efficiency: success rate (Fig. 2)"
     metric: success_rate
     tasks: [faucet-open-v2, reach-v2, soccer-v2, assembly-v2, push-v2, box-close-v2, bin-picking-v2]
-    profiles: {lite: {tasks: [reach-v2, faucet-open-v2, push-v2, soccer-v2]}}
+    profiles:
+      lite: {tasks: [reach-v2, faucet-open-v2, push-v2, soccer-v2]}
+      paper-setting: {tasks: [assembly-v2, box-close-v2, bin-picking-v2, push-v2]}
     variants:
       - {algo: ppo, label: PPO}
       - {algo: ppo-multi, label: PPO-Multi}

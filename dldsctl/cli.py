@@ -722,13 +722,23 @@ def evaluate(
 ) -> None:
     """Deterministic (mean-action) success of a run's checkpoint on goals it never saw.
 
-    The periodic evaluation in metrics.csv uses 10 episodes; this gives a tighter number.
+    The periodic evaluation in metrics.csv uses 10 episodes; this gives a tighter number. A
+    `goals: fixed` run is also scored on its own goal variation and on the other 49 of its
+    seed, one episode each (how far it generalises).
     """
-    from dldsctl.runs.store import require_checkpoint
+    from dldsctl.runs.store import read_config, require_checkpoint
 
     require_checkpoint(run_dir)  # before torch and MuJoCo load
-    from dldsctl.runs.trained import evaluate_run
+    from dldsctl.runs.trained import evaluate_fixed_goal, evaluate_run
 
+    if read_config(run_dir).get("goals") == "fixed":
+        fixed = evaluate_fixed_goal(run_dir)
+        console.print(
+            f"{run_dir}: its goal variation {fixed.variation}: success "
+            f"{fixed.own.success_rate:.2f}, return {fixed.own.mean_return:.1f}; the other "
+            f"{fixed.others.episodes} variations of its seed: success "
+            f"{fixed.others.success_rate:.2f}, mean return {fixed.others.mean_return:.1f}"
+        )
     result = evaluate_run(run_dir, episodes, seed)
     console.print(
         f"{run_dir}: success {result.success_rate:.2f} over {result.episodes} deterministic "

@@ -258,7 +258,7 @@ def test_coherent_noise_is_shared_by_the_steps_of_one_decision_only():
     corr_steps = np.corrcoef(noise[:, 0, 0], noise[:, 4, 0])[0, 1]
     corr_numbers = np.corrcoef(noise[:, 0, 0], noise[:, 0, 1])[0, 1]
     assert abs(corr_steps - 0.5) < 0.03 and abs(corr_numbers) < 0.03
-    assert abs(noise[:, :, 2].var() - 2.0) < 0.1
+    assert abs(noise[:, :, 2].var() - 1.0) < 0.05
 
 
 @pytest.mark.parametrize("algo", ["ppo-multi", "dlds", "olds", "ndp-res"])

@@ -82,6 +82,7 @@ def fake_round(k: int, lengths: list[int], n: int = 2, seed: int = 0) -> Round:
         lengths=np.array(lengths),
         last_values=rng.normal(size=n),
         success=np.zeros(n, bool),
+        final_success=np.zeros(n, bool),
         returns=np.zeros(n),
         discounted_returns=np.zeros(n),
         step_obs=step_obs,

@@ -94,6 +94,16 @@ def expert_policy(task: str):
     return cls()
 
 
+#: Goal variations of an MT1 task (Metaworld's ``train_tasks``).
+VARIATIONS = 50
+
+
+def fixed_goal(seed: int) -> int:
+    """The one goal variation of a ``goals: fixed`` run of ``seed``: drawn from the seed alone,
+    so every algorithm of a seed trains (and is evaluated) on the same variation."""
+    return int(np.random.default_rng([seed, 0xF1CED]).integers(VARIATIONS))
+
+
 @functools.cache
 def _benchmark(task: str, seed: int):
     import metaworld
@@ -107,7 +117,8 @@ class EnvBatch:
     ``env`` is ``"fast"`` (``dldsctl.env.fast``: the same numbers, faster, for the tasks it
     covers) or ``"stock"`` (Metaworld's own classes). ``seed`` fixes the 50 goal variations
     (Metaworld's MT1 seed) and, with ``stream``, the per-env generators that pick a variation at
-    each reset; training and evaluation use different streams of the same seed.
+    each reset; training and evaluation use different streams of the same seed. ``goal``
+    fixes the variation of every reset instead (the ``goals: fixed`` protocol).
     """
 
     def __init__(
@@ -118,6 +129,7 @@ class EnvBatch:
         stream: int = 0,
         render_size: int | None = None,
         env: str = "fast",
+        goal: int | None = None,
     ) -> None:
         bench = _benchmark(task, seed)
         self.tasks = bench.train_tasks
@@ -140,9 +152,12 @@ class EnvBatch:
         self.seed = seed
         self.stream = stream
         self.num_envs = num_envs
+        self.goal = goal
 
     def variation(self, env_index: int, episode: int) -> int:
         """The goal variation (index into ``tasks``) of env ``env_index`` in ``episode``."""
+        if self.goal is not None:
+            return self.goal
         rng = np.random.default_rng([self.seed, self.stream, env_index, episode])
         return int(rng.integers(len(self.tasks)))
 

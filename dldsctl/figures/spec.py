@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -20,13 +20,23 @@ METRICS = ("success_rate", "eval_success_rate", "average_return", "average_disco
 
 @dataclass(frozen=True)
 class Variant:
+    """A figure's variant under one profile. ``overrides`` are its keys (the profile's and its
+    own, which win); ``baseline`` the profile's ``defaults``: keys whose value its runs were
+    made with, set without naming the variant (a profile whose runs predate a key's default)."""
+
     algo: str
     overrides: dict[str, Any]
     label: str
+    baseline: dict[str, Any] = field(default_factory=dict)
 
     @property
     def name(self) -> str:
-        return variant_name(self.algo, self.overrides, defaults_for(self.algo))
+        return variant_name(self.algo, self.settings, {**defaults_for(self.algo), **self.baseline})
+
+    @property
+    def settings(self) -> dict[str, Any]:
+        """Every key the variant's runs set beside the algorithm's defaults."""
+        return {**self.baseline, **self.overrides}
 
 
 @dataclass(frozen=True)
@@ -162,6 +172,9 @@ def resolve_figure(
     profile_overrides = _expect(
         f"{where}: profiles.{profile}.overrides", prof.get("overrides") or {}, dict, "a mapping"
     )
+    profile_defaults = _expect(
+        f"{where}: profiles.{profile}.defaults", prof.get("defaults") or {}, dict, "a mapping"
+    )
     declared = _tasks(f"{fw}.tasks", _field(fw, fig, "tasks"))
     tasks = _tasks(f"{fw}.profiles.{profile}.tasks", prof["tasks"]) if "tasks" in prof else declared
     variants = []
@@ -178,7 +191,12 @@ def resolve_figure(
             **_overrides(f"{where}: profiles.{profile}.overrides", algo, profile_overrides),
             **_overrides(f"{vw}.overrides", algo, own_overrides),
         }
-        variants.append(Variant(algo, overrides, label))
+        baseline = _overrides(
+            f"{where}: profiles.{profile}.defaults",
+            algo,
+            {k: v for k, v in profile_defaults.items() if k in defaults_for(algo)},
+        )
+        variants.append(Variant(algo, overrides, label, baseline))
     title = str(fig.get("title", name))
     reference = fig.get("reference")
     labels = [v.label for v in variants]
@@ -190,11 +208,10 @@ def resolve_figure(
 
 
 def expand(figure: Figure, profile: str, results: Path) -> list[tuple[dict[str, Any], Path]]:
-    """Every run of the figure as (resolved config, run directory)."""
-    return [
-        (
-            resolve_config(v.algo, a.task, a.seed, figure.steps, v.overrides, experiment=profile),
-            a.path(results),
-        )
-        for v, a in figure.runs(profile)
-    ]
+    """Every run of the figure as (resolved config, run directory); a config's ``variant`` is
+    its directory's name (a profile's ``defaults`` do not name it)."""
+    out = []
+    for v, a in figure.runs(profile):
+        cfg = resolve_config(v.algo, a.task, a.seed, figure.steps, v.settings, experiment=profile)
+        out.append(({**cfg, "variant": v.name}, a.path(results)))
+    return out

@@ -25,6 +25,10 @@ BASE_DEFAULTS: dict[str, Any] = {
     # samples per minibatch; when > 0 it replaces `minibatches` (garage's reading of Appendix
     # C's "PPO Mini-Batches 32", docs/ppo-fidelity.md)
     "minibatch_size": 0,
+    # what minibatch_size counts: "env-steps" (applied actions, so a k-step minibatch holds
+    # minibatch_size / k decisions and every algorithm makes the same Adam steps over the same
+    # number of actions) or "decisions" (as runs stored before it did)
+    "minibatch_unit": "env-steps",
     "max_grad_norm": 0.5,
     # "global": one gradient-norm clip over actor and critic (the NDP release); "per-network":
     # the critic's clipped apart, as with its own optimiser (garage, docs/ppo-fidelity.md)
@@ -48,6 +52,10 @@ BASE_DEFAULTS: dict[str, Any] = {
     # the env step: "fast" (dldsctl/env/fast.py, the same numbers as stock Metaworld, faster)
     # or "stock" (Metaworld's own step)
     "env": "fast",
+    # the goal protocol: "variations" (a goal variation of the task's 50 drawn at every reset)
+    # or "fixed" (one variation, drawn from the run seed, for the whole run: Metaworld v2's
+    # single-task protocol; docs/method.md, "Goal protocols")
+    "goals": "variations",
     # learning from demonstration (docs/method.md, "Demo-seeded training"): the number of
     # expert demos the run records (0: none) or, with `run --demos FILE`, the file's episodes
     "demos": 0,
@@ -82,6 +90,10 @@ BASE_DEFAULTS: dict[str, Any] = {
 }
 
 CREDIT_CHOICES = ("decision", "step")
+#: What ``minibatch_size`` counts (``minibatch_unit``).
+MINIBATCH_UNIT_CHOICES = ("env-steps", "decisions")
+#: The goal protocols (``goals``).
+GOAL_CHOICES = ("variations", "fixed")
 ENV_CHOICES = ("fast", "stock")
 #: How recorded demos pick their goal variations (``demo_goals``, ``dldsctl demo --goals``).
 DEMO_GOAL_CHOICES = ("spread", "random")
@@ -116,8 +128,16 @@ DEMO_KEYS = (
 
 def inert_keys(cfg: dict[str, Any]) -> set[str]:
     """The keys of a config (or of overrides over the defaults) that change no number it
-    gives: ``EXECUTION_KEYS``, and ``DEMO_KEYS`` without demos."""
-    return {*EXECUTION_KEYS, *(DEMO_KEYS if not cfg.get("demos") else ())}
+    gives: ``EXECUTION_KEYS``; ``DEMO_KEYS`` without demos; ``minibatch_unit`` where
+    minibatch_size is off or a decision is one action; ``init_noise`` without a shared offset
+    (k = 1 or independent exploration) or with demos (they set the noise)."""
+    inert = {*EXECUTION_KEYS, *(DEMO_KEYS if not cfg.get("demos") else ())}
+    one_action = cfg.get("rollout", 1) == 1
+    if not cfg.get("minibatch_size") or one_action:
+        inert.add("minibatch_unit")
+    if one_action or cfg.get("exploration") != "coherent" or cfg.get("demos"):
+        inert.add("init_noise")
+    return inert
 
 
 #: What every config key means, one line each (``dldsctl list keys``; docs/store.md's table is
@@ -132,6 +152,7 @@ KEY_MEANINGS: dict[str, str] = {
     "epochs": "passes over each iteration's batch",
     "minibatches": "minibatches per epoch (when minibatch_size is 0)",
     "minibatch_size": "samples per minibatch, replacing minibatches when > 0 (0: off)",
+    "minibatch_unit": "what minibatch_size counts: env-steps (applied actions) or decisions",
     "max_grad_norm": "gradient-norm clip",
     "grad_clip": "global: one clip over actor and critic; per-network: the critic's apart",
     "entropy_coef": "weight of the entropy bonus",
@@ -146,6 +167,7 @@ KEY_MEANINGS: dict[str, str] = {
     "credit": "step: a PPO term per applied action; decision: one per decision (Alg. 2)",
     "compile": "the PPO minibatch step as one torch.compile graph (needs a C++ toolchain)",
     "env": "fast: the env step of dldsctl/env/fast.py (stock's numbers, faster); stock",
+    "goals": "variations: a goal variation drawn at every reset; fixed: one for the whole run",
     "demos": "expert demos that seed the run (units fitted, BC, demo term); 0: none",
     "demo_file": "digest of the `run --demos FILE` demos (the run keeps them as demos.npz)",
     "demo_goals": "spread: recorded demos cover the goal variations; random: drawn (with demos)",
@@ -166,6 +188,7 @@ KEY_MEANINGS: dict[str, str] = {
     "demo_kl_stop": "what that stop ends: update (all of it) or actor (the critic goes on)",
     "rollout": "k, the actions one decision applies",
     "exploration": "coherent: one noise offset per decision shared by its k steps; independent",
+    "init_noise": "split: coherent noise starts at init_log_std's std, half of it shared; per-step",
     "units": "n, the global dLDS units (unit j = ⌊t/T · n⌋, Eq. 15)",
     "residual": "whether the policy adds a learned per-step residual",
     "dt": "Euler step of the LDS integration (Eq. 18-19)",
@@ -178,6 +201,9 @@ ADDED_KEYS: dict[str, Any] = {
     "exploration": "independent",
     "compile": False,
     "minibatch_size": 0,
+    "minibatch_unit": "decisions",
+    "init_noise": "per-step",
+    "goals": "variations",
     "env": "stock",
     "grad_clip": "global",
     "demos": 0,
@@ -439,8 +465,13 @@ def _check_ranges(cfg: dict[str, Any]) -> None:
         raise UsageError(
             f"grad_clip must be one of {', '.join(GRAD_CLIP_CHOICES)}, got {cfg['grad_clip']}"
         )
-    if cfg["env"] not in ENV_CHOICES:
-        raise UsageError(f"env must be one of {', '.join(ENV_CHOICES)}, got {cfg['env']}")
+    for key, choices in (
+        ("env", ENV_CHOICES),
+        ("goals", GOAL_CHOICES),
+        ("minibatch_unit", MINIBATCH_UNIT_CHOICES),
+    ):
+        if cfg[key] not in choices:
+            raise UsageError(f"{key} must be one of {', '.join(choices)}, got {cfg[key]}")
     _check_demo_keys(cfg)
     if cfg["credit"] not in CREDIT_CHOICES:
         raise UsageError(f"credit must be one of {', '.join(CREDIT_CHOICES)}, got {cfg['credit']}")

@@ -37,6 +37,7 @@ METRIC_COLUMNS = [
     "env_steps",
     "episodes",
     "success_rate",
+    "final_success_rate",
     "average_return",
     "average_discounted_return",
     "eval_success_rate",
@@ -46,11 +47,18 @@ METRIC_COLUMNS = [
     "entropy",
     "approx_kl",
     "clip_fraction",
+    "action_std",
+    "optimizer_steps",
     "wall_time_s",
     "env_steps_per_s",
     "env_time_s",
     "inference_time_s",
     "update_time_s",
+]
+#: The columns of runs stored before ``final_success_rate``, ``action_std`` and
+#: ``optimizer_steps``: such a file resumes, its old rows keeping those cells empty.
+LEGACY_COLUMNS = [
+    c for c in METRIC_COLUMNS if c not in ("final_success_rate", "action_std", "optimizer_steps")
 ]
 #: Columns that measure the clock and so differ between identical runs.
 WALL_CLOCK_COLUMNS = [
@@ -119,7 +127,7 @@ def rows_to_resume(directory: Path, iteration: int) -> list[dict[str, str]]:
     text = path.read_text()
     lines = text.split("\n")
     lines.pop()  # the empty string after the final newline, or a torn last row
-    if not lines or lines[0].split(",") != METRIC_COLUMNS:
+    if not lines or lines[0].split(",") not in (METRIC_COLUMNS, LEGACY_COLUMNS):
         raise StoreError(f"{path}: not a dldsctl metrics file (its header differs); {fix}")
     rows = list(csv.DictReader(io.StringIO("\n".join(lines) + "\n")))
     for number, row in enumerate(rows[:iteration], start=1):

@@ -7,14 +7,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
-from dldsctl.env.metaworld import OBS_DIM, EnvBatch
+from dldsctl.env.metaworld import OBS_DIM, VARIATIONS, EnvBatch, fixed_goal
 from dldsctl.runs import checkpoint
 from dldsctl.runs.config import check_config, with_added_keys
 from dldsctl.runs.store import require_checkpoint
 from dldsctl.training.policies.base import KStepPolicy
-from dldsctl.training.sampler import RunningNorm, scored_episodes
+from dldsctl.training.sampler import RunningNorm, deterministic_round, scored_episodes
 from dldsctl.training.trainer import build_policy
 
 #: Env stream of ``evaluate`` (training uses 0, the periodic evaluation 1, ``render`` 2).
@@ -45,6 +46,49 @@ class Evaluation:
     episodes: int
     success_rate: float
     mean_return: float
+
+
+@dataclass
+class FixedGoalEvaluation:
+    """A ``goals: fixed`` run, deterministically: on its own goal variation, and on each of
+    the other variations of its seed once (how far the policy generalises)."""
+
+    variation: int
+    own: Evaluation
+    others: Evaluation
+
+
+def evaluate_fixed_goal(run_dir: Path, num_envs: int = 10) -> FixedGoalEvaluation:
+    """The mean-action policy of a fixed-goal run on its variation (one episode: env and policy
+    are deterministic there) and on the other 49 of its seed's MT1 variations."""
+    cfg, policy, norm = load_trained(run_dir)
+    goal = fixed_goal(cfg["seed"])
+    own_envs = EnvBatch(cfg["task"], 1, cfg["seed"], stream=EVALUATE_STREAM, env=cfg["env"])
+    others = [v for v in range(VARIATIONS) if v != goal]
+    envs = EnvBatch(cfg["task"], num_envs, cfg["seed"], stream=EVALUATE_STREAM, env=cfg["env"])
+    try:
+        own = Evaluation(1, *variation_scores(own_envs, policy, norm, cfg, [goal]))
+        rest = Evaluation(len(others), *variation_scores(envs, policy, norm, cfg, others))
+    finally:
+        own_envs.close()
+        envs.close()
+    return FixedGoalEvaluation(goal, own, rest)
+
+
+def variation_scores(
+    envs: EnvBatch, policy: KStepPolicy, norm: RunningNorm | None, cfg: dict[str, Any], goals
+) -> tuple[float, float]:
+    """Success rate and mean return of one deterministic episode on each of ``goals``."""
+    success, returns = [], []
+    for start in range(0, len(goals), envs.num_envs):
+        chunk = list(goals[start : start + envs.num_envs])
+        padded = chunk + [chunk[-1]] * (envs.num_envs - len(chunk))
+        rnd = deterministic_round(
+            envs, policy, norm, cfg["episode_length"], cfg["gamma"], 0, variations=padded
+        )
+        success.extend(rnd.success[: len(chunk)])
+        returns.extend(rnd.returns[: len(chunk)])
+    return float(np.mean(success)), float(np.mean(returns))
 
 
 def evaluate_run(run_dir: Path, episodes: int, seed: int, num_envs: int = 10) -> Evaluation:

@@ -23,12 +23,18 @@ DLDS = "dlds:DLDSPolicy"
 NDP = "ndp:NDPPolicy"
 
 #: Every policy option any algorithm accepts (for "does not apply to …" messages).
-POLICY_OPTION_KEYS = ("rollout", "units", "residual", "dt", "exploration")
+POLICY_OPTION_KEYS = ("rollout", "units", "residual", "dt", "exploration", "init_noise")
 
 #: Noise of a k-step decision's actions (policy option ``exploration``, k-step algorithms):
 #: "independent" per action number (a diagonal Gaussian, as the paper states), or "coherent",
 #: one offset per action number shared by the decision's k steps on top of per-step noise.
 EXPLORATION_CHOICES = ("independent", "coherent")
+
+#: How coherent noise starts (policy option ``init_noise``): "split", at the same marginal std
+#: per action number as every other policy, exp(init_log_std), its variance half per-step and
+#: half shared; or "per-step", per-step scale exp(init_log_std) and a shared scale of 1 on top
+#: (runs stored before the split).
+INIT_NOISE_CHOICES = ("split", "per-step")
 
 
 @dataclass(frozen=True)
@@ -54,7 +60,7 @@ class Algorithm:
 
 
 #: Options of every k-step algorithm (k > 1 by default).
-K_STEP_OPTIONS = {"rollout": 5, "exploration": "coherent"}
+K_STEP_OPTIONS = {"rollout": 5, "exploration": "coherent", "init_noise": "split"}
 LDS_OPTIONS = {**K_STEP_OPTIONS, "units": 3, "residual": True, "dt": 1.0}
 
 REGISTRY: dict[str, Algorithm] = {
@@ -123,6 +129,10 @@ def validate_options(cfg: dict[str, Any]) -> None:
         raise UsageError(f"units must be at least 1, got {cfg['units']}")
     if "dt" in cfg and cfg["dt"] <= 0:
         raise UsageError(f"dt must be positive, got {cfg['dt']}")
+    if "init_noise" in cfg and cfg["init_noise"] not in INIT_NOISE_CHOICES:
+        raise UsageError(
+            f"init_noise must be one of {', '.join(INIT_NOISE_CHOICES)}, got {cfg['init_noise']}"
+        )
     if "exploration" in cfg and cfg["exploration"] not in EXPLORATION_CHOICES:
         raise UsageError(
             f"exploration must be one of {', '.join(EXPLORATION_CHOICES)}, got {cfg['exploration']}"

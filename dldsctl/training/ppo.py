@@ -86,6 +86,11 @@ class Batch:
     # (B, k, 4) the reference policy's mean actions at the decision states (``demo_anchor``);
     # set by the trainer, not by ``from_rounds``
     anchor: torch.Tensor | None = None
+    env_steps: int = 0  # the actions the B decisions applied (0: one each)
+
+    def tensor_fields(self) -> list[str]:
+        """The names of the batch's tensors (those set), each with B rows."""
+        return [f for f in TENSOR_FIELDS if getattr(self, f) is not None]
 
     @staticmethod
     def from_rounds(
@@ -129,11 +134,14 @@ class Batch:
         }
         if bool((tensors["mask"] == 1).all()):
             tensors["mask"] = None
-        return Batch(**tensors)
+        env_steps = sum(int(r.lengths.sum()) * r.obs.shape[1] for r in rounds)
+        return Batch(**tensors, env_steps=env_steps)
 
 
+#: The Batch fields that hold tensors of B rows.
+TENSOR_FIELDS = tuple(f for f in Batch.__dataclass_fields__ if f != "env_steps")
 #: The Batch fields ``from_rounds`` builds from the collected rounds.
-ROUND_FIELDS = tuple(f for f in Batch.__dataclass_fields__ if f != "anchor")
+ROUND_FIELDS = tuple(f for f in TENSOR_FIELDS if f != "anchor")
 
 
 def _masked_mean(x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
@@ -299,8 +307,8 @@ def ppo_update(
     at learning rate 0) and the update goes on for the others (the critic). A batch with
     ``anchor`` (the reference's mean actions) adds the anchor term of weight ``anchor_weight``."""
     size = batch.obs.shape[0]
-    count, mb = settings.minibatch_shape(size)
-    fields = [f for f in Batch.__dataclass_fields__ if getattr(batch, f) is not None]
+    count, mb = settings.minibatch_shape(size, batch.env_steps or size)
+    fields = batch.tensor_fields()
     stats: list[torch.Tensor] = []
     kl_exceeded = False
     weight = torch.tensor(anchor_weight)

@@ -69,6 +69,7 @@ class Round:
     lengths: np.ndarray  # (D,) env steps each decision applied
     last_values: np.ndarray  # (N,) V(s_T): bootstrap at the time limit (truncation)
     success: np.ndarray  # (N,) success at any step
+    final_success: np.ndarray  # (N,) success at the episode's last step (the NDP release's)
     returns: np.ndarray  # (N,) undiscounted episode return
     discounted_returns: np.ndarray  # (N,) Σ γᵗ r_t
     step_obs: np.ndarray | None = None  # (T, N, obs_dim) normalised obs of every env step
@@ -91,8 +92,10 @@ def collect_round(
     update_norm: bool = True,
     after_step=None,
     record_steps: bool = False,
+    variations: list[int] | None = None,
 ) -> Round:
-    """Run episode number ``episode`` in every env of ``envs`` with ``policy``.
+    """Run episode number ``episode`` in every env of ``envs`` with ``policy`` (on each env's
+    goal variation ``variations`` where given).
 
     ``record_steps`` also keeps the observation and reward of every env step (for per-step
     credit, ``credit: step``); observations inside a decision are normalised with the
@@ -102,13 +105,14 @@ def collect_round(
     n = envs.num_envs
     env_time = infer_time = 0.0
     t0 = time.perf_counter()
-    raw = envs.reset(episode)
+    raw = envs.reset(episode, variations)
     env_time += time.perf_counter() - t0
     buf: dict[str, list] = {key: [] for key in ("obs", "hand", "step", "act", "logp", "val")}
     rewards, lengths = [], []
     step_obs: list[np.ndarray] = []
     step_rewards: list[np.ndarray] = []
     success = np.zeros(n, dtype=bool)
+    last_success = np.zeros(n, dtype=bool)
     ep_return = np.zeros(n)
     ep_discounted = np.zeros(n)
     t = 0
@@ -147,6 +151,7 @@ def collect_round(
             ep_discounted += gamma ** (t + i) * r
             ep_return += r
             success |= s
+            last_success = s
         env_time += time.perf_counter() - t2
         for key, value in zip(buf, (obs, hand, t, act, logp, val), strict=True):
             buf[key].append(value)
@@ -169,6 +174,7 @@ def collect_round(
         lengths=np.array(lengths),
         last_values=last_values,
         success=success,
+        final_success=last_success,
         returns=ep_return,
         discounted_returns=ep_discounted,
         step_obs=np.stack(step_obs).astype(np.float32) if record_steps else None,
@@ -185,6 +191,7 @@ def deterministic_round(
     gamma: float,
     episode: int,
     after_step: Callable[[int], None] | None = None,
+    variations: list[int] | None = None,
 ) -> Round:
     """One episode of every env with the mean action, the normaliser frozen."""
     return collect_round(
@@ -197,6 +204,7 @@ def deterministic_round(
         deterministic=True,
         update_norm=False,
         after_step=after_step,
+        variations=variations,
     )
 
 

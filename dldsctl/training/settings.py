@@ -42,10 +42,21 @@ class PPOSettings:
     epochs: int  # passes over each iteration's batch
     minibatches: int  # minibatches per epoch (when minibatch_size is 0)
     minibatch_size: int  # samples per minibatch; > 0 replaces minibatches
+    minibatch_unit: str  # what minibatch_size counts: "env-steps" or "decisions"
 
-    def minibatch_shape(self, size: int) -> tuple[int, int]:
-        """(count, samples) of each epoch's minibatches over a batch of ``size`` samples; the
-        ``size - count * samples`` left over are dropped from that epoch's shuffle."""
+    def minibatch_shape(self, size: int, env_steps: int) -> tuple[int, int]:
+        """(count, samples) of each epoch's minibatches over a batch of ``size`` decisions that
+        applied ``env_steps`` actions; the ``size - count * samples`` left over are dropped from
+        that epoch's shuffle.
+
+        With ``minibatch_size`` counted in env steps, a batch of k-step decisions makes as many
+        minibatches as a one-step batch of the same env steps (``env_steps // minibatch_size``),
+        each of about minibatch_size / k decisions: the same Adam steps over the same number of
+        applied actions for every algorithm."""
+        per_env_step = size == env_steps
+        if self.minibatch_size and self.minibatch_unit == "env-steps" and not per_env_step:
+            count = max(1, min(size, env_steps // self.minibatch_size))
+            return count, size // count
         samples = self.minibatch_size or max(1, size // self.minibatches)
         samples = min(samples, size)
         return size // samples, samples

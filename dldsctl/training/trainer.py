@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from dldsctl.env.metaworld import OBS_DIM, EnvBatch
+from dldsctl.env.metaworld import OBS_DIM, EnvBatch, fixed_goal
 from dldsctl.errors import DivergedError
 from dldsctl.lfd.demos import DemoSet
 from dldsctl.lfd.seeding import start_from_demos
@@ -37,6 +37,11 @@ DEMO_TERM_FLOOR = 1e-3
 def build_policy(cfg: dict[str, Any]) -> KStepPolicy:
     torch.manual_seed(cfg["seed"])
     return get_algorithm(cfg["algo"]).build(cfg, OBS_DIM)
+
+
+def goal_of(cfg: dict[str, Any]) -> int | None:
+    """The one goal variation of a ``goals: fixed`` run; None: one drawn at every reset."""
+    return fixed_goal(cfg["seed"]) if cfg["goals"] == "fixed" else None
 
 
 class Trainer:
@@ -82,7 +87,9 @@ class Trainer:
             critic_lr=self.settings.learning_rate * critic_scale,
         )
         self.generator = torch.Generator().manual_seed(cfg["seed"] + 1)
-        self.envs = EnvBatch(cfg["task"], cfg["num_envs"], cfg["seed"], stream=0, env=cfg["env"])
+        self.envs = EnvBatch(
+            cfg["task"], cfg["num_envs"], cfg["seed"], stream=0, env=cfg["env"], goal=goal_of(cfg)
+        )
         self.eval_envs: EnvBatch | None = None
         self.per_step_credit = self.settings.credit == "step" and self.policy.rollout > 1
         self.loss = LossSettings.of(self.settings, self.per_step_credit)
@@ -177,6 +184,7 @@ class Trainer:
         eval_success, eval_return = self.maybe_evaluate()
         self.wall_time += time.perf_counter() - start
         success = np.concatenate([r.success for r in rounds])
+        final_success = np.concatenate([r.final_success for r in rounds])
         returns = np.concatenate([r.returns for r in rounds])
         discounted = np.concatenate([r.discounted_returns for r in rounds])
         return {
@@ -184,11 +192,14 @@ class Trainer:
             "env_steps": self.done_iterations * sched.steps_per_iteration,
             "episodes": self.episodes,
             "success_rate": float(success.mean()),
+            "final_success_rate": float(final_success.mean()),
             "average_return": float(returns.mean()),
             "average_discounted_return": float(discounted.mean()),
             "eval_success_rate": eval_success,
             "eval_return": eval_return,
             **stats,
+            "action_std": self.policy.action_std(),
+            "optimizer_steps": self.optimizer.steps,
             "wall_time_s": round(self.wall_time, 3),
             "env_steps_per_s": round(sched.steps_per_iteration / train_time, 1),
             "env_time_s": round(sum(r.timing["env"] for r in rounds), 4),
@@ -250,7 +261,12 @@ class Trainer:
             return "", ""
         if self.eval_envs is None:
             self.eval_envs = EnvBatch(
-                cfg["task"], min(episodes, cfg["num_envs"]), cfg["seed"], stream=1, env=cfg["env"]
+                cfg["task"],
+                min(episodes, cfg["num_envs"]),
+                cfg["seed"],
+                stream=1,
+                env=cfg["env"],
+                goal=goal_of(cfg),
             )
         rounds_needed = math.ceil(episodes / self.eval_envs.num_envs)
         return scored_episodes(

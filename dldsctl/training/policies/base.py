@@ -20,9 +20,13 @@ from torch import Tensor, nn
 
 _HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
 
-#: Initial log of the shared (coherent) noise scale c: as large as the per-step scale at
-#: init_log_std 0, so half of each action's initial variance is shared by the k steps.
+#: Initial log of the shared (coherent) noise scale c under ``init_noise: per-step`` (runs
+#: stored before the split): 1, on top of a per-step scale of exp(init_log_std).
 INIT_SHARED_LOG_STD = 0.0
+#: ``init_noise: split``: log of the per-step and the shared scale, each exp(init_log_std)/√2,
+#: relative to init_log_std, so that s² + c² = exp(2 · init_log_std), the marginal variance of
+#: every other policy's action numbers.
+SPLIT_LOG_STD_SHIFT = -0.5 * math.log(2.0)
 
 
 @dataclass
@@ -85,6 +89,7 @@ class PolicyShape:
     hidden_sizes: list[int]
     init_log_std: float
     coherent: bool  # config key ``exploration``: coherent (True) or independent
+    split_noise: bool = True  # config key ``init_noise``: split (True) or per-step
 
     @staticmethod
     def of(cfg: dict[str, Any], obs_dim: int) -> PolicyShape:
@@ -94,7 +99,18 @@ class PolicyShape:
             cfg["hidden_sizes"],
             cfg["init_log_std"],
             cfg.get("exploration", "independent") == "coherent",
+            cfg.get("init_noise", "split") == "split",
         )
+
+    def initial_log_stds(self) -> tuple[float, float | None]:
+        """The initial log of the per-step scale s and of the shared scale c (None: no shared
+        offset, at k = 1 or with independent exploration)."""
+        if not (self.coherent and self.rollout > 1):
+            return self.init_log_std, None
+        if self.split_noise:
+            both = self.init_log_std + SPLIT_LOG_STD_SHIFT
+            return both, both
+        return self.init_log_std, INIT_SHARED_LOG_STD
 
 
 class KStepPolicy(nn.Module):
@@ -108,12 +124,11 @@ class KStepPolicy(nn.Module):
         super().__init__()
         self.rollout = shape.rollout
         self.critic = mlp([shape.obs_dim, *shape.hidden_sizes, 1], out_scale=1.0)
-        self.log_std = nn.Parameter(torch.full((shape.rollout, 4), float(shape.init_log_std)))
+        per_step, shared = shape.initial_log_stds()
+        self.log_std = nn.Parameter(torch.full((shape.rollout, 4), float(per_step)))
         # Coherent exploration needs k > 1 steps to share an offset; at k = 1 it is off.
         self.shared_log_std = (
-            nn.Parameter(torch.full((4,), INIT_SHARED_LOG_STD))
-            if shape.coherent and shape.rollout > 1
-            else None
+            nn.Parameter(torch.full((4,), float(shared))) if shared is not None else None
         )
 
     @classmethod
@@ -130,6 +145,16 @@ class KStepPolicy(nn.Module):
 
     def value(self, obs: Tensor) -> Tensor:
         return self.critic(obs).squeeze(-1)
+
+    def action_std(self) -> float:
+        """The std each action number is sampled with, per-step and shared parts combined
+        (√(s² + c²)), averaged over the decision's k × 4 numbers (metrics column
+        ``action_std``)."""
+        with torch.no_grad():
+            var = torch.exp(2 * self.log_std)
+            if self.shared_log_std is not None:
+                var = var + torch.exp(2 * self.shared_log_std)
+            return float(var.sqrt().double().mean())
 
     def lds_parameters(self) -> list[nn.Parameter]:
         """Parameters trained with ``lds_learning_rate`` (the global LDS units); none here."""
