@@ -168,6 +168,34 @@ figures:
       - {algo: ndp, label: "NDP"}
       - {algo: ndp-res, label: "NDP-Residual"}
 
+  action-noise:
+    title: "Action noise: the marginal std each action number is sampled with (fig2's runs)"
+    metric: action_std
+    tasks: [faucet-open-v2, reach-v2, soccer-v2, assembly-v2, push-v2, box-close-v2, bin-picking-v2]
+    profiles:
+      lite: {tasks: [reach-v2, faucet-open-v2, push-v2, soccer-v2]}
+      paper-setting: {tasks: [assembly-v2, box-close-v2, bin-picking-v2, push-v2]}
+    variants:
+      - {algo: ppo, label: PPO}
+      - {algo: ppo-multi, label: PPO-Multi}
+      - {algo: ndp, label: NDP}
+      - {algo: ndp-res, label: NDP-Residual}
+      - {algo: dlds, label: "dLDS (n=3)"}
+
+  normalised-return:
+    title: "Average discounted return over the scripted expert's (the paper's thresholded measure; fig2's runs)"
+    metric: normalised_return
+    tasks: [faucet-open-v2, reach-v2, soccer-v2, assembly-v2, push-v2, box-close-v2, bin-picking-v2]
+    profiles:
+      lite: {tasks: [reach-v2, faucet-open-v2, push-v2, soccer-v2]}
+      paper-setting: {tasks: [assembly-v2, box-close-v2, bin-picking-v2, push-v2]}
+    variants:
+      - {algo: ppo, label: PPO}
+      - {algo: ppo-multi, label: PPO-Multi}
+      - {algo: ndp, label: NDP}
+      - {algo: ndp-res, label: NDP-Residual}
+      - {algo: dlds, label: "dLDS (n=3)"}
+
   dlds-vs-ppo:
     title: "Does dLDS learn? dLDS vs PPO (not a paper figure; profile learning)"
     profile: learning  # what plot, table, status and reproduce use without --profile

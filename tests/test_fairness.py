@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import yaml
 
@@ -81,3 +82,112 @@ def test_every_fig2_algorithm_starts_at_the_same_marginal_noise(profile, tmp_pat
         return
     for algo, std in stds.items():
         assert std == pytest.approx(math.exp(cfgs[0]["init_log_std"]), rel=1e-6), algo
+
+
+def test_a_fixed_goal_run_trains_and_evaluates_on_its_seeds_one_variation():
+    """``goals: fixed``: every reset of training and of the periodic evaluation is on one
+    variation, the same for every algorithm of the seed; ``variations`` draws them."""
+    from dldsctl.env.metaworld import fixed_goal
+    from dldsctl.runs.config import resolve_config
+
+    for seed in (0, 3):
+        cfgs = [
+            resolve_config(a, "reach-v3", seed, 1000, {"goals": "fixed", "num_envs": 2})
+            for a in ("ppo", "dlds")
+        ]
+        goals = set()
+        for cfg in cfgs:
+            trainer = Trainer(cfg)
+            try:
+                trainer.maybe_evaluate()  # builds the evaluation envs at the last iteration
+                trainer.done_iterations = 1
+                trainer.maybe_evaluate()
+                batches = [trainer.envs, trainer.eval_envs]
+                goals |= {b.variation(i, e) for b in batches for i in range(2) for e in range(9)}
+            finally:
+                trainer.close()
+        assert goals == {fixed_goal(seed)}
+    assert len({fixed_goal(s) for s in range(20)}) > 5  # seeds get different variations
+    drawn = Trainer(resolve_config("ppo", "reach-v3", 0, 1000, {"num_envs": 2}))
+    assert len({drawn.envs.variation(i, e) for i in range(2) for e in range(10)}) > 5
+    drawn.close()
+
+
+def test_final_success_counts_only_the_last_step():
+    """An episode whose success flag comes and goes counts for success_rate (any step) and
+    for final_success_rate only if it holds at the episode's last step."""
+    from dldsctl.env.metaworld import EnvBatch
+    from dldsctl.training.sampler import collect_round
+
+    class Flickering(EnvBatch):
+        def step(self, actions):
+            obs, rewards, _ = super().step(actions)
+            self.t = getattr(self, "t", 0) + 1
+            return obs, rewards, np.array([self.t == 5, self.t == 10])
+
+    import torch
+
+    from dldsctl.runs.config import resolve_config
+
+    torch.manual_seed(0)
+    policy = build_policy(resolve_config("ppo", "reach-v3", 0, 1000, {}))
+    envs = Flickering("reach-v3", 2, 0)
+    rnd = collect_round(envs, policy, None, 0, 10, 0.99)
+    envs.close()
+    assert rnd.success.tolist() == [True, True]
+    assert rnd.final_success.tolist() == [False, True]
+
+
+def test_the_expert_reference_is_computed_once_per_protocol_and_kept(tmp_path):
+    from dldsctl.runs.config import resolve_config
+    from dldsctl.runs.references import reference_path, reference_return
+
+    fixed = resolve_config("dlds", "reach-v3", 1, 1000, {"goals": "fixed"})
+    drawn = resolve_config("dlds", "reach-v3", 1, 1000, {})
+    a = reference_return(tmp_path, fixed)
+    assert reference_path(tmp_path, fixed).is_file()
+    assert reference_path(tmp_path, fixed) != reference_path(tmp_path, drawn)
+    assert 100 < a < 1000  # the expert reaches: dense reward near 10 a step
+    path = reference_path(tmp_path, fixed)
+    path.write_text(path.read_text().replace(str(a), "123.5"))
+    assert reference_return(tmp_path, fixed) == 123.5  # read from the store, not recomputed
+    path.write_text("{not json")
+    assert reference_return(tmp_path, fixed) == a  # a damaged cache is computed again
+
+
+def test_threshold_verdicts_name_where_a_claim_flips():
+    from dldsctl.figures.statistics import TAUS, threshold_verdicts
+
+    ref = np.where(TAUS < 0.5, 0.8, 0.1)
+    points = {"ref": ref, "flat": np.full(len(TAUS), 0.3), "same": ref.copy()}
+    flat, same = threshold_verdicts(points, "ref")
+    assert (flat.ahead, flat.behind, flat.level) == (20, 21, 0)
+    assert flat.flips == [0.5]
+    assert (same.ahead, same.behind, same.flips) == (0, 0, [])
+
+
+def test_a_run_stored_before_the_new_columns_resumes_with_them_empty(tmp_path):
+    """A metrics.csv of the 18 older columns: extending the run keeps its rows (the new cells
+    empty) and writes the new columns from the next iteration on."""
+    import csv
+
+    from helpers import TINY, dldsctl
+
+    from dldsctl.runs.store import LEGACY_COLUMNS
+
+    args = ["run", "--algo", "ppo", "--task", "reach", "--results", str(tmp_path), *TINY]
+    assert dldsctl(*args, "--steps", "500").returncode == 0
+    path = next(tmp_path.rglob("metrics.csv"))
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, LEGACY_COLUMNS, extrasaction="ignore", lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(rows)
+    res = dldsctl(*args, "--steps", "1000")
+    assert res.returncode == 0, res.stderr
+    with open(path, newline="") as f:
+        extended = list(csv.DictReader(f))
+    # cumulative over the run (the checkpoint's Adam counter): 33 minibatches × 10 epochs a time
+    assert [r["optimizer_steps"] for r in extended] == ["", "660"]
+    assert extended[0]["success_rate"] == rows[0]["success_rate"]

@@ -16,12 +16,38 @@ from dldsctl.training.settings import Schedule
 BOOTSTRAP_RESAMPLES = 2000
 
 
-def load_metrics(directory: Path) -> pd.DataFrame | None:
+def load_metrics(directory: Path, metric: str | None = None) -> pd.DataFrame | None:
+    """A run's metrics.csv (None without rows). Columns a run stored before them lacks
+    (``final_success_rate``, ``action_std``, ``optimizer_steps``) are empty; ``metric``
+    ``normalised_return`` adds that column (``with_normalised_return``)."""
     path = directory / "metrics.csv"
     if not path.exists():
         return None
     frame = pd.read_csv(path)
-    return frame if len(frame) else None
+    if not len(frame):
+        return None
+    for column in store.METRIC_COLUMNS:
+        if column not in frame:
+            frame[column] = np.nan
+    if metric == NORMALISED_RETURN:
+        frame = with_normalised_return(directory, frame)
+    return frame
+
+
+#: The figure metric that divides a run's average discounted return by the scripted expert's
+#: under the run's goal protocol (``runs/references.py``).
+NORMALISED_RETURN = "normalised_return"
+
+
+def with_normalised_return(directory: Path, frame: pd.DataFrame) -> pd.DataFrame:
+    """``frame`` with the column ``normalised_return``: average discounted return over the
+    expert's (its reference, cached in the run's store, ``<results>/references/``)."""
+    from dldsctl.runs.references import reference_return
+
+    cfg = store.read_config(directory)
+    results = directory.parents[3]  # <results>/<experiment>/<task>/<variant>/seed-<n>
+    reference = reference_return(results, cfg)
+    return frame.assign(**{NORMALISED_RETURN: frame["average_discounted_return"] / reference})
 
 
 #: Columns filled only at the iterations that evaluate (``eval_every`` and the last).

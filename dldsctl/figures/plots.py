@@ -12,6 +12,18 @@ import numpy as np  # noqa: E402
 
 from dldsctl.maths.lds import open_loop_rollout  # noqa: E402
 
+#: The y-axis label of each figure metric (``figures/spec.py``'s METRICS).
+AXIS_LABELS = {
+    "success_rate": "success rate",
+    "final_success_rate": "success at the last step",
+    "eval_success_rate": "evaluation success rate",
+    "average_return": "average return",
+    "average_discounted_return": "average discounted return",
+    "normalised_return": "discounted return / expert's",
+    "action_std": "action noise std (marginal)",
+    "optimizer_steps": "Adam steps",
+}
+
 
 def plot_figure(
     title: str,
@@ -27,12 +39,7 @@ def plot_figure(
     cols = min(n, 4)
     rows = (n + cols - 1) // cols
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.4 * rows), squeeze=False)
-    ylabel = {
-        "success_rate": "success rate",
-        "eval_success_rate": "evaluation success rate",
-        "average_return": "average return",
-        "average_discounted_return": "average discounted return",
-    }[metric]
+    ylabel = AXIS_LABELS[metric]
     for ax, (task, lines) in zip(axes.flat, panels.items(), strict=False):
         for i, (label, c) in enumerate(lines):
             color = plt.get_cmap("tab10")(i % 10)

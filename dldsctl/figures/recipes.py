@@ -62,7 +62,7 @@ def draw(figure: Figure, profile: str, results: Path, out: Path) -> Drawing:
     for task, v, group in _by_panel(runs):
         frames = []
         for r in group:
-            frame = res.load_metrics(r.directory)
+            frame = res.load_metrics(r.directory, figure.metric)
             if frame is None:
                 continue
             frames.append(frame)
@@ -132,7 +132,7 @@ def final_table(
     for task, v, group in _by_panel(runs_of(figure, profile, results)):
         values = []
         for r in group:
-            frame = res.load_metrics(r.directory)
+            frame = res.load_metrics(r.directory, figure.metric)
             if frame is None or store.run_state(r.directory) != "done":
                 continue
             value, warning = res.final_value(r.directory, frame, figure.metric)
@@ -239,6 +239,32 @@ def _reference(figure: Figure) -> str | None:
     return found[0].label if found else None
 
 
+def _threshold_lines(scores, reference: str) -> list[str]:
+    """The paper's thresholded success at every τ at once: where the reference's performance
+    profile of the normalised return is above, below or level with each other variant's, and
+    the τ at which that flips."""
+    from dldsctl.figures import statistics as st
+
+    if reference not in scores.scores["return"]:
+        return []
+    points, _ = st.profiles(scores, "return")
+    lines = [
+        "",
+        f"Thresholded normalised return (fraction of runs above τ, {len(st.TAUS)} thresholds τ in "
+        f"[0, 1]): where {reference} is ahead of each variant and where the verdict flips:",
+        "",
+        f"| variant | {reference} ahead at | behind at | level at | flips at τ |",
+        "|---|---|---|---|---|",
+    ]
+    for verdict in st.threshold_verdicts(points, reference):
+        flips = ", ".join(f"{t:.3f}" for t in verdict.flips) or "never"
+        lines.append(
+            f"| {verdict.variant} | {verdict.ahead} | {verdict.behind} | {verdict.level} | "
+            f"{flips} |"
+        )
+    return lines
+
+
 def _cell(row: dict | None) -> str:
     return "–" if row is None else f"{row['value']:.2f} [{row['low']:.2f}, {row['high']:.2f}]"
 
@@ -266,15 +292,20 @@ def tabulate_aggregate(figure: Figure, profile: str, results: Path, out: Path) -
         if reference is not None:
             rows += st.improvement(scores, measure, reference)
     find = {(r["kind"], r["measure"], r["task"], r["variant"], r["statistic"]): r for r in rows}
+    names = {"train": "train", "eval": "eval", "return": "norm. return"}
     lines = [
-        f"{figure.name} ({profile}): final success, rliable, 95% stratified-bootstrap CIs "
+        f"{figure.name} ({profile}): final scores, rliable, 95% stratified-bootstrap CIs "
         f"({st.REPS} resamples), {len(scores.tasks)} task(s) × {scores.runs} run(s)",
         "",
         f"train: mean training success of the last {st.TRAIN_TAIL} iterations (the paper's "
-        "fig. 2); eval: the last deterministic evaluation.",
+        "fig. 2); eval: the last deterministic evaluation; norm. return: the average "
+        f"discounted return of the last {st.TRAIN_TAIL} iterations over the scripted expert's "
+        "under the run's goal protocol.",
         "",
-        "| task | variant | train mean | train IQM | eval mean | eval IQM |",
-        "|---|---|---|---|---|---|",
+        "| task | variant | "
+        + " | ".join(f"{names[m]} {s}" for m in st.MEASURES for s in ("mean", "IQM"))
+        + " |",
+        "|---|---|" + "---|" * 2 * len(st.MEASURES),
     ]
     for task in scores.tasks:
         for v in labels:
@@ -284,8 +315,10 @@ def tabulate_aggregate(figure: Figure, profile: str, results: Path, out: Path) -
         "",
         f"Across the {len(scores.tasks)} tasks:",
         "",
-        "| variant | train IQM | train optimality gap | eval IQM | eval optimality gap |",
-        "|---|---|---|---|---|",
+        "| variant | "
+        + " | ".join(f"{names[m]} {s}" for m in st.MEASURES for s in ("IQM", "optimality gap"))
+        + " |",
+        "|---|" + "---|" * 2 * len(st.MEASURES),
     ]
     for v in labels:
         got = [
@@ -299,8 +332,8 @@ def tabulate_aggregate(figure: Figure, profile: str, results: Path, out: Path) -
             "",
             f"Probability that {reference} improves on each variant (over tasks and runs):",
             "",
-            "| variant | train | eval |",
-            "|---|---|---|",
+            "| variant | " + " | ".join(names[m] for m in st.MEASURES) + " |",
+            "|---|" + "---|" * len(st.MEASURES),
         ]
         for v in labels:
             if v == reference:
@@ -309,6 +342,7 @@ def tabulate_aggregate(figure: Figure, profile: str, results: Path, out: Path) -
                 find.get(("improvement", m, "all", v, f"P({reference} > it)")) for m in st.MEASURES
             ]
             lines.append(f"| {v} | " + " | ".join(_cell(g) for g in got) + " |")
+        lines += _threshold_lines(scores, reference)
     notes = list(scores.notes)
     if scores.runs < 4:
         notes.append(

@@ -15,7 +15,16 @@ from dldsctl.runs.address import RunAddress, check_name
 from dldsctl.runs.config import defaults_for, parse_value, resolve_config, variant_name
 from dldsctl.training.algos import REGISTRY
 
-METRICS = ("success_rate", "eval_success_rate", "average_return", "average_discounted_return")
+METRICS = (
+    "success_rate",
+    "final_success_rate",
+    "eval_success_rate",
+    "average_return",
+    "average_discounted_return",
+    "normalised_return",
+    "action_std",
+    "optimizer_steps",
+)
 
 
 @dataclass(frozen=True)

@@ -3,9 +3,11 @@ final success's mean and IQM, across tasks the aggregate IQM and optimality gap,
 probability that one variant improves on another (all with 95% stratified-bootstrap CIs), and
 performance profiles.
 
-"Final" has two readings, both reported: ``train``, the training success rate of the last
-``TRAIN_TAIL`` iterations (what the paper's fig. 2 plots), and ``eval``, the run's last
-deterministic evaluation.
+"Final" has three readings, all reported: ``train``, the training success rate of the last
+``TRAIN_TAIL`` iterations (what the paper's fig. 2 plots); ``eval``, the run's last
+deterministic evaluation; ``return``, the normalised return (average discounted return over
+the scripted expert's) of the last ``TRAIN_TAIL`` iterations, whose performance profile is
+the paper's thresholded success (its Fig. 7 caption) at every threshold τ at once.
 """
 
 from __future__ import annotations
@@ -28,8 +30,14 @@ TRAIN_TAIL = 3
 #: Bootstrap resamples of every interval (rliable's default is 50,000; 2,000 keep a figure of
 #: 105 runs within seconds, and the intervals move in the third digit).
 REPS = 2000
-#: The two readings of "final".
-MEASURES = ("train", "eval")
+#: The three readings of "final".
+MEASURES = ("train", "eval", "return")
+#: How the tables and plots name them.
+MEASURE_LABELS = {
+    "train": "final training success",
+    "eval": "last evaluation success",
+    "return": "normalised return (the paper's thresholded measure)",
+}
 #: Thresholds τ of the performance profiles.
 TAUS = np.linspace(0.0, 1.0, 41)
 
@@ -41,6 +49,8 @@ def final_scores(frame: pd.DataFrame) -> dict[str, float]:
     evaluated = frame["eval_success_rate"].dropna()
     if len(evaluated):
         out["eval"] = float(evaluated.iloc[-1])
+    if res.NORMALISED_RETURN in frame:
+        out["return"] = float(frame[res.NORMALISED_RETURN].tail(TRAIN_TAIL).mean())
     return out
 
 
@@ -197,7 +207,7 @@ def load_cells(runs, variants_of) -> dict[tuple[str, str], list[dict[str, float]
     """Final scores of every finished run, grouped by (task, variant label)."""
     cells: dict[tuple[str, str], list[dict[str, float]]] = {}
     for r in runs:
-        frame = res.load_metrics(r.directory)
+        frame = res.load_metrics(r.directory, res.NORMALISED_RETURN)
         if frame is None or store.run_state(r.directory) != "done":
             continue
         cells.setdefault((r.address.task, variants_of(r)), []).append(final_scores(frame))
@@ -214,7 +224,7 @@ def write_profile_plot(scores: ScoreSet, stem: Path, title: str) -> tuple[list[P
 
     from dldsctl.figures.plots import save_png_pdf
 
-    fig, axes = plt.subplots(1, len(MEASURES), figsize=(11, 4), sharey=True)
+    fig, axes = plt.subplots(1, len(MEASURES), figsize=(16, 4.2), sharey=True)
     rows = []
     colors = plt.get_cmap("tab10")
     for ax, measure in zip(axes, MEASURES, strict=True):
@@ -231,8 +241,10 @@ def write_profile_plot(scores: ScoreSet, stem: Path, title: str) -> tuple[list[P
                 [measure, v, float(t), float(p), float(lo), float(hi)]
                 for t, p, lo, hi in zip(TAUS, points[v], cis[v][0], cis[v][1], strict=True)
             ]
-        label = "final training success" if measure == "train" else "last evaluation success"
-        ax.set_title(f"{label} ({len(scores.tasks)} tasks × {scores.runs} runs)")
+        ax.set_title(
+            f"{MEASURE_LABELS[measure]}\n({len(scores.tasks)} tasks × {scores.runs} runs)",
+            fontsize=9,
+        )
         ax.set_xlabel("τ")
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("fraction of runs with final score > τ")
@@ -240,3 +252,33 @@ def write_profile_plot(scores: ScoreSet, stem: Path, title: str) -> tuple[list[P
     fig.suptitle(title)
     fig.tight_layout()
     return save_png_pdf(fig, stem, dpi=120), rows
+
+
+@dataclass(frozen=True)
+class ThresholdVerdict:
+    """The reference against one variant at every threshold τ of a performance profile:
+    how many thresholds it is ahead at, behind at and level at (its profile above, below or
+    equal to the other's, point estimates), and the τ where the sign of the difference flips."""
+
+    variant: str
+    ahead: int
+    behind: int
+    level: int
+    flips: list[float]
+
+
+def threshold_verdicts(points: dict[str, np.ndarray], reference: str) -> list[ThresholdVerdict]:
+    """``points``: each variant's profile over ``TAUS``; one verdict per other variant."""
+    out = []
+    for v, profile in points.items():
+        if v == reference:
+            continue
+        sign = np.sign(np.round(points[reference] - profile, 12))
+        nonzero = [(t, s) for t, s in zip(TAUS, sign, strict=True) if s]
+        flips = [float(t) for (_, a), (t, b) in zip(nonzero, nonzero[1:], strict=False) if a != b]
+        out.append(
+            ThresholdVerdict(
+                v, int((sign > 0).sum()), int((sign < 0).sum()), int((sign == 0).sum()), flips
+            )
+        )
+    return out

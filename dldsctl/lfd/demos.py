@@ -71,7 +71,7 @@ class DemoSet:
         write_atomic(out, buffer.getvalue())
 
 
-def _expert_episode(
+def expert_episode(
     envs: EnvBatch,
     policy,
     episode: int,
@@ -108,7 +108,7 @@ def record_expert(
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the experts warn about their own clipped gains
         for episode in range(episodes):
-            rows, _, _, success = _expert_episode(envs, policy, episode, max_steps, stop_at_success)
+            rows, _, _, success = expert_episode(envs, policy, episode, max_steps, stop_at_success)
             first = int(np.argmax(success)) + 1 if success.any() else None
             demos.append(Demo(rows[:, HAND], first))
     envs.close()
@@ -148,7 +148,7 @@ def record_demos(
         warnings.simplefilter("ignore")
         for episode in range(episodes):
             variation = None if chosen is None else [chosen[episode]]
-            episode_rows = _expert_episode(
+            episode_rows = expert_episode(
                 envs, policy, episode, steps, stop_at_success=False, variation=variation
             )
             parts.append(episode_rows)
