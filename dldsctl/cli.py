@@ -622,7 +622,8 @@ def status(
     results: ResultsOpt = Path("results"),
     spec: SpecOpt = DEFAULT_FILE,
 ) -> None:
-    """Each run of a figure: done / partial (iterations, last success) / failed / missing, ETA."""
+    """Each run of a figure: done / partial (iterations, last success) / failed / missing, ETA;
+    stale: a run made with other keys than the figure's (before a default changed)."""
     from dldsctl.figures import spec as experiments
 
     names = [fig] if fig else experiments.figure_names(experiments.load(spec))
@@ -636,13 +637,21 @@ def status(
     table = Table(title=f"runs of {shown}")
     for col in ("task", "variant", "seed", "state", "iterations", "last success", "ETA", "error"):
         table.add_column(col)
-    style = {"done": "green", "partial": "yellow", "running": "cyan", "failed": "red"}
+    style = {
+        "done": "green",
+        "partial": "yellow",
+        "running": "cyan",
+        "failed": "red",
+        "stale": "magenta",
+    }
     for name in names:
-        for r in runs_of(figures[name], figures[name].profile, results):
+        figure = figures[name]
+        expected = {d: cfg for cfg, d in experiments.expand(figure, figure.profile, results)}
+        for r in runs_of(figure, figure.profile, results):
             if r.directory in seen:
                 continue
             seen.add(r.directory)
-            s = run_summary(r.directory)
+            s = run_summary(r.directory, expected[r.directory])
             if s["holes"]:
                 warnings.append(
                     holes_warning(r.directory, "success_rate", s["holes"], "shown as nan")

@@ -191,3 +191,23 @@ def test_a_run_stored_before_the_new_columns_resumes_with_them_empty(tmp_path):
     # cumulative over the run (the checkpoint's Adam counter): 33 minibatches × 10 epochs a time
     assert [r["optimizer_steps"] for r in extended] == ["", "660"]
     assert extended[0]["success_rate"] == rows[0]["success_rate"]
+
+
+def test_a_run_made_before_a_default_changed_is_stale_not_done(tmp_path):
+    """A finished dlds run whose config.yaml predates init_noise (it reads as per-step) is
+    not the run the same command asks for now: `run` refuses it in one line and leaves it as
+    it was."""
+    from helpers import TINY, dldsctl
+
+    args = ["run", "--algo", "dlds", "--task", "reach", "--steps", "500", *TINY]
+    assert dldsctl(*args, "--results", str(tmp_path)).returncode == 0
+    config = next(tmp_path.rglob("config.yaml"))
+    config.write_text(
+        "".join(ln for ln in config.read_text().splitlines(True) if "init_noise" not in ln)
+    )
+    before = (config.parent / "metrics.csv").read_text()
+    res = dldsctl(*args, "--results", str(tmp_path))
+    assert res.returncode != 0
+    assert "other init_noise" in res.stdout + res.stderr
+    assert (config.parent / "metrics.csv").read_text() == before
+    assert (config.parent / "done").exists()

@@ -176,11 +176,17 @@ def final_value(directory: Path, frame: pd.DataFrame, metric: str) -> tuple[floa
     return float(filled[column].iloc[-1]), warning if holes else ""
 
 
-def run_summary(directory: Path) -> dict:
+def run_summary(directory: Path, expected: dict | None = None) -> dict:
     """State, iterations, last success rate, ETA, error line and the iterations whose success
-    rate is missing (``holes``) of one run directory."""
+    rate is missing (``holes``) of one run directory. ``expected``: the config the run should
+    have; a stored run made with other keys is ``stale``, the keys its error line."""
     state = store.run_state(directory)
     out: dict = {"state": state, "iterations": 0, "success": None, "eta_s": None, "error": ""}
+    if expected is not None and state != "missing" and (directory / "config.yaml").exists():
+        differ = store.differing_keys(store.read_config(directory), expected)
+        if differ:
+            out["state"], out["error"] = "stale", f"made with other {', '.join(differ)}"
+            state = "stale"
     frame = load_metrics(directory)
     out["holes"] = metric_holes(directory, frame, "success_rate") if frame is not None else []
     if frame is not None:

@@ -64,6 +64,14 @@ def _steps_done(directory: Path) -> int:
     return int(rows[-1]["env_steps"]) if rows else 0
 
 
+def _is_stale(directory: Path, cfg: dict[str, Any]) -> bool:
+    """Whether the run stored in ``directory`` was made with other keys than ``cfg``."""
+    try:
+        return bool(store.differing_keys(store.read_config(directory), cfg))
+    except store.StoreError:
+        return False
+
+
 def makespan(durations: list[float], jobs: int) -> float:
     """Wall time of ``durations`` on ``jobs`` workers, longest first to the least loaded."""
     loads = [0.0] * max(1, jobs)
@@ -84,10 +92,11 @@ def cost(runs: list[tuple[dict[str, Any], Path]], results: Path, jobs: int) -> C
     todo = partial = steps = unknown = other = 0
     for cfg, directory in runs:
         state = store.run_state(directory)
-        if state in ("done", "running"):
+        stale = state != "missing" and _is_stale(directory, cfg)
+        if state in ("done", "running") and not stale:
             continue
         todo += 1
-        done_steps = _steps_done(directory) if state != "missing" else 0
+        done_steps = _steps_done(directory) if state != "missing" and not stale else 0
         partial += done_steps > 0
         left = max(0, cfg["total_steps"] - done_steps)
         steps += left

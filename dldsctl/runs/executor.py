@@ -30,7 +30,6 @@ from rich.table import Table
 from dldsctl.errors import Interrupted, UsageError
 from dldsctl.runs import store
 from dldsctl.runs.address import RunAddress
-from dldsctl.runs.config import inert_keys
 from dldsctl.runs.stored_run import load_resumable, train_stored
 from dldsctl.training.settings import Schedule
 
@@ -56,10 +55,7 @@ class Outcome:
 
 
 def _same_run(stored: dict[str, Any], cfg: dict[str, Any]) -> bool:
-    ignore = {"total_steps", "task_requested", *inert_keys(stored), *inert_keys(cfg)}
-    return {k: v for k, v in stored.items() if k not in ignore} == {
-        k: v for k, v in cfg.items() if k not in ignore
-    }
+    return not store.differing_keys(stored, cfg)
 
 
 def _stop_when_orphaned(on_iteration=None):
@@ -162,9 +158,11 @@ def plan(jobs: Iterable[Job]) -> tuple[list[Job], list[Outcome]]:
             except UsageError as exc:
                 skipped.append(Outcome(job.name, "refused", str(exc)))
                 continue
-            if stored.get("total_steps", 0) >= job.cfg["total_steps"] and _same_run(
-                stored, job.cfg
-            ):
+            differ = store.differing_keys(stored, job.cfg)
+            if differ:
+                skipped.append(Outcome(job.name, "refused", store.stale_message(d, differ)))
+                continue
+            if stored.get("total_steps", 0) >= job.cfg["total_steps"]:
                 rows = store.read_metrics_rows(d)
                 skipped.append(
                     Outcome(job.name, "skipped", "already done", rows[-1] if rows else None)

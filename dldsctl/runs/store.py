@@ -18,7 +18,7 @@ import yaml
 
 from dldsctl.errors import UsageError
 from dldsctl.files import write_atomic
-from dldsctl.runs.config import with_added_keys
+from dldsctl.runs.config import inert_keys, with_added_keys
 
 #: A run's latest checkpoint (``dldsctl.runs.checkpoint``), in its run directory.
 CHECKPOINT_FILE = "checkpoint.pt"
@@ -96,6 +96,22 @@ def read_config(directory: Path) -> dict[str, Any]:
     if not isinstance(stored, dict):
         raise StoreError(f"{path}: expected a mapping of config keys, got {type(stored).__name__}")
     return with_added_keys(stored)
+
+
+def differing_keys(stored: dict[str, Any], cfg: dict[str, Any]) -> list[str]:
+    """The keys in which a stored config (read with ``read_config``) and ``cfg`` give different
+    runs: every key but the budget, the task as typed and the keys inert in either."""
+    ignore = {"total_steps", "task_requested", *inert_keys(stored), *inert_keys(cfg)}
+    keys = (set(stored) | set(cfg)) - ignore
+    return sorted(k for k in keys if stored.get(k) != cfg.get(k))
+
+
+def stale_message(directory: Path, keys: list[str]) -> str:
+    """One line: a run directory holds another configuration than the one asked for."""
+    return (
+        f"{directory} holds a run with other {', '.join(keys)} (made before a default "
+        "changed?); move it away to make this run there"
+    )
 
 
 def read_metrics_rows(directory: Path) -> list[dict[str, str]]:
