@@ -755,6 +755,29 @@ def evaluate(
     )
 
 
+@app.command()
+def export(
+    run_dir: Annotated[Path, typer.Argument(help="A run directory with a checkpoint.pt.")],
+    out: Annotated[Path, typer.Option(help="The TorchScript file to write.")] = Path("policy.pt"),
+) -> None:
+    """Write the run's trained policy as TorchScript, for use without dldsctl.
+
+    `torch.jit.load(out)` gives a module mapping raw observations (B, 39) and episode steps
+    (B,) to the decision's k mean actions (B, k, 4), the observation normaliser baked in; its
+    buffer `rollout` is k. Clip the actions to [-1, 1] before env.step (docs/api.md).
+    """
+    from dldsctl.runs.store import require_checkpoint
+
+    require_checkpoint(run_dir)  # before torch loads
+    ensure_writable_dir(out.parent if str(out.parent) else Path("."), "output directory ")
+    if out.is_dir():
+        raise UsageError(f"--out {out} is a directory; name the file to write")
+    from dldsctl.runs.export import export_run
+
+    module = export_run(run_dir, out)
+    console.print(f"wrote {out}: TorchScript, {int(module.rollout)} action(s) a decision")
+
+
 @app.command("convert-checkpoint")
 def convert_checkpoint(
     paths: Annotated[
@@ -792,13 +815,15 @@ def list_(
         for name in experiments.figure_names(doc):
             console.print(f"{name}: {doc['figures'][name].get('title', '')}")
     elif what == "algos":
-        from dldsctl.training.algos import REGISTRY
+        from dldsctl.training.algos import algorithms, plugins
 
-        table = Table("algorithm", "options (defaults)", "description")
-        for a in REGISTRY.values():
+        table = Table("algorithm", "options (defaults)", "description", "from")
+        for a in algorithms().values():
             opts = ", ".join(f"{k}={v}" for k, v in a.options.items())
-            table.add_row(a.name, opts, a.summary)
+            table.add_row(a.name, opts, a.summary, a.source)
         console.print(table)
+        for reason in plugins()[1].values():
+            err_console.print(f"warning: {reason}")
     elif what == "tasks":
         from dldsctl.env.metaworld import PAPER_TASKS, all_tasks
 

@@ -26,10 +26,10 @@ TINY = [
 
 
 def dldsctl(
-    *args: str, cwd: Path | None = None, timeout: float = 300
+    *args: str, cwd: Path | None = None, timeout: float = 300, env: dict | None = None
 ) -> subprocess.CompletedProcess:
-    """Run the installed CLI in a fresh process, as a user would."""
-    env = {**os.environ, "COLUMNS": "200"}
+    """Run the installed CLI in a fresh process, as a user would (``env``: extra variables)."""
+    env = {**os.environ, "COLUMNS": "200", **(env or {})}
     return subprocess.run(
         [sys.executable, "-m", "dldsctl", *args],
         capture_output=True,

@@ -13,7 +13,7 @@ from dldsctl.errors import UsageError, closest
 from dldsctl.figures import DEFAULT_FILE, DEFAULT_PROFILE
 from dldsctl.runs.address import RunAddress, check_name
 from dldsctl.runs.config import defaults_for, parse_value, resolve_config, variant_name
-from dldsctl.training.algos import REGISTRY
+from dldsctl.training.algos import get_algorithm, is_algorithm
 
 METRICS = (
     "success_rate",
@@ -192,8 +192,11 @@ def resolve_figure(
         vw = f"{fw}.variants[{i}]"
         _expect(vw, v, dict, "a mapping")
         algo = _expect(f"{vw}.algo", _field(vw, v, "algo"), str, "a string")
-        if algo not in REGISTRY:
-            raise SpecError(f"{vw}.algo: unknown algorithm '{algo}'{closest(algo, list(REGISTRY))}")
+        if not is_algorithm(algo):
+            try:
+                get_algorithm(algo)
+            except UsageError as exc:
+                raise SpecError(f"{vw}.algo: {exc}") from None
         label = _expect(f"{vw}.label", _field(vw, v, "label"), str, "a string")
         own_overrides = _expect(f"{vw}.overrides", v.get("overrides") or {}, dict, "a mapping")
         overrides = {

@@ -7,10 +7,16 @@ import math
 from typing import Any
 
 from dldsctl.env.metaworld import resolve_task
-from dldsctl.errors import UsageError, closest
+from dldsctl.errors import UsageError
 from dldsctl.runs.address import check_name
 from dldsctl.toolchain import compiler_available
-from dldsctl.training.algos import POLICY_OPTION_KEYS, REGISTRY, get_algorithm, validate_options
+from dldsctl.training.algos import (
+    POLICY_OPTION_KEYS,
+    algorithms,
+    get_algorithm,
+    is_algorithm,
+    validate_options,
+)
 
 #: Keys every algorithm takes, with the paper's Appendix C values as defaults.
 BASE_DEFAULTS: dict[str, Any] = {
@@ -159,7 +165,7 @@ KEY_MEANINGS: dict[str, str] = {
     "value_coef": "weight of the value loss",
     "normalize_obs": "running mean/variance normalisation of observations (clipped to ±10)",
     "hidden_sizes": "hidden widths of the actor and critic MLPs",
-    "init_log_std": "initial log-std of the per-step action noise",
+    "init_log_std": "initial log of each action number's std (per-step and shared, init_noise)",
     "num_envs": "Metaworld envs stepped together",
     "episode_length": "env steps per episode (at most 500)",
     "eval_every": "iterations between deterministic evaluations (0: none)",
@@ -235,7 +241,7 @@ def with_added_keys(stored: dict[str, Any]) -> dict[str, Any]:
     """A stored config.yaml, completed with the keys it predates (``ADDED_KEYS``) and without
     those dldsctl no longer reads (``REMOVED_KEYS``)."""
     algo = stored.get("algo")
-    takes = defaults_for(algo) if algo in REGISTRY else BASE_DEFAULTS
+    takes = defaults_for(algo) if is_algorithm(algo) else BASE_DEFAULTS
     added = {k: v for k, v in ADDED_KEYS.items() if k not in stored and k in takes}
     kept = {k: v for k, v in stored.items() if k not in REMOVED_KEYS}
     return {**kept, **added}
@@ -372,8 +378,11 @@ def check_config(cfg: Any, where: str = "", rebuild_variant: bool = False) -> di
     if not isinstance(cfg, dict):
         raise fail(f"a run configuration must be a mapping, got {type(cfg).__name__}")
     algo = cfg.get("algo")
-    if algo not in REGISTRY:
-        raise fail(f"unknown algorithm '{algo}'{closest(str(algo), list(REGISTRY))}")
+    if not is_algorithm(algo):
+        try:
+            get_algorithm(str(algo))
+        except UsageError as exc:
+            raise fail(str(exc)) from None
     defaults = defaults_for(algo)
     expected = {**IDENTITY_KEYS, **{k: type(v) for k, v in defaults.items()}}
     for key in cfg:
@@ -521,16 +530,18 @@ def key_table() -> list[tuple[str, str, str, str]]:
     whose default differs between algorithms lists each algorithm's."""
     rows = [(k, format_value(v), "all", KEY_MEANINGS[k]) for k, v in BASE_DEFAULTS.items()]
     options: dict[str, dict[str, Any]] = {}
-    for name, algorithm in REGISTRY.items():
+    meanings = dict(KEY_MEANINGS)
+    for name, algorithm in algorithms().items():
         for key, value in algorithm.options.items():
             options.setdefault(key, {})[name] = value
+        meanings = {**algorithm.meanings, **meanings}
     for key, by_algo in options.items():
         defaults = {format_value(v) for v in by_algo.values()}
         if len(defaults) == 1:
             default = defaults.pop()
         else:
             default = ", ".join(f"{format_value(v)} ({a})" for a, v in by_algo.items())
-        rows.append((key, default, ", ".join(by_algo), KEY_MEANINGS[key]))
+        rows.append((key, default, ", ".join(by_algo), meanings.get(key, "")))
     return rows
 
 

@@ -1,15 +1,22 @@
 """The algorithm registry: name → policy family, its fixed arguments and the policy options
-it accepts.
+it accepts; the built-in algorithms and those installed packages add (plugins).
 
 Adding an algorithm is one entry here (plus, for a new family, a module under ``policies/``
 whose class builds itself with ``from_config``). A family is named by its module and class and
 imported when a policy is built: checking a config's names and options needs no torch.
+
+A plugin is an installed package with an entry point in the group ``dldsctl.algorithms``
+whose name is the algorithm's and whose object is an ``Algorithm`` (docs/extending.md); its
+family is named by its full "package.module:Class". A plugin that fails to load, or whose name
+is a built-in's, is answered in one line when it is asked for; everything else works.
 """
 
 from __future__ import annotations
 
+import functools
 import importlib
 from dataclasses import dataclass, field
+from importlib.metadata import entry_points
 from typing import TYPE_CHECKING, Any
 
 from dldsctl.errors import UsageError, closest
@@ -44,15 +51,22 @@ class Algorithm:
 
     name: str
     summary: str
-    family_name: str  # "module:class" under dldsctl.training.policies
+    # "module:class" under dldsctl.training.policies, or a plugin's "package.module:Class"
+    family_name: str
     options: dict[str, Any] = field(default_factory=dict)
     fixed: dict[str, Any] = field(default_factory=dict)
+    #: one line per option that is not a built-in key (``dldsctl list keys``)
+    meanings: dict[str, str] = field(default_factory=dict)
+    #: the package it comes from (set for plugins when they load)
+    source: str = "dldsctl"
 
     @property
     def family(self) -> type[KStepPolicy]:
         """The policy class (imported on first use)."""
         module, cls = self.family_name.split(":")
-        return getattr(importlib.import_module(f"dldsctl.training.policies.{module}"), cls)
+        if "." not in module:
+            module = f"dldsctl.training.policies.{module}"
+        return getattr(importlib.import_module(module), cls)
 
     def build(self, cfg: dict[str, Any], obs_dim: int) -> KStepPolicy:
         """The policy of a run's config."""
@@ -112,10 +126,54 @@ REGISTRY: dict[str, Algorithm] = {
 }
 
 
+#: The entry-point group of algorithm plugins.
+PLUGIN_GROUP = "dldsctl.algorithms"
+
+
+@functools.cache
+def plugins() -> tuple[dict[str, Algorithm], dict[str, str]]:
+    """The installed plugins: (algorithms by name, a one-line reason per plugin that cannot
+    be used), found once per process."""
+    found: dict[str, Algorithm] = {}
+    broken: dict[str, str] = {}
+    for point in entry_points(group=PLUGIN_GROUP):
+        package = point.dist.name if point.dist is not None else point.value.split(":")[0]
+        where = f"plugin '{point.name}' (package {package}, {point.value})"
+        if point.name in REGISTRY:
+            broken[point.name] = f"{where} clashes with the built-in algorithm '{point.name}'"
+            continue
+        try:
+            algorithm = point.load()
+        except Exception as exc:  # noqa: BLE001 - any failure of someone else's import
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+            broken[point.name] = f"{where} fails to load: {type(exc).__name__}: {first}"
+            continue
+        if not isinstance(algorithm, Algorithm) or algorithm.name != point.name:
+            broken[point.name] = f"{where} is not an Algorithm named '{point.name}'"
+            continue
+        found[point.name] = Algorithm(**{**algorithm.__dict__, "source": package})
+    return found, broken
+
+
+def algorithms() -> dict[str, Algorithm]:
+    """Every usable algorithm: the built-in ones, then the plugins'."""
+    return {**REGISTRY, **plugins()[0]}
+
+
 def get_algorithm(name: str) -> Algorithm:
-    if name not in REGISTRY:
-        raise UsageError(f"unknown algorithm '{name}'{closest(name, list(REGISTRY))}")
-    return REGISTRY[name]
+    """The algorithm ``name``; UsageError (one line) for an unknown name or a broken plugin."""
+    usable = algorithms()
+    if name in usable:
+        return usable[name]
+    broken = plugins()[1]
+    if name in broken:
+        raise UsageError(broken[name])
+    raise UsageError(f"unknown algorithm '{name}'{closest(name, list(usable))}")
+
+
+def is_algorithm(name: Any) -> bool:
+    """Whether ``name`` names a usable algorithm."""
+    return isinstance(name, str) and name in algorithms()
 
 
 def validate_options(cfg: dict[str, Any]) -> None:
