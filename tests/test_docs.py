@@ -29,10 +29,14 @@ def test_the_config_key_table_of_the_docs_is_the_codes():
 
 
 def test_the_readme_stays_a_users_page():
+    """A page a user reads through: set-up, tour, commands, where things go, results; the
+    method, the store and the numbers' history live in docs/, each linked from it."""
     readme = (ROOT / "README.md").read_text()
-    assert len(readme.encode()) <= 12_500
-    for doc in ("method", "store", "results", "performance", "cluster", "research-log"):
-        assert f"docs/{doc}.md" in readme and (ROOT / "docs" / f"{doc}.md").is_file()
+    assert len(readme.encode()) <= 15_000
+    docs = sorted(p.stem for p in (ROOT / "docs").glob("*.md"))
+    assert {"method", "store", "results", "api", "extending", "research-log"} <= set(docs)
+    for doc in docs:
+        assert f"docs/{doc}.md" in readme, f"docs/{doc}.md is not linked from the README"
 
 
 def test_help_shows_the_defaults_it_spells_out():

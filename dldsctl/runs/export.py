@@ -53,7 +53,7 @@ def export_run(run_dir: Path, out: Path) -> torch.jit.ScriptModule:
     """Trace the run's policy into a TorchScript file at ``out`` (written atomically);
     returns the traced module. UsageError where ``out`` cannot be written."""
     cfg, policy, norm = load_trained(run_dir)
-    module = MeanActions(policy.eval(), norm, cfg["episode_length"])
+    module = MeanActions(policy.eval().requires_grad_(False), norm, cfg["episode_length"])
     example = (torch.zeros(2, OBS_DIM, dtype=torch.float64), torch.tensor([0.0, 50.0]))
     with torch.no_grad(), warnings.catch_warnings():
         # the tracer warns about shape checks (constant for a policy), not data flow

@@ -11,7 +11,8 @@ import numpy as np
 def render_run(
     run_dir: Path, episodes: int, out: Path, every: int = 2, size: int = 320
 ) -> tuple[int, list[bool]]:
-    """Deterministic episodes of the run's latest checkpoint; returns (frames, successes)."""
+    """Deterministic episodes of the run's latest checkpoint (on its own goal variation for a
+    ``goals: fixed`` run); returns (frames, successes)."""
     os.environ.setdefault("MUJOCO_GL", "egl")
     # imported here: MuJoCo reads MUJOCO_GL when it is first imported
     from PIL import Image
@@ -19,9 +20,10 @@ def render_run(
     from dldsctl.env.metaworld import EnvBatch
     from dldsctl.runs.trained import load_trained
     from dldsctl.training.sampler import deterministic_round
+    from dldsctl.training.trainer import goal_of
 
     cfg, policy, norm = load_trained(run_dir)
-    envs = EnvBatch(cfg["task"], 1, cfg["seed"], stream=2, render_size=size)
+    envs = EnvBatch(cfg["task"], 1, cfg["seed"], stream=2, render_size=size, goal=goal_of(cfg))
     frames: list[np.ndarray] = []
     successes = []
     for episode in range(episodes):
