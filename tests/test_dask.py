@@ -14,7 +14,7 @@ from helpers import TINY, TINY_PPO, dldsctl, metrics_without_clock, tiny_run
 from rich.console import Console
 
 from dldsctl.errors import UsageError
-from dldsctl.runs import cluster, executor
+from dldsctl.runs import cluster, executor, store
 from dldsctl.runs.address import RunAddress
 from dldsctl.runs.config import resolve_config
 
@@ -201,3 +201,30 @@ def test_a_wrong_address_fails_within_the_timeout():
         "500",
     )
     assert res.returncode == 2 and "cannot connect to the dask scheduler" in res.stderr
+
+
+def test_the_store_owner_holds_each_runs_lock_while_dask_runs_it(scheduler, tmp_path):
+    """A run a local process is writing is refused by the dask backend (no file touched), and
+    while a dask run is out on a worker its lock is held on the machine that owns the store,
+    so a local `dldsctl run` of the same config is refused in turn."""
+    [job] = jobs_for(tmp_path, [0])
+    holder = store.RunLock(job.directory)
+    assert holder.acquire()
+    try:
+        [outcome] = run_on(scheduler, [job])
+    finally:
+        holder.release()
+    assert outcome.status == "locked" and f"pid {os.getpid()}" in outcome.message
+    assert not (job.directory / "metrics.csv").exists()
+
+    def sees_the_lock(cfg, files, key, directory=str(job.directory), name=job.name):  # on a worker
+        from pathlib import Path as P
+
+        from dldsctl.runs.executor import Outcome as O
+        from dldsctl.runs.store import RunLock
+
+        held = RunLock(P(directory)).is_held_elsewhere()
+        return O(name, "done", "held" if held else "free"), {}
+
+    [probe] = run_on(scheduler, [job], remote=sees_the_lock)
+    assert probe.message == "held"

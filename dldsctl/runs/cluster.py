@@ -27,6 +27,7 @@ from dldsctl.errors import UsageError
 from dldsctl.files import write_atomic
 from dldsctl.runs.address import RunAddress
 from dldsctl.runs.executor import Job, Outcome, run_job
+from dldsctl.runs.store import RunLock, held_message
 
 #: The files a run returns to the client, ``done`` last so that it is written last.
 RUN_FILES = ("config.yaml", "metrics.csv", "checkpoint.pt", "error.log", "done")
@@ -129,42 +130,62 @@ def submit_dask(
 ) -> None:
     """Submit every job as a future and report outcomes as they complete.
 
-    ``submitted`` receives the futures as they are made (so that they can be cancelled).
+    Without ``shared``, this process (the one that owns the store) holds each run's lock from
+    before its files are read until its returned files are written back, so that a local run
+    or a second dask run of the same config is refused; with ``shared`` the workers take it
+    where the store is mounted. ``submitted`` receives the futures as they are made (so that
+    they can be cancelled).
     """
     from distributed import Variable, as_completed
 
     futures = {}
-    for job in jobs:
-        key = run_id(job)
-        Variable(f"progress-{key}", client=client).set(None)  # no stale progress
-        if shared:
-            fn = remote or run_shared
-            fut = client.submit(fn, job.cfg, str(job.directory), key, pure=False, key=key)
-        else:
-            files = {
-                n: (job.directory / n).read_bytes()
-                for n in ("config.yaml", "metrics.csv", "checkpoint.pt")
-                if (job.directory / n).exists()
-            }
-            fut = client.submit(remote or run_remote, job.cfg, files, key, pure=False, key=key)
-        futures[fut] = job
-        if submitted is not None:
-            submitted.append(fut)
-    for fut in as_completed(list(futures)):
-        job = futures[fut]
-        if fut.cancelled():
-            report(Outcome(job.name, "interrupted", "cancelled by Ctrl-C"))
-            continue
-        try:
-            outcome, files = fut.result()
-        except Exception as exc:  # KilledWorker, deserialisation errors, …
-            first = (str(exc).splitlines() or [""])[0]
-            report(Outcome(job.name, "failed", f"{type(exc).__name__}: {first}"[:300]))
-            continue
-        if files:
-            write_back(job.directory, files)
-        report(outcome)
-        fut.release()
+    locks: dict[str, RunLock] = {}
+    try:
+        for job in jobs:
+            if not shared:
+                lock = RunLock(job.directory)
+                if not lock.acquire():
+                    report(Outcome(job.name, "locked", held_message(job.directory)))
+                    continue
+                locks[job.name] = lock
+            key = run_id(job)
+            Variable(f"progress-{key}", client=client).set(None)  # no stale progress
+            fut = _submit_one(client, job, key, shared, remote)
+            futures[fut] = job
+            if submitted is not None:
+                submitted.append(fut)
+        for fut in as_completed(list(futures)):
+            job = futures[fut]
+            if fut.cancelled():
+                report(Outcome(job.name, "interrupted", "cancelled by Ctrl-C"))
+                continue
+            try:
+                outcome, files = fut.result()
+            except Exception as exc:  # KilledWorker, deserialisation errors, …
+                first = (str(exc).splitlines() or [""])[0]
+                report(Outcome(job.name, "failed", f"{type(exc).__name__}: {first}"[:300]))
+                continue
+            if files:
+                write_back(job.directory, files)
+            report(outcome)
+            fut.release()
+    finally:
+        for lock in locks.values():
+            lock.release()
+
+
+def _submit_one(client, job: Job, key: str, shared: bool, remote: Callable | None):
+    """The future of one run: its directory on a shared store, or its files sent along."""
+    if shared:
+        return client.submit(
+            remote or run_shared, job.cfg, str(job.directory), key, pure=False, key=key
+        )
+    files = {
+        n: (job.directory / n).read_bytes()
+        for n in ("config.yaml", "metrics.csv", "checkpoint.pt")
+        if (job.directory / n).exists()
+    }
+    return client.submit(remote or run_remote, job.cfg, files, key, pure=False, key=key)
 
 
 def progress_via(client) -> Callable[[Job], dict[str, Any] | None]:

@@ -92,7 +92,7 @@ def run_job(
     name = Job(cfg, directory).name
     lock = store.RunLock(directory)
     if not lock.acquire():
-        return Outcome(name, "locked", "another dldsctl process is writing this run")
+        return Outcome(name, "locked", store.held_message(directory))
     try:
         if (directory / "config.yaml").exists():
             stored = store.read_config(directory)
@@ -169,9 +169,7 @@ def plan(jobs: Iterable[Job]) -> tuple[list[Job], list[Outcome]]:
                 )
                 continue
         if store.RunLock(d).is_held_elsewhere():
-            skipped.append(
-                Outcome(job.name, "locked", "another dldsctl process is writing this run")
-            )
+            skipped.append(Outcome(job.name, "locked", store.held_message(d)))
             continue
         reason = refusal(job)
         if reason is not None:

@@ -221,6 +221,14 @@ class RunLock:
             os.close(self.fd)
             self.fd = None
 
+    def holder(self) -> str:
+        """Who holds the lock, for a refusal line: "pid N" from the lock file, or "a process"."""
+        try:
+            pid = self.path.read_text().strip()
+        except OSError:
+            pid = ""
+        return f"pid {pid}" if pid.isdigit() else "a process"
+
     def is_held_elsewhere(self) -> bool:
         """Whether another process holds the lock now (probes and releases at once)."""
         if not self.path.exists():
@@ -229,6 +237,11 @@ class RunLock:
             self.release()
             return False
         return True
+
+
+def held_message(directory: Path) -> str:
+    """One line: another dldsctl process writes this run."""
+    return f"another dldsctl process ({RunLock(directory).holder()}) is writing this run"
 
 
 def run_state(directory: Path) -> str:
