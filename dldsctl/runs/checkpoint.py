@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import io
 import pickle
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +22,8 @@ import torch
 
 from dldsctl.errors import UsageError
 from dldsctl.files import write_atomic
-from dldsctl.runs.store import CHECKPOINT_FILE
+from dldsctl.runs.config import with_added_keys
+from dldsctl.runs.store import CHECKPOINT_FILE, differing_keys
 
 FILE = CHECKPOINT_FILE
 #: What a checkpoint holds, with the type each entry must have.
@@ -61,11 +63,16 @@ def save(directory: Path, state: dict[str, Any]) -> None:
     write_atomic(directory / FILE, buf.getvalue())
 
 
-def load(directory: Path) -> dict[str, Any] | None:
-    """The checkpoint of a run directory (None when it has none), read without running code."""
+def load(directory: Path, cfg: dict[str, Any] | None = None) -> dict[str, Any] | None:
+    """The checkpoint of a run directory (None when it has none), read without running code.
+
+    Refused (CheckpointError, one line): a file whose zip records fail their CRC (flipped
+    bytes), a negative iteration or episode count, and, given the run's config ``cfg``, a
+    checkpoint of another run (another task, algorithm or training key)."""
     path = directory / FILE
     if not path.is_file():
         return None
+    _check_integrity(path)
     try:
         state = torch.load(path, weights_only=True, map_location="cpu")
     except pickle.UnpicklingError as exc:
@@ -86,7 +93,40 @@ def load(directory: Path) -> dict[str, Any] | None:
             f"{path}: cannot be read ({type(exc).__name__}: {_first_line(exc)})"
         ) from None
     _check_fields(path, state)
+    for key in ("iteration", "episodes"):
+        if state[key] < 0:
+            raise CheckpointError(f"{path}: '{key}' is negative ({state[key]}); damaged")
+    if cfg is not None:
+        _check_same_run(path, state["config"], cfg)
     return state
+
+
+#: Config keys that name a run's folder rather than what it computes.
+_NAMING_KEYS = {"experiment", "variant"}
+
+
+def _check_same_run(path: Path, stored: Any, cfg: dict[str, Any]) -> None:
+    """A checkpoint's config against the run's: the same run, or CheckpointError."""
+    if not isinstance(stored, dict):
+        raise CheckpointError(f"{path}: its config is not a mapping; damaged")
+    differ = [k for k in differing_keys(with_added_keys(stored), cfg) if k not in _NAMING_KEYS]
+    if differ:
+        shown = ", ".join(f"{k} {stored.get(k)!r}" for k in differ[:3])
+        raise CheckpointError(
+            f"{path}: a checkpoint of another run ({shown}; this run's config.yaml says "
+            f"otherwise); move it away to start the run over"
+        )
+
+
+def _check_integrity(path: Path) -> None:
+    """Every record of the checkpoint's zip against its CRC (torch.load does not check)."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            bad = archive.testzip()
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError):
+        return  # not a zip: torch.load names what it is
+    if bad is not None:
+        raise CheckpointError(f"{path}: damaged (record {bad} fails its CRC check)")
 
 
 def find(paths: list[Path]) -> list[Path]:

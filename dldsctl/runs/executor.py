@@ -113,6 +113,8 @@ def run_job(
         return Outcome(name, "done", last=last, pid=os.getpid())
     except KeyboardInterrupt:
         return Outcome(name, "interrupted", "stopped by Ctrl-C; resumes", pid=os.getpid())
+    except UsageError as exc:  # the run's files or inputs cannot be used: left as they are
+        return Outcome(name, "refused", str(exc).splitlines()[0], pid=os.getpid())
     except BaseException as exc:  # noqa: BLE001 - a run's failure must never reach the others
         (directory / "error.log").write_text(traceback.format_exc())
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
@@ -141,7 +143,7 @@ def refusal(job: Job) -> str | None:
     try:
         if (d / "config.yaml").exists():
             store.read_config(d)
-        load_resumable(d)
+        load_resumable(d, job.cfg)
     except UsageError as exc:
         return str(exc)
     return None

@@ -28,13 +28,14 @@ DEMO_REPORT = "demos.json"
 
 
 def load_resumable(
-    directory: Path,
+    directory: Path, cfg: dict[str, Any] | None = None
 ) -> tuple[dict[str, Any] | None, list[dict[str, str]]]:
-    """The checkpoint of ``directory`` and the metrics rows it covers, both checked.
+    """The checkpoint of ``directory`` and the metrics rows it covers, both checked (and,
+    given ``cfg``, that the checkpoint is that run's).
 
     Raises CheckpointError / StoreError (one line naming the file) when the run cannot resume.
     """
-    state = checkpoint.load(directory)
+    state = checkpoint.load(directory, cfg)
     done = state["iteration"] if state is not None else 0
     return state, store.rows_to_resume(directory, done)
 
@@ -66,12 +67,20 @@ def train_stored(
 ) -> dict[str, Any]:
     """Run (or resume) ``cfg`` in ``directory`` until its budget; returns the last CSV row."""
     torch.set_num_threads(1)
-    state, kept = load_resumable(directory)
+    state, kept = load_resumable(directory, cfg)
     directory.mkdir(parents=True, exist_ok=True)
-    store.write_config(directory, cfg)
     trainer = Trainer(cfg, demos_of_run(cfg, directory), fresh=state is None)
     if state is not None:
-        trainer.load_state_dict(state)
+        try:
+            trainer.load_state_dict(state)
+        except (RuntimeError, KeyError, ValueError, TypeError) as exc:
+            trainer.close()
+            first = str(exc).strip().splitlines()[0][:200] if str(exc).strip() else ""
+            raise checkpoint.CheckpointError(
+                f"{directory / checkpoint.FILE}: does not fit the run's config "
+                f"({type(exc).__name__}: {first}); move it away to start the run over"
+            ) from None
+    store.write_config(directory, cfg)
     if trainer.demo_report is not None:
         report = json.dumps(trainer.demo_report, indent=2, allow_nan=False).encode()
         write_atomic(directory / DEMO_REPORT, report)
