@@ -9,14 +9,45 @@ from pathlib import Path
 from dldsctl.errors import UsageError
 
 
+class LinkError(UsageError):
+    """A file dldsctl would write is a symbolic link: refused, nothing written through it."""
+
+
+def refuse_link(path: Path) -> Path:
+    """``path``, or LinkError where it is a symbolic link (a file of the store is never
+    written through one; the store's root may be a link)."""
+    if path.is_symlink():
+        raise LinkError(f"{path} is a symbolic link; dldsctl does not write through links")
+    return path
+
+
 def write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file and a rename."""
+    """Write ``data`` to ``path`` through a temporary file in the same folder, fsync and a
+    rename; the temporary file is removed when a write fails (the old file is kept). A link at
+    ``path`` is refused (LinkError); the temporary file is created anew, never through a link."""
+    refuse_link(path)
     tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as f:
-        f.write(data)
+    tmp.unlink(missing_ok=True)
+    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o644)
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def append_synced(path: Path, text: str) -> None:
+    """Append ``text`` to ``path`` (created if new, never through a link) and fsync it."""
+    refuse_link(path)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_APPEND | os.O_NOFOLLOW, 0o644)
+    with os.fdopen(fd, "a", newline="") as f:
+        f.write(text)
         f.flush()
         os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def ensure_writable_dir(directory: Path, what: str = "") -> Path:

@@ -72,3 +72,28 @@ def test_resuming_a_damaged_run_is_refused_and_changes_nothing(finished, tmp_pat
     assert words in res.stdout + res.stderr, res.stdout + res.stderr
     assert "Traceback" not in res.stdout + res.stderr
     assert {p.name: p.read_bytes() for p in run.iterdir()} == before  # no error.log either
+
+
+@pytest.mark.parametrize("linked", [".seed-0.lock", "error.log", "metrics.csv", "seed-0"])
+def test_nothing_is_written_through_a_link_in_the_store(finished, tmp_path, linked):
+    """A link where the store has a file (or the run directory itself): `run`
+    refuses it in one line and the link's target outside the store is untouched."""
+    run = _copy_of(finished, tmp_path)
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    target = outside / "target"
+    if linked == "seed-0":
+        shutil.move(run, target)
+        run.symlink_to(target, target_is_directory=True)
+    else:
+        place = run.parent / linked if linked.startswith(".") else run / linked
+        shutil.copy(place, target) if place.exists() else target.write_text("precious\n")
+        place.unlink(missing_ok=True)
+        place.symlink_to(target)
+    before = sorted((p.name, p.read_bytes()) for p in outside.rglob("*") if p.is_file())
+    args = ["run", "--algo", "ppo", "--task", "reach", "--steps", "1000", *TINY]
+    res = dldsctl(*args, "--results", str(tmp_path))
+    assert res.returncode != 0
+    assert "symbolic link" in res.stdout + res.stderr and "Traceback" not in res.stderr
+    after = sorted((p.name, p.read_bytes()) for p in outside.rglob("*") if p.is_file())
+    assert after == before

@@ -28,6 +28,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from dldsctl.errors import Interrupted, UsageError
+from dldsctl.files import write_atomic
 from dldsctl.runs import store
 from dldsctl.runs.address import RunAddress
 from dldsctl.runs.stored_run import load_resumable, train_stored
@@ -90,8 +91,13 @@ def run_job(
     """
     torch.set_num_threads(1)
     name = Job(cfg, directory).name
-    lock = store.RunLock(directory)
-    if not lock.acquire():
+    try:
+        store.refuse_linked_run(directory)
+        lock = store.RunLock(directory)
+        locked = lock.acquire()
+    except UsageError as exc:
+        return Outcome(name, "refused", str(exc))
+    if not locked:
         return Outcome(name, "locked", store.held_message(directory))
     try:
         if (directory / "config.yaml").exists():
@@ -116,7 +122,8 @@ def run_job(
     except UsageError as exc:  # the run's files or inputs cannot be used: left as they are
         return Outcome(name, "refused", str(exc).splitlines()[0], pid=os.getpid())
     except BaseException as exc:  # noqa: BLE001 - a run's failure must never reach the others
-        (directory / "error.log").write_text(traceback.format_exc())
+        with contextlib.suppress(OSError, UsageError):
+            write_atomic(directory / "error.log", traceback.format_exc().encode())
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         return Outcome(name, "failed", f"{type(exc).__name__}: {first}", pid=os.getpid())
     finally:
@@ -141,6 +148,7 @@ def refusal(job: Job) -> str | None:
     """
     d = job.directory
     try:
+        store.refuse_linked_run(d)
         if (d / "config.yaml").exists():
             store.read_config(d)
         load_resumable(d, job.cfg)
@@ -154,6 +162,11 @@ def plan(jobs: Iterable[Job]) -> tuple[list[Job], list[Outcome]]:
     todo, skipped = [], []
     for job in jobs:
         d = job.directory
+        try:
+            store.refuse_linked_run(d)
+        except UsageError as exc:
+            skipped.append(Outcome(job.name, "refused", str(exc)))
+            continue
         if (d / "done").exists() and (d / "config.yaml").exists():
             try:
                 stored = store.read_config(d)
@@ -248,7 +261,8 @@ class LocalBackend:
         )
         log = job.directory / "error.log"
         if job.directory.is_dir():
-            log.write_text(f"{how} before it reported back\n{err[-20000:]}")
+            with contextlib.suppress(OSError, UsageError):
+                write_atomic(log, f"{how} before it reported back\n{err[-20000:]}".encode())
         return Outcome(job.name, "failed", how, pid=proc.pid)
 
     def interrupt(self, force: bool) -> None:

@@ -17,7 +17,7 @@ from typing import Any
 import yaml
 
 from dldsctl.errors import UsageError
-from dldsctl.files import write_atomic
+from dldsctl.files import LinkError, append_synced, refuse_link, write_atomic
 from dldsctl.runs.config import inert_keys, with_added_keys
 
 #: A run's latest checkpoint (``dldsctl.runs.checkpoint``), in its run directory.
@@ -180,14 +180,12 @@ def rewrite_metrics(
 def append_metrics(directory: Path, row: dict[str, Any]) -> None:
     """Append one row (writing the header first if the file is new), flushed to disk."""
     path = directory / "metrics.csv"
-    new = not path.exists()
-    with open(path, "a", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=METRIC_COLUMNS, lineterminator="\n")
-        if new:
-            writer.writeheader()
-        writer.writerow(row)
-        f.flush()
-        os.fsync(f.fileno())
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=METRIC_COLUMNS, lineterminator="\n")
+    if not path.exists():
+        writer.writeheader()
+    writer.writerow(row)
+    append_synced(path, buf.getvalue())
 
 
 class RunLock:
@@ -204,7 +202,14 @@ class RunLock:
 
     def acquire(self) -> bool:
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+        except OSError as exc:
+            if self.path.is_symlink():
+                raise LinkError(
+                    f"{self.path} is a symbolic link; dldsctl does not write through links"
+                ) from None
+            raise StoreError(f"{self.path}: cannot be opened ({exc.strerror})") from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -237,6 +242,24 @@ class RunLock:
             self.release()
             return False
         return True
+
+
+#: How deep a run directory sits below the store's root (experiment/task/variant/seed-n).
+RUN_DEPTH = 4
+
+
+def refuse_linked_run(directory: Path) -> None:
+    """LinkError where the run directory or a folder of the store above it (up to the root,
+    which may be a link) is a symbolic link, or where a file of the run is one."""
+    for folder in [directory, *list(directory.parents)[: RUN_DEPTH - 1]]:
+        refuse_link(folder)
+    if directory.is_dir():
+        for name in (*RUN_FILES, CHECKPOINT_FILE):
+            refuse_link(directory / name)
+
+
+#: The files of a run directory that dldsctl writes.
+RUN_FILES = ("config.yaml", "metrics.csv", "done", "error.log", "demos.npz", "demos.json")
 
 
 def held_message(directory: Path) -> str:

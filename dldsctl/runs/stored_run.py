@@ -101,6 +101,6 @@ def train_stored(
                 on_iteration(row)
     finally:
         trainer.close()
-    (directory / "done").write_text(f"{trainer.done_iterations} iterations\n")
+    write_atomic(directory / "done", f"{trainer.done_iterations} iterations\n".encode())
     rows = store.read_metrics_rows(directory)
     return rows[-1] if rows else row
