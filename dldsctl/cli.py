@@ -608,6 +608,7 @@ def plot(
     drawing = draw(figure, profile, results, out or results / "figures")
     total = len(runs_of(figure, profile, results))
     if not drawing.paths:
+        _warn(drawing.warnings)
         raise UsageError(_missing_message(drawing.missing, target, profile, total))
     _print_drawing(drawing)
     if drawing.missing:
@@ -623,7 +624,8 @@ def status(
     spec: SpecOpt = DEFAULT_FILE,
 ) -> None:
     """Each run of a figure: done / partial (iterations, last success) / failed / missing, ETA;
-    stale: a run made with other keys than the figure's (before a default changed)."""
+    stale: a run made with other keys than the figure's (before a default changed); damaged:
+    marked done, but its files do not agree (the reason in the last column)."""
     from dldsctl.figures import spec as experiments
 
     names = [fig] if fig else experiments.figure_names(experiments.load(spec))
@@ -643,6 +645,7 @@ def status(
         "running": "cyan",
         "failed": "red",
         "stale": "magenta",
+        "damaged": "red",
     }
     for name in names:
         figure = figures[name]
@@ -652,6 +655,9 @@ def status(
                 continue
             seen.add(r.directory)
             s = run_summary(r.directory, expected[r.directory])
+            if s["state"] == "damaged":
+                warnings.append(f"{s['error']}; the run is left out of figures and tables")
+                s["error"] = "damaged: see below"
             if s["holes"]:
                 warnings.append(
                     holes_warning(r.directory, "success_rate", s["holes"], "shown as nan")

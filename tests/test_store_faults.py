@@ -63,6 +63,7 @@ def _flip(path):
 )
 def test_resuming_a_damaged_run_is_refused_and_changes_nothing(finished, tmp_path, damage, words):
     run = _copy_of(finished, tmp_path)
+    (run / "done").unlink()  # a partial run: resumed from its checkpoint
     other = next((finished / "default" / "push-v3").glob("*/seed-0"))
     damage(run, other)
     before = {p.name: p.read_bytes() for p in run.iterdir()}
@@ -97,3 +98,96 @@ def test_nothing_is_written_through_a_link_in_the_store(finished, tmp_path, link
     assert "symbolic link" in res.stdout + res.stderr and "Traceback" not in res.stderr
     after = sorted((p.name, p.read_bytes()) for p in outside.rglob("*") if p.is_file())
     assert after == before
+
+
+def _rows(path):
+    return path.read_text().splitlines(keepends=True)
+
+
+CSV_DAMAGE = {
+    "lost-last-row": lambda lines: lines[:-1],
+    "lost-middle-row": lambda lines: [lines[0], lines[2]],
+    "swapped-rows": lambda lines: [lines[0], lines[2], lines[1]],
+    "torn-last-row": lambda lines: [*lines[:-1], lines[-1][:12]],
+    "duplicate-row": lambda lines: [*lines, lines[-1]],
+    "inf-cell": lambda lines: [lines[0], lines[1].replace(",0.", ",inf,", 1), lines[2]],
+    "header-only": lambda lines: lines[:1],
+    "19-fields": lambda lines: [lines[0], lines[1].rstrip("\n") + ",1\n", lines[2]],
+    "abc-cell": lambda lines: [lines[0], "abc" + lines[1][1:], lines[2]],
+    "empty-file": lambda lines: [],
+}
+
+
+@pytest.fixture(scope="module")
+def two_iterations(tmp_path_factory):
+    """A finished two-iteration ppo run under a profile of its own, and a spec naming it."""
+    import yaml
+
+    root = tmp_path_factory.mktemp("two")
+    args = ["run", "--algo", "ppo", "--task", "reach", "--steps", "1000", *TINY]
+    res = dldsctl(*args, "--experiment", "tiny", "--results", str(root / "results"))
+    assert res.returncode == 0, res.stderr
+    overrides = {"batch_size": 500, "num_envs": 5, "eval_episodes": 2, "eval_every": 1}
+    spec = {
+        "profiles": {"tiny": {"seeds": 1, "steps": 1000, "overrides": overrides}},
+        "figures": {
+            "one": {
+                "title": "one run",
+                "metric": "success_rate",
+                "tasks": ["reach-v2"],
+                "variants": [{"algo": "ppo", "label": "PPO"}],
+                "profile": "tiny",
+            }
+        },
+    }
+    (root / "spec.yaml").write_text(yaml.safe_dump(spec))
+    return root
+
+
+def _damaged_copy(two_iterations, tmp_path, damage):
+    results = tmp_path / "results"
+    shutil.copytree(two_iterations / "results", results)
+    run = next(results.rglob("seed-0"))
+    csv_path = run / "metrics.csv"
+    if damage == "non-utf8":
+        csv_path.write_bytes(csv_path.read_bytes().replace(b"0.", b"\xff.", 1))
+    elif damage == "a-directory":
+        csv_path.unlink()
+        csv_path.mkdir()
+    elif damage == "changed-checkpoint":
+        _flip(run / "checkpoint.pt")
+    else:
+        csv_path.write_text("".join(CSV_DAMAGE[damage](_rows(csv_path))))
+    return results, run
+
+
+DAMAGE = [*sorted(CSV_DAMAGE), "non-utf8", "a-directory", "changed-checkpoint"]
+
+
+@pytest.mark.parametrize("damage", DAMAGE)
+def test_a_damaged_finished_run_is_damaged_not_done(two_iterations, tmp_path, damage):
+    from dldsctl.runs import store
+
+    _, run = _damaged_copy(two_iterations, tmp_path, damage)
+    assert store.run_state(run) == "damaged"
+    reason = store.damage(run)
+    assert ("metrics.csv" in reason or "checkpoint.pt" in reason) and "\n" not in reason
+
+
+@pytest.mark.parametrize("damage", ["lost-last-row", "non-utf8"])
+def test_every_reader_names_a_damaged_finished_run(two_iterations, tmp_path, damage):
+    """status, plot, table and run ("already done") each name the damaged metrics.csv in one
+    line, leave the run out, and change no file of it."""
+    results, run = _damaged_copy(two_iterations, tmp_path, damage)
+    before = sorted(p.name for p in run.iterdir())
+    common = ["--spec", str(two_iterations / "spec.yaml"), "--results", str(results)]
+    for command in (["status", "one"], ["plot", "one"], ["table", "one"]):
+        out = [] if command[0] == "status" else ["--out", str(tmp_path / "f")]
+        res = dldsctl(*command, *common, *out)
+        assert "Traceback" not in res.stdout + res.stderr, (command, res.stderr)
+        assert "metrics.csv" in res.stdout + res.stderr, (command, res.stdout, res.stderr)
+    again = ["run", "--algo", "ppo", "--task", "reach", "--steps", "1000", *TINY]
+    res = dldsctl(*again, "--experiment", "tiny", "--results", str(results))
+    assert res.returncode != 0 and "Traceback" not in res.stderr
+    assert "metrics.csv" in res.stdout + res.stderr
+    assert sorted(p.name for p in run.iterdir()) == before

@@ -21,9 +21,12 @@ def load_metrics(directory: Path, metric: str | None = None) -> pd.DataFrame | N
     (``final_success_rate``, ``action_std``, ``optimizer_steps``) are empty; ``metric``
     ``normalised_return`` adds that column (``with_normalised_return``)."""
     path = directory / "metrics.csv"
-    if not path.exists():
+    if not path.is_file():
         return None
-    frame = pd.read_csv(path)
+    try:
+        frame = pd.read_csv(path)
+    except (UnicodeDecodeError, pd.errors.ParserError, pd.errors.EmptyDataError, OSError):
+        return None  # a damaged file: ``store.damage`` names it for a finished run
     if not len(frame):
         return None
     for column in store.METRIC_COLUMNS:
@@ -181,7 +184,17 @@ def run_summary(directory: Path, expected: dict | None = None) -> dict:
     rate is missing (``holes``) of one run directory. ``expected``: the config the run should
     have; a stored run made with other keys is ``stale``, the keys its error line."""
     state = store.run_state(directory)
-    out: dict = {"state": state, "iterations": 0, "success": None, "eta_s": None, "error": ""}
+    out: dict = {
+        "state": state,
+        "iterations": 0,
+        "success": None,
+        "eta_s": None,
+        "error": "",
+        "holes": [],
+    }
+    if state == "damaged":
+        out["error"] = store.damage(directory)
+        return out
     if expected is not None and state != "missing" and (directory / "config.yaml").exists():
         differ = store.differing_keys(store.read_config(directory), expected)
         if differ:

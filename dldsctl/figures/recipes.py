@@ -40,7 +40,12 @@ def _by_panel(runs: list[FigureRun]) -> list[tuple[str, Variant, list[FigureRun]
 
 
 def missing_runs(runs: list[FigureRun]) -> list[FigureRun]:
-    return [r for r in runs if res.load_metrics(r.directory) is None]
+    """The runs without metrics (a damaged finished run is not missing: it is named apart)."""
+    return [
+        r
+        for r in runs
+        if store.run_state(r.directory) != "damaged" and res.load_metrics(r.directory) is None
+    ]
 
 
 @dataclass
@@ -62,6 +67,10 @@ def draw(figure: Figure, profile: str, results: Path, out: Path) -> Drawing:
     for task, v, group in _by_panel(runs):
         frames = []
         for r in group:
+            damaged = store.damage(r.directory) if (r.directory / "done").exists() else ""
+            if damaged:
+                warnings.append(f"{damaged}; the run is left out")
+                continue
             frame = res.load_metrics(r.directory, figure.metric)
             if frame is None:
                 continue
@@ -132,8 +141,13 @@ def final_table(
     for task, v, group in _by_panel(runs_of(figure, profile, results)):
         values = []
         for r in group:
+            state = store.run_state(r.directory)
+            if state == "damaged" and warnings is not None:
+                warnings.append(f"{store.damage(r.directory)}; the run is left out")
+            if state != "done":
+                continue
             frame = res.load_metrics(r.directory, figure.metric)
-            if frame is None or store.run_state(r.directory) != "done":
+            if frame is None:
                 continue
             value, warning = res.final_value(r.directory, frame, figure.metric)
             if warning and warnings is not None:
@@ -192,8 +206,9 @@ def tabulate(figure: Figure, profile: str, results: Path, out: Path) -> Tabulati
     warnings: list[str] = []
     rows = final_table(figure, profile, results, warnings)
     if not any(r["seeds"] for r in rows):
+        why = f" ({warnings[0]})" if warnings else ""
         raise UsageError(
-            f"no finished runs of {figure.name} ({profile}) under {results}; "
+            f"no finished runs of {figure.name} ({profile}) under {results}{why}; "
             f"make them with: dldsctl reproduce {figure.name} --profile {profile}"
         )
     metric = (
@@ -278,9 +293,15 @@ def tabulate_aggregate(figure: Figure, profile: str, results: Path, out: Path) -
     runs = runs_of(figure, profile, results)
     labels = [v.label for v in figure.variants]
     cells = st.load_cells(runs, lambda r: r.variant.label)
+    left_out = [
+        f"{store.damage(r.directory)}; the run is left out"
+        for r in runs
+        if store.run_state(r.directory) == "damaged"
+    ]
     if not cells:
+        why = f" ({left_out[0]})" if left_out else ""
         raise UsageError(
-            f"no finished runs of {figure.name} ({profile}) under {results}; "
+            f"no finished runs of {figure.name} ({profile}) under {results}{why}; "
             f"make them with: dldsctl reproduce {figure.name} --profile {profile}"
         )
     tasks = list(dict.fromkeys(r.address.task for r in runs))
@@ -369,4 +390,4 @@ def tabulate_aggregate(figure: Figure, profile: str, results: Path, out: Path) -
         w = csv.writer(f)
         w.writerow(["measure", "variant", "tau", "fraction", "low", "high"])
         w.writerows(profile_rows)
-    return Tabulation(text, [markdown, table, *plots, profile_csv], [])
+    return Tabulation(text, [markdown, table, *plots, profile_csv], left_out)

@@ -173,6 +173,11 @@ def plan(jobs: Iterable[Job]) -> tuple[list[Job], list[Outcome]]:
             except UsageError as exc:
                 skipped.append(Outcome(job.name, "refused", str(exc)))
                 continue
+            damaged = store.damage(d)
+            if damaged:
+                fix = f"; move {d} away to make the run again"
+                skipped.append(Outcome(job.name, "refused", damaged + fix))
+                continue
             differ = store.differing_keys(stored, job.cfg)
             if differ:
                 skipped.append(Outcome(job.name, "refused", store.stale_message(d, differ)))

@@ -267,10 +267,18 @@ def held_message(directory: Path) -> str:
     return f"another dldsctl process ({RunLock(directory).holder()}) is writing this run"
 
 
+def damage(directory: Path) -> str:
+    """Why a run marked done cannot be used (``runs/integrity.py``), or ""."""
+    from dldsctl.runs.integrity import problem
+
+    return problem(directory, METRIC_COLUMNS, LEGACY_COLUMNS)
+
+
 def run_state(directory: Path) -> str:
-    """done / failed / partial / missing (a run is also 'running' while its lock is held)."""
+    """done / damaged / failed / partial / missing (a run is also 'running' while its lock is
+    held); damaged: marked done, but its files do not agree (``damage`` says how)."""
     if (directory / "done").exists():
-        return "done"
+        return "damaged" if damage(directory) else "done"
     if RunLock(directory).is_held_elsewhere():
         return "running"
     if (directory / "error.log").exists():

@@ -21,6 +21,7 @@ import torch
 from dldsctl.files import write_atomic
 from dldsctl.lfd.demos import demos_of_run
 from dldsctl.runs import checkpoint, store
+from dldsctl.runs.integrity import done_record
 from dldsctl.training.trainer import Trainer
 
 #: What a demo-seeded run did before PPO (units fitted, cloning loss), in its directory.
@@ -101,6 +102,7 @@ def train_stored(
                 on_iteration(row)
     finally:
         trainer.close()
-    write_atomic(directory / "done", f"{trainer.done_iterations} iterations\n".encode())
+    steps = trainer.done_iterations * trainer.schedule.steps_per_iteration
+    write_atomic(directory / "done", done_record(directory, trainer.done_iterations, steps))
     rows = store.read_metrics_rows(directory)
     return rows[-1] if rows else row

@@ -1,0 +1,125 @@
+"""What a finished run's files must agree on, checked by every reader of the store.
+
+A run's ``done`` records what finished: its iterations, its env steps and the SHA-256 of
+metrics.csv and of checkpoint.pt, as JSON. ``problem`` reads a run directory and names, in one
+line, the first thing that does not hold: metrics.csv's iterations 1…N consecutive, env steps
+increasing, every training cell a finite number (evaluation cells empty or finite, the newer
+columns empty only in a file of the older 18), N equal to ``done``'s iterations and its digests
+equal to the files'. Runs whose ``done`` predates these records ("N iterations", or anything
+else) are checked with what their files allow: the CSV, and its row count where ``done`` names
+one.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import math
+import re
+from pathlib import Path
+
+#: The columns that may be empty in a row: the periodic evaluation's, and (in a file of the
+#: older 18 columns) those added since.
+OPTIONAL_COLUMNS = {"eval_success_rate", "eval_return"}
+INTEGER_COLUMNS = {"iteration", "env_steps", "episodes", "optimizer_steps"}
+
+
+def digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def done_record(directory: Path, iterations: int, env_steps: int) -> bytes:
+    """The contents of ``done`` for a run that finished now."""
+    record = {
+        "iterations": iterations,
+        "env_steps": env_steps,
+        "metrics_sha256": digest(directory / "metrics.csv"),
+        "checkpoint_sha256": digest(directory / "checkpoint.pt"),
+    }
+    return (json.dumps(record) + "\n").encode()
+
+
+def read_done(directory: Path) -> dict:
+    """``done``'s record: the JSON of today, ``{"iterations": N}`` from "N iterations" (older
+    runs), or ``{}`` for anything else."""
+    try:
+        text = (directory / "done").read_text(errors="replace")
+    except OSError:
+        return {}
+    try:
+        record = json.loads(text)
+        return record if isinstance(record, dict) else {}
+    except ValueError:
+        match = re.fullmatch(r"\s*(\d+) iterations\s*", text)
+        return {"iterations": int(match.group(1))} if match else {}
+
+
+def metrics_problem(path: Path, columns: list[str], legacy: list[str]) -> tuple[int, str]:
+    """(rows, "") for a sound metrics.csv, else (rows read, the first problem in one line)."""
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except FileNotFoundError:
+        return 0, f"{path}: missing"
+    except IsADirectoryError:
+        return 0, f"{path}: a directory, not a file"
+    except UnicodeDecodeError as exc:
+        return 0, f"{path}: not UTF-8 text (byte {exc.start})"
+    except OSError as exc:
+        return 0, f"{path}: cannot be read ({exc.strerror})"
+    lines = text.split("\n")
+    if not text.endswith("\n") and text:
+        return 0, f"{path}: its last row is torn (no final newline)"
+    header = lines[0].split(",") if lines and lines[0] else []
+    if header not in (columns, legacy):
+        return 0, f"{path}: not a dldsctl metrics file (its header differs)"
+    newer = set(columns) - set(legacy) if header == legacy else set()
+    rows = list(csv.reader(io.StringIO(text)))[1:]
+    last_steps = -1
+    for number, row in enumerate(rows, start=1):
+        where = f"{path}: row {number}"
+        if len(row) != len(header):
+            return number - 1, f"{where} has {len(row)} fields, not {len(header)}"
+        cells = dict(zip(header, row, strict=True))
+        for column, cell in cells.items():
+            if cell == "" and (column in OPTIONAL_COLUMNS or column in newer):
+                continue
+            try:
+                value = float(cell)
+            except ValueError:
+                return number - 1, f"{where}: {column} is '{cell[:20]}', not a number"
+            if not math.isfinite(value) and column not in ("policy_loss", "value_loss"):
+                return number - 1, f"{where}: {column} is {cell}"
+            if column in INTEGER_COLUMNS and value != int(value):
+                return number - 1, f"{where}: {column} is {cell}, not a whole number"
+        if int(float(cells["iteration"])) != number:
+            return number - 1, f"{where} is iteration {cells['iteration']}, not {number}"
+        steps = int(float(cells["env_steps"]))
+        if steps <= last_steps:
+            return number - 1, f"{where}: env_steps {steps} does not increase"
+        last_steps = steps
+    return len(rows), ""
+
+
+def problem(directory: Path, columns: list[str], legacy: list[str]) -> str:
+    """The first reason the finished run in ``directory`` cannot be used, or ""."""
+    path = directory / "metrics.csv"
+    rows, reason = metrics_problem(path, columns, legacy)
+    if reason:
+        return reason
+    if rows == 0:
+        return f"{path}: no rows, but the run is marked done"
+    record = read_done(directory)
+    if "iterations" in record and record["iterations"] != rows:
+        return f"{path}: {rows} rows, but done records {record['iterations']} iterations"
+    for key, name in (("metrics_sha256", "metrics.csv"), ("checkpoint_sha256", "checkpoint.pt")):
+        if key not in record:
+            continue
+        try:
+            found = digest(directory / name)
+        except OSError:
+            return f"{directory / name}: missing, but done records it"
+        if found != record[key]:
+            return f"{directory / name}: changed since the run finished (its digest differs)"
+    return ""
