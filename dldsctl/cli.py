@@ -91,7 +91,9 @@ def demo(
     out: Annotated[
         Path, typer.Option(help=".npz: the full record (for training); .npy: one hand path.")
     ],
-    seed: Annotated[int, typer.Option(help="MT1 seed of the goal variations.")] = 0,
+    seed: Annotated[
+        int, typer.Option(min=0, max=2**32 - 1, help="MT1 seed of the goal variations.")
+    ] = 0,
     episodes: Annotated[int, typer.Option(min=1, help="Episodes to record.")] = 1,
     max_steps: Annotated[
         int, typer.Option(min=1, help="Steps per episode (training needs episode_length, 100).")
@@ -733,7 +735,9 @@ def render(
 def evaluate(
     run_dir: Annotated[Path, typer.Argument(help="A run directory with a checkpoint.pt.")],
     episodes: Annotated[int, typer.Option(min=1, help="Deterministic episodes.")] = 50,
-    seed: Annotated[int, typer.Option(help="Seed of the goal variations.")] = 1000,
+    seed: Annotated[
+        int, typer.Option(min=0, max=2**32 - 1, help="Seed of the goal variations.")
+    ] = 1000,
 ) -> None:
     """Deterministic (mean-action) success of a run's checkpoint on goals it never saw.
 

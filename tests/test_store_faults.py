@@ -191,3 +191,46 @@ def test_every_reader_names_a_damaged_finished_run(two_iterations, tmp_path, dam
     assert res.returncode != 0 and "Traceback" not in res.stderr
     assert "metrics.csv" in res.stdout + res.stderr
     assert sorted(p.name for p in run.iterdir()) == before
+
+
+BOUNDS = [
+    (["--set", "dt=nan"], "dt"),
+    (["--set", "dt=inf"], "dt"),
+    (["--set", "hidden_sizes="], "hidden_sizes"),
+    (["--set", "hidden_sizes=100000,100000"], "hidden_sizes"),
+    (["--set", "units=1000"], "units"),
+    (["--set", "init_log_std=700"], "init_log_std"),
+    (["--set", "batch_size=1000000000000"], "batch_size"),
+    (["--seed", str(2**32)], "seed"),
+    (["--experiment", "x" * 300], "255"),
+    (["--experiment", "a\nb"], "printable"),
+]
+
+
+def test_values_no_run_can_finish_with_are_one_line_before_any_directory(tmp_path):
+    for extra, word in BOUNDS:
+        res = dldsctl(
+            "run", "--algo", "dlds", "--task", "reach", *extra, "--results", str(tmp_path)
+        )
+        assert res.returncode == 2, (extra, res.stderr)
+        assert res.stderr.count("\n") == 1 and word in res.stderr, (extra, res.stderr)
+    for command in (
+        ["demo", "--task", "reach", "--out", str(tmp_path / "d.npy")],
+        ["evaluate", "x"],
+    ):
+        res = dldsctl(*command, "--seed", "-1")
+        assert res.returncode == 2 and "Traceback" not in res.stderr
+    assert not any(tmp_path.iterdir())
+
+
+def test_a_spec_with_a_duplicate_figure_or_absurd_seeds_is_one_line(tmp_path):
+    figure = "{metric: success_rate, tasks: [reach], variants: [{algo: ppo, label: P}]}"
+    duplicate = (
+        f"profiles: {{lite: {{seeds: 2, steps: 10}}}}\nfigures:\n  a: {figure}\n  a: {figure}\n"
+    )
+    absurd = f"profiles: {{lite: {{seeds: 200000000, steps: 10}}}}\nfigures:\n  a: {figure}\n"
+    for text, word in ((duplicate, "duplicate key 'a'"), (absurd, "at most 1000")):
+        path = tmp_path / "spec.yaml"
+        path.write_text(text)
+        res = dldsctl("status", "a", "--spec", str(path), "--results", str(tmp_path))
+        assert res.returncode == 2 and word in res.stderr, res.stderr

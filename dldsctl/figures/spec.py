@@ -103,12 +103,34 @@ def _tasks(where: str, raw: Any) -> list[str]:
     return tasks
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, refusing a key that a mapping holds twice (a second figure of the
+    same name would silently replace the first)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                mark = key_node.start_mark
+                raise yaml.constructor.ConstructorError(None, None, f"duplicate key '{key}'", mark)
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
+#: At most this many seeds a figure's profile (a larger count is a typo, and `status` would
+#: list every one).
+MAX_SEEDS = 1000
+
+
 def load(path: Path = DEFAULT_FILE) -> dict[str, Any]:
     """Parse the YAML; UsageError when it is missing or malformed."""
     if not path.is_file():
         raise UsageError(f"{path}: experiments file not found")
     try:
-        doc = yaml.safe_load(path.read_text())
+        doc = yaml.load(path.read_text(), Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader
+    except UnicodeDecodeError as exc:
+        raise UsageError(f"{path}: not UTF-8 text (byte {exc.start})") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         line = f" (line {mark.line + 1})" if mark is not None else ""
@@ -178,6 +200,8 @@ def resolve_figure(
     steps = _expect(f"{pw}.steps", _field(pw, prof, "steps"), int, "an integer")
     if seeds < 1 or steps < 1:
         raise SpecError(f"{pw}: seeds and steps must be positive")
+    if seeds > MAX_SEEDS:
+        raise SpecError(f"{pw}.seeds: at most {MAX_SEEDS}, got {seeds}")
     profile_overrides = _expect(
         f"{where}: profiles.{profile}.overrides", prof.get("overrides") or {}, dict, "a mapping"
     )

@@ -26,7 +26,17 @@ def check_name(value: Any, what: str) -> str:
         raise UsageError(f"{what} must be a non-empty name, got {value!r}")
     if "/" in value or "\\" in value or "\0" in value or value.startswith("."):
         raise UsageError(f"{what} '{value}' is not a plain folder name (no '/', no leading '.')")
+    if not value.isprintable():
+        raise UsageError(f"{what} {value!r} holds a character that is not printable")
+    if len(value.encode()) > MAX_NAME_BYTES:
+        raise UsageError(f"{what} is {len(value.encode())} bytes long; at most {MAX_NAME_BYTES}")
     return value
+
+
+#: The longest name a folder may have on the filesystems a store lives on.
+MAX_NAME_BYTES = 255
+#: Seeds are NumPy's and MuJoCo's: 0 ≤ seed < 2³².
+SEED_LIMIT = 2**32
 
 
 @dataclass(frozen=True)
@@ -41,8 +51,10 @@ class RunAddress:
     def __post_init__(self) -> None:
         for what in ("experiment", "task", "variant"):
             check_name(getattr(self, what), what)
-        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
-            raise UsageError(f"seed must be a non-negative integer, got {self.seed!r}")
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool):
+            raise UsageError(f"seed must be an integer, got {self.seed!r}")
+        if not 0 <= self.seed < SEED_LIMIT:
+            raise UsageError(f"seed must be in [0, 2³²), got {self.seed}")
 
     @staticmethod
     def of(cfg: dict[str, Any]) -> RunAddress:

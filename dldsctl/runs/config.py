@@ -8,7 +8,7 @@ from typing import Any
 
 from dldsctl.env.metaworld import resolve_task
 from dldsctl.errors import UsageError
-from dldsctl.runs.address import check_name
+from dldsctl.runs.address import SEED_LIMIT, check_name
 from dldsctl.toolchain import compiler_available
 from dldsctl.training.algos import (
     POLICY_OPTION_KEYS,
@@ -309,6 +309,9 @@ def variant_name(algo: str, overrides: dict[str, Any], defaults: dict[str, Any])
     return "_".join(parts)
 
 
+#: Limits that keep a run within what one machine trains (memory and time of an iteration).
+MAX_LAYERS, MAX_WIDTH, MAX_BATCH = 8, 4096, 1_000_000
+
 #: Budget of `dldsctl run` when --steps is not given: a few minutes on 2 cores.
 DEFAULT_STEPS = 50_000
 #: Metaworld refuses to step past 500 steps per episode.
@@ -403,6 +406,8 @@ def check_config(cfg: Any, where: str = "", rebuild_variant: bool = False) -> di
         for key, low in (("seed", 0), ("total_steps", 1)):
             if cfg[key] < low:
                 raise fail(f"{key} must be at least {low}, got {cfg[key]}")
+        if cfg["seed"] >= SEED_LIMIT:
+            raise fail(f"seed must be below 2³² = {SEED_LIMIT}, got {cfg['seed']}")
         _check_ranges(cfg)
         validate_options(cfg)
     except UsageError as exc:
@@ -454,8 +459,20 @@ def _check_ranges(cfg: dict[str, Any]) -> None:
         raise UsageError(f"gamma must be in (0, 1], got {cfg['gamma']}")
     if not 0 <= cfg["gae_lambda"] <= 1:
         raise UsageError(f"gae_lambda must be in [0, 1], got {cfg['gae_lambda']}")
-    if any(width < 1 for width in cfg["hidden_sizes"]):
-        raise UsageError(f"hidden_sizes must be positive widths, got {cfg['hidden_sizes']}")
+    widths = cfg["hidden_sizes"]
+    if not widths or any(width < 1 for width in widths):
+        raise UsageError(f"hidden_sizes must be one or more positive widths, got {widths}")
+    if len(widths) > MAX_LAYERS or max(widths) > MAX_WIDTH:
+        raise UsageError(
+            f"hidden_sizes {widths}: at most {MAX_LAYERS} layers of at most {MAX_WIDTH} units "
+            "(a policy this machine can train)"
+        )
+    if not -20 <= cfg["init_log_std"] <= 5:
+        raise UsageError(f"init_log_std must be in [-20, 5], got {cfg['init_log_std']}")
+    if cfg["batch_size"] > MAX_BATCH:
+        raise UsageError(
+            f"batch_size must be at most {MAX_BATCH:,} env steps, got {cfg['batch_size']}"
+        )
     for key in ("batch_size", "num_envs", "episode_length", "epochs", "minibatches"):
         if cfg[key] < 1:
             raise UsageError(f"{key} must be at least 1, got {cfg[key]}")

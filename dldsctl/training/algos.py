@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import functools
 import importlib
+import math
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
 from typing import TYPE_CHECKING, Any
@@ -183,10 +184,13 @@ def validate_options(cfg: dict[str, Any]) -> None:
             f"rollout must be between 1 and the episode length {cfg['episode_length']}, "
             f"got {cfg['rollout']}"
         )
-    if "units" in cfg and cfg["units"] < 1:
-        raise UsageError(f"units must be at least 1, got {cfg['units']}")
-    if "dt" in cfg and cfg["dt"] <= 0:
-        raise UsageError(f"dt must be positive, got {cfg['dt']}")
+    if "units" in cfg and not 1 <= cfg["units"] <= cfg["episode_length"]:
+        raise UsageError(
+            f"units must be between 1 and the episode length {cfg['episode_length']} (one "
+            f"segment a step at most), got {cfg['units']}"
+        )
+    if "dt" in cfg and not (math.isfinite(cfg["dt"]) and cfg["dt"] > 0):
+        raise UsageError(f"dt must be a positive finite number, got {cfg['dt']}")
     if "init_noise" in cfg and cfg["init_noise"] not in INIT_NOISE_CHOICES:
         raise UsageError(
             f"init_noise must be one of {', '.join(INIT_NOISE_CHOICES)}, got {cfg['init_noise']}"
