@@ -184,6 +184,7 @@ def test_a_run_stored_before_the_new_columns_resumes_with_them_empty(tmp_path):
         writer = csv.DictWriter(f, LEGACY_COLUMNS, extrasaction="ignore", lineterminator="\n")
         writer.writeheader()
         writer.writerows(rows)
+    (path.parent / "done").write_text("1 iterations\n")  # as runs of that time recorded it
     res = dldsctl(*args, "--steps", "1000")
     assert res.returncode == 0, res.stderr
     with open(path, newline="") as f:

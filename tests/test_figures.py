@@ -30,6 +30,9 @@ def write_run(
     profile: str = "lite",
 ) -> Path:
     cfg = resolve_config(algo, task, seed, 5000 * len(success), overrides or {}, experiment=profile)
+    # the keys the profile's committed runs were made with (its `defaults`), not naming it
+    baseline = yaml.safe_load(SPEC.read_text())["profiles"].get(profile, {}).get("defaults", {})
+    cfg.update({k: v for k, v in baseline.items() if k in cfg})
     d = RunAddress.of(cfg).path(results)
     d.mkdir(parents=True)
     store.write_config(d, cfg)
@@ -40,6 +43,7 @@ def write_run(
             env_steps=5000 * i,
             episodes=50 * i,
             success_rate=s,
+            final_success_rate=s,
             average_return=100 * s,
             average_discounted_return=50 * s,
             eval_success_rate=s if i == len(success) else "",
@@ -48,6 +52,8 @@ def write_run(
             entropy=1.0,
             approx_kl=0.0,
             clip_fraction=0.0,
+            action_std=1.0,
+            optimizer_steps=320 * i,
             wall_time_s=i,
             env_steps_per_s=1000.0,
         )

@@ -163,7 +163,9 @@ def test_resume_holds_exactly_the_rows_its_checkpoint_covers(finished, tmp_path)
     assert not (short / "done").exists()
 
 
-def test_plot_table_and_status_name_the_runs_whose_cells_are_nan(tmp_path):
+def test_plot_table_and_status_name_the_finished_runs_whose_cells_are_nan(tmp_path):
+    """A finished run with a NaN training cell and an empty scheduled evaluation is damaged:
+    each reader names its file, the row and the column in one warning and leaves it out."""
     from test_figures import SPEC, write_run
 
     for seed in (0, 1):
@@ -175,16 +177,16 @@ def test_plot_table_and_status_name_the_runs_whose_cells_are_nan(tmp_path):
     cells[6] = ""  # its (final, scheduled) evaluation
     hole.write_text("\n".join([*rows[:3], ",".join(cells)]) + "\n")
     common = ("--results", str(tmp_path), "--spec", str(SPEC))
-    for args, column in (
-        (("plot", "fig2", "--out", str(tmp_path / "f"), *common), "success_rate"),
-        (("table", "fig2", "--out", str(tmp_path / "f"), *common), "eval_success_rate"),
-        (("status", "fig2", *common), "success_rate"),
+    for args in (
+        ("plot", "fig2", "--out", str(tmp_path / "f"), *common),
+        ("table", "fig2", "--out", str(tmp_path / "f"), *common),
+        ("status", "fig2", *common),
     ):
         res = dldsctl(*args)
         assert res.returncode == 0, res.stderr
         warning = [ln for ln in res.stderr.splitlines() if "warning" in ln]
-        assert len(warning) == 1 and str(hole) in warning[0] and column in warning[0]
-        assert "iteration(s) 3" in warning[0]
+        assert len(warning) == 1 and str(hole) in warning[0], res.stderr
+        assert "row 3: success_rate is nan" in warning[0] and "left out" in warning[0]
 
 
 # -- 4 ---------------------------------------------------------------------------------------

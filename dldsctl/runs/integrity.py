@@ -20,9 +20,17 @@ import math
 import re
 from pathlib import Path
 
-#: The columns that may be empty in a row: the periodic evaluation's, and (in a file of the
-#: older 18 columns) those added since.
-OPTIONAL_COLUMNS = {"eval_success_rate", "eval_return"}
+#: The columns that may be empty in a row: the periodic evaluation's, the clock's (they
+#: measure, they are no result), and (in a file of the older 18 columns) those added since.
+OPTIONAL_COLUMNS = {
+    "eval_success_rate",
+    "eval_return",
+    "wall_time_s",
+    "env_steps_per_s",
+    "env_time_s",
+    "inference_time_s",
+    "update_time_s",
+}
 INTEGER_COLUMNS = {"iteration", "env_steps", "episodes", "optimizer_steps"}
 
 
