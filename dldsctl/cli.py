@@ -579,6 +579,16 @@ def reproduce(
 
     job_list = [executor.Job(cfg, d, tensorboard) for cfg, d in runs]
     outcomes = _execute(job_list, jobs, backend, scheduler, shared_results)
+    locked = {o.name for o in outcomes if o.status == "locked"}
+    if locked:
+        # another process makes them: a figure now would lack them, so say who and stop
+        console.print(executor.summary_table(outcomes))
+        first = next(j for j in job_list if j.name in locked)
+        raise UsageError(
+            f"{len(locked)} run(s) of {fig} ({profile}) are being made by another process "
+            f"({store.RunLock(first.directory).holder()}); run `dldsctl reproduce {fig} "
+            f"--profile {profile}` again once it has finished, to draw the figure"
+        )
     _print_drawing(draw(figure, profile, results, results / "figures"))
     _finish(outcomes)
 

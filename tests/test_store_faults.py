@@ -234,3 +234,29 @@ def test_a_spec_with_a_duplicate_figure_or_absurd_seeds_is_one_line(tmp_path):
         path.write_text(text)
         res = dldsctl("status", "a", "--spec", str(path), "--results", str(tmp_path))
         assert res.returncode == 2 and word in res.stderr, res.stderr
+
+
+def test_a_second_reproduce_names_what_the_first_is_making_and_draws_nothing(
+    two_iterations, tmp_path
+):
+    import os
+
+    import yaml
+
+    from dldsctl.runs import store
+
+    results = tmp_path / "results"
+    shutil.copytree(two_iterations / "results", results)
+    spec = yaml.safe_load((two_iterations / "spec.yaml").read_text())
+    spec["profiles"]["tiny"]["steps"] = 1500  # the run needs extending: it is to do
+    path = tmp_path / "spec.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    lock = store.RunLock(next(results.rglob("seed-0")))
+    assert lock.acquire()  # the first reproduce, making the run
+    try:
+        res = dldsctl("reproduce", "one", "--spec", str(path), "--results", str(results))
+    finally:
+        lock.release()
+    assert res.returncode == 2
+    assert f"being made by another process (pid {os.getpid()})" in res.stderr
+    assert not (results / "figures").exists()
