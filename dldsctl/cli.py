@@ -6,7 +6,9 @@ answer at once instead of after torch, MuJoCo and matplotlib have loaded (second
 
 from __future__ import annotations
 
+import errno
 import inspect
+import io
 import logging
 import os
 import re
@@ -22,7 +24,7 @@ from rich.table import Table
 
 from dldsctl.errors import Interrupted, UsageError
 from dldsctl.figures import DEFAULT_FILE
-from dldsctl.files import ensure_writable_dir
+from dldsctl.files import ensure_writable_dir, write_atomic
 
 
 class _Group(typer.core.TyperGroup):
@@ -45,6 +47,28 @@ class _Group(typer.core.TyperGroup):
         except KeyboardInterrupt:
             _one_line("interrupted", "stopped:")
             raise typer.Exit(130) from None
+        except OSError as exc:
+            if exc.errno not in _MACHINE_ERRNOS:
+                raise
+            where = f"{exc.filename}: " if exc.filename else ""
+            _one_line(f"{where}{exc.strerror} (nothing was left half-written)")
+            raise typer.Exit(1) from None
+        except MemoryError:
+            _one_line("out of memory (a smaller batch_size or hidden_sizes needs less)")
+            raise typer.Exit(1) from None
+
+
+#: What the machine (not the input) refuses: a full disk or quota, a read-only folder or one
+#: without permission, too many open files.
+_MACHINE_ERRNOS = {
+    errno.ENOSPC,
+    errno.EDQUOT,
+    errno.EROFS,
+    errno.EACCES,
+    errno.EPERM,
+    errno.EMFILE,
+    errno.ENFILE,
+}
 
 
 err_console = Console(stderr=True)
@@ -128,7 +152,9 @@ def demo(
     if out.suffix == ".npy" and episodes == 1:
         (one,) = record_expert(name, seed, 1, max_steps, stop_at_success)
         successes, rows = [one.success_step], len(one.positions)
-        np.save(out, one.positions)
+        buffer = io.BytesIO()
+        np.save(buffer, one.positions)
+        write_atomic(out, buffer.getvalue())
     else:
         out = out.with_suffix(".npz")
         demos = record_demos(name, seed, episodes, max_steps, goals=goals)

@@ -260,3 +260,34 @@ def test_a_second_reproduce_names_what_the_first_is_making_and_draws_nothing(
     assert res.returncode == 2
     assert f"being made by another process (pid {os.getpid()})" in res.stderr
     assert not (results / "figures").exists()
+
+
+def test_a_full_disk_is_one_line_and_keeps_the_older_file(two_iterations, tmp_path, monkeypatch):
+    """Every write dldsctl makes goes through a temporary file and a rename: when the disk is
+    full (here: fsync fails as on a full filesystem), `table` exits 1 with one line, the older
+    table is whole and no temporary file is left."""
+    import errno
+    import os
+
+    from typer.testing import CliRunner
+
+    from dldsctl import files
+    from dldsctl.cli import app
+
+    out = tmp_path / "figures"
+    out.mkdir()
+    (out / "one-tiny-table.md").write_text("the older table\n")
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(files.os, "fsync", full)
+    spec = str(two_iterations / "spec.yaml")
+    results = str(two_iterations / "results")
+    res = CliRunner().invoke(
+        app, ["table", "one", "--spec", spec, "--results", results, "--out", str(out)]
+    )
+    assert res.exit_code == 1, res.output
+    assert "No space left on device" in res.output
+    assert (out / "one-tiny-table.md").read_text() == "the older table\n"
+    assert sorted(p.name for p in out.iterdir()) == ["one-tiny-table.md"]

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import csv
+import io
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -12,7 +15,7 @@ from dldsctl.errors import UsageError
 from dldsctl.figures import aggregate as res
 from dldsctl.figures.plots import plot_figure
 from dldsctl.figures.spec import Figure, Variant
-from dldsctl.files import ensure_writable_dir
+from dldsctl.files import ensure_writable_dir, write_atomic
 from dldsctl.runs import store
 from dldsctl.runs.address import RunAddress
 
@@ -24,6 +27,15 @@ class FigureRun:
     variant: Variant
     address: RunAddress
     directory: Path
+
+
+@contextmanager
+def _atomic_csv(path: Path) -> Iterator[io.StringIO]:
+    """A text buffer that becomes ``path`` atomically when the block ends without error (an
+    older file stays whole when writing fails)."""
+    buffer = io.StringIO(newline="")
+    yield buffer
+    write_atomic(path, buffer.getvalue().encode())
 
 
 def runs_of(figure: Figure, profile: str, results: Path) -> list[FigureRun]:
@@ -108,7 +120,7 @@ def draw(figure: Figure, profile: str, results: Path, out: Path) -> Drawing:
     stem = out / f"{figure.name}-{profile}"
     paths = plot_figure(figure.title, figure.metric, panels, stem)
     sidecar = stem.with_suffix(".csv")
-    with open(sidecar, "w", newline="") as f:
+    with _atomic_csv(sidecar) as f:
         w = csv.writer(f)
         w.writerow(
             [
@@ -233,8 +245,8 @@ def tabulate(figure: Figure, profile: str, results: Path, out: Path) -> Tabulati
     folder = ensure_writable_dir(out, "output directory ")
     stem = folder / f"{figure.name}-{profile}-table"
     markdown, table = stem.with_suffix(".md"), stem.with_suffix(".csv")
-    markdown.write_text(text + "\n")
-    with open(table, "w", newline="") as f:
+    write_atomic(markdown, (text + "\n").encode())
+    with _atomic_csv(table) as f:
         w = csv.DictWriter(f, fieldnames=TABLE_COLUMNS, restval="")
         w.writeheader()
         w.writerows(rows)
@@ -376,8 +388,8 @@ def tabulate_aggregate(figure: Figure, profile: str, results: Path, out: Path) -
     folder = ensure_writable_dir(out, "output directory ")
     stem = folder / f"{figure.name}-{profile}-aggregate"
     markdown, table = stem.with_suffix(".md"), stem.with_suffix(".csv")
-    markdown.write_text(text + "\n")
-    with open(table, "w", newline="") as f:
+    write_atomic(markdown, (text + "\n").encode())
+    with _atomic_csv(table) as f:
         w = csv.DictWriter(f, fieldnames=AGGREGATE_COLUMNS)
         w.writeheader()
         w.writerows(rows)
@@ -386,7 +398,7 @@ def tabulate_aggregate(figure: Figure, profile: str, results: Path, out: Path) -
         scores, profile_stem, f"{figure.title}: performance profiles ({profile})"
     )
     profile_csv = profile_stem.with_suffix(".csv")
-    with open(profile_csv, "w", newline="") as f:
+    with _atomic_csv(profile_csv) as f:
         w = csv.writer(f)
         w.writerow(["measure", "variant", "tau", "fraction", "low", "high"])
         w.writerows(profile_rows)
