@@ -120,7 +120,10 @@ def demo(
     ] = 0,
     episodes: Annotated[int, typer.Option(min=1, help="Episodes to record.")] = 1,
     max_steps: Annotated[
-        int, typer.Option(min=1, help="Steps per episode (training needs episode_length, 100).")
+        int,
+        typer.Option(
+            min=1, max=500, help="Steps per episode, at most Metaworld's 500 (training: 100)."
+        ),
     ] = 100,
     stop_at_success: Annotated[
         bool, typer.Option(help="A .npy path ends at the expert's first success.")
@@ -762,6 +765,8 @@ def render(
     require_checkpoint(run_dir)  # before torch and MuJoCo load
     from dldsctl.runs.render import render_run
 
+    if out.is_dir() or out.suffix.lower() != ".gif":
+        raise UsageError(f"--out {out}: name a .gif file to write")
     ensure_writable_dir(out.parent, "output directory ")
     n, successes = render_run(run_dir, episodes, out, every)
     console.print(f"wrote {out}: {n} frames, success per episode: {successes}")

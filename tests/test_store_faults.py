@@ -291,3 +291,32 @@ def test_a_full_disk_is_one_line_and_keeps_the_older_file(two_iterations, tmp_pa
     assert "No space left on device" in res.output
     assert (out / "one-tiny-table.md").read_text() == "the older table\n"
     assert sorted(p.name for p in out.iterdir()) == ["one-tiny-table.md"]
+
+
+def test_bad_files_and_options_are_one_line_not_a_traceback(finished, tmp_path):
+    import numpy as np
+
+    run = _copy_of(finished, tmp_path)
+    bare = tmp_path / "bare"
+    bare.mkdir()
+    torch.save(torch.zeros(3), bare / "checkpoint.pt")
+    empty = tmp_path / "empty.npz"
+    np.savez(empty, hand=np.zeros((0, 101, 3)), obs=np.zeros((0, 101, 39)))
+    cases = [
+        ["render", str(run), "--out", str(tmp_path)],
+        ["render", str(run), "--out", str(tmp_path / "x.mp4")],
+        ["demo", "--task", "reach", "--max-steps", "600", "--out", str(tmp_path / "d.npy")],
+        ["convert-checkpoint", str(bare)],
+        ["extract", str(empty), "--out", str(tmp_path / "fit")],
+    ]
+    for args in cases:
+        res = dldsctl(*args)
+        assert res.returncode == 2, (args, res.stderr)
+        assert res.stderr.count("\n") == 1 and "Traceback" not in res.stderr, (args, res.stderr)
+    # a partial run whose metrics.csv is not UTF-8 is refused on resume, in one line
+    (run / "done").unlink()
+    csv_path = run / "metrics.csv"
+    csv_path.write_bytes(csv_path.read_bytes().replace(b"0.", b"\xff.", 1))
+    args = ["run", "--algo", "ppo", "--task", "reach", "--steps", "1000", *TINY]
+    res = dldsctl(*args, "--results", str(tmp_path))
+    assert res.returncode == 2 and "not UTF-8" in res.stderr and "Traceback" not in res.stderr

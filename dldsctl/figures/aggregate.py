@@ -211,6 +211,10 @@ def run_summary(directory: Path, expected: dict | None = None) -> dict:
             rate = float(frame["env_steps_per_s"].tail(5).mean())
             out["eta_s"] = remaining / rate if rate > 0 else None
     if state == "failed":
-        lines = [ln for ln in (directory / "error.log").read_text().splitlines() if ln.strip()]
+        try:
+            text = (directory / "error.log").read_text(errors="replace")
+        except OSError as exc:
+            text = f"error.log cannot be read ({exc.strerror})"
+        lines = [ln for ln in text.splitlines() if ln.strip()]
         out["error"] = lines[-1] if lines else "failed"
     return out

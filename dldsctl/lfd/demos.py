@@ -213,6 +213,8 @@ def load_trajectories(path: Path) -> list[np.ndarray]:
         if hand is not None:
             if hand.ndim != 3 or not np.issubdtype(hand.dtype, np.number):
                 raise UsageError(f"{path}: hand must be (episodes, T, m), got {hand.shape}")
+            if hand.shape[0] == 0:
+                raise UsageError(f"{path}: holds no episode (hand is {hand.shape})")
             return [_checked(path, h.astype(np.float64)) for h in hand]
     return [load_demo(path)]
 

@@ -157,8 +157,9 @@ def convert(directory: Path) -> bool:
         load(directory)
         return False
     except CheckpointError:
-        if not (_unsafe_globals(path) or set()) <= _OLD_FORMAT_GLOBALS:
-            raise
+        unsafe = _unsafe_globals(path)
+        if not unsafe or not unsafe <= _OLD_FORMAT_GLOBALS:
+            raise  # damaged, not a checkpoint, or holding other objects: refused as load says
     with torch.serialization.safe_globals(_NUMPY_ARRAY_GLOBALS):
         try:
             state = torch.load(path, weights_only=True, map_location="cpu")

@@ -55,6 +55,10 @@ def connect(address: str | None, timeout: float = CONNECT_TIMEOUT):
             f"cannot connect to the dask scheduler at {address} within {timeout:g} s "
             f"({type(exc).__name__})"
         ) from None
+    except Exception as exc:  # noqa: BLE001 - a service that speaks another protocol
+        raise UsageError(
+            f"{address} does not answer as a dask scheduler ({type(exc).__name__})"
+        ) from None
 
 
 def _publish(key: str) -> Callable[[dict[str, Any]], None]:

@@ -90,24 +90,34 @@ def metrics_problem(path: Path, columns: list[str], legacy: list[str]) -> tuple[
         if len(row) != len(header):
             return number - 1, f"{where} has {len(row)} fields, not {len(header)}"
         cells = dict(zip(header, row, strict=True))
-        for column, cell in cells.items():
-            if cell == "" and (column in OPTIONAL_COLUMNS or column in newer):
-                continue
-            try:
-                value = float(cell)
-            except ValueError:
-                return number - 1, f"{where}: {column} is '{cell[:20]}', not a number"
-            if not math.isfinite(value) and column not in ("policy_loss", "value_loss"):
-                return number - 1, f"{where}: {column} is {cell}"
-            if column in INTEGER_COLUMNS and value != int(value):
-                return number - 1, f"{where}: {column} is {cell}, not a whole number"
-        if int(float(cells["iteration"])) != number:
-            return number - 1, f"{where} is iteration {cells['iteration']}, not {number}"
+        reason = row_problem(cells, number, newer)
+        if reason:
+            return number - 1, f"{where}: {reason}"
         steps = int(float(cells["env_steps"]))
         if steps <= last_steps:
             return number - 1, f"{where}: env_steps {steps} does not increase"
         last_steps = steps
     return len(rows), ""
+
+
+def row_problem(cells: dict[str, str], number: int, newer: set[str]) -> str:
+    """What is wrong with row ``number`` of a metrics file ("" if nothing): a cell that is not
+    a finite number where one is written, a fractional count, another iteration number.
+    ``newer``: columns the file's header predates (their cells may be empty)."""
+    for column, cell in cells.items():
+        if cell == "" and (column in OPTIONAL_COLUMNS or column in newer):
+            continue
+        try:
+            value = float(cell)
+        except ValueError:
+            return f"{column} is '{cell[:20]}', not a number"
+        if not math.isfinite(value):
+            return f"{column} is {cell}"
+        if column in INTEGER_COLUMNS and value != int(value):
+            return f"{column} is {cell}, not a whole number"
+    if int(float(cells["iteration"])) != number:
+        return f"it is iteration {cells['iteration']}, not {number}"
+    return ""
 
 
 def problem(directory: Path, columns: list[str], legacy: list[str]) -> str:

@@ -140,15 +140,25 @@ def rows_to_resume(directory: Path, iteration: int) -> list[dict[str, str]]:
     fix = f"cannot resume the run (delete {directory} to start it over)"
     if not path.is_file():
         raise StoreError(f"{path}: missing, but checkpoint.pt covers {iteration} iterations; {fix}")
-    text = path.read_text()
+    from dldsctl.runs.integrity import row_problem
+
+    try:
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise StoreError(f"{path}: not UTF-8 text (byte {exc.start}); {fix}") from None
     lines = text.split("\n")
     lines.pop()  # the empty string after the final newline, or a torn last row
-    if not lines or lines[0].split(",") not in (METRIC_COLUMNS, LEGACY_COLUMNS):
+    header = lines[0].split(",") if lines else []
+    if header not in (METRIC_COLUMNS, LEGACY_COLUMNS):
         raise StoreError(f"{path}: not a dldsctl metrics file (its header differs); {fix}")
+    newer = set(METRIC_COLUMNS) - set(LEGACY_COLUMNS) if header == LEGACY_COLUMNS else set()
     rows = list(csv.DictReader(io.StringIO("\n".join(lines) + "\n")))
     for number, row in enumerate(rows[:iteration], start=1):
         if None in row.values() or None in row or row["iteration"] != str(number):
             raise StoreError(f"{path}: row {number} is damaged; {fix}")
+        reason = row_problem(row, number, newer)
+        if reason:
+            raise StoreError(f"{path}: row {number}: {reason}; {fix}")
     if len(rows) < iteration:
         raise StoreError(
             f"{path}: holds {len(rows)} complete row(s), but checkpoint.pt covers {iteration} "
