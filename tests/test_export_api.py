@@ -9,7 +9,7 @@ import textwrap
 
 import numpy as np
 import pytest
-from helpers import TINY, dldsctl
+from helpers import dldsctl
 
 import dldsctl as api
 from dldsctl.errors import UsageError
@@ -18,12 +18,18 @@ from dldsctl.training.algos import REGISTRY
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
-    """One tiny finished run of every built-in algorithm (one iteration of 500 env steps)."""
+    """One tiny finished run of every built-in algorithm (one iteration of 500 env steps),
+    made in this process as a worker makes it."""
+    from dldsctl.runs.address import RunAddress
+    from dldsctl.runs.config import resolve_config
+    from dldsctl.runs.executor import run_job
+
     results = tmp_path_factory.mktemp("store")
+    small = {"batch_size": 500, "num_envs": 5, "eval_episodes": 2, "eval_every": 1}
     for algo in REGISTRY:
-        args = ["run", "--algo", algo, "--task", "reach", "--steps", "500", *TINY]
-        res = dldsctl(*args, "--results", str(results))
-        assert res.returncode == 0, res.stderr
+        cfg = resolve_config(algo, "reach-v3", 0, 500, small)
+        outcome = run_job(cfg, RunAddress.of(cfg).path(results))
+        assert outcome.status == "done", outcome.message
     return results
 
 
@@ -45,33 +51,43 @@ def _observations(run) -> tuple[np.ndarray, np.ndarray]:
 
 @pytest.mark.slow
 def test_an_exported_policy_acts_as_the_tool_does_for_every_algorithm(trained, tmp_path):
+    """`dldsctl export` for one algorithm; every algorithm's file loaded by a process that
+    imports torch and numpy only, whose actions on 100 real observations equal the tool's."""
+    from dldsctl.runs.export import export_run
+
     store = api.open_store(trained)
     assert {r.algo for r in store} == set(REGISTRY)
-    for run in store:
-        out = tmp_path / f"{run.algo}.pt"
-        res = dldsctl("export", str(run.path), "--out", str(out))
-        assert res.returncode == 0, res.stderr
+    runs = list(store)
+    res = dldsctl("export", str(runs[0].path), "--out", str(tmp_path / f"{runs[0].algo}.pt"))
+    assert res.returncode == 0, res.stderr
+    expected = {}
+    for run in runs[1:]:
+        export_run(run.path, tmp_path / f"{run.algo}.pt")
+    for run in runs:
         obs, steps = _observations(run)
-        np.save(tmp_path / "obs.npy", obs)
-        np.save(tmp_path / "steps.npy", steps)
-        script = textwrap.dedent(
-            f"""
-            import sys, numpy as np, torch
-            policy = torch.jit.load({str(out)!r})
-            obs = torch.from_numpy(np.load({str(tmp_path / "obs.npy")!r}))
-            steps = torch.from_numpy(np.load({str(tmp_path / "steps.npy")!r}))
-            with torch.no_grad():
-                actions = policy(obs, steps)
-            np.save({str(tmp_path / "exported.npy")!r}, actions.numpy())
-            assert not any(m.startswith("dldsctl") for m in sys.modules), "dldsctl imported"
-            print(int(policy.rollout))
-            """
-        )
-        loaded = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
-        assert loaded.returncode == 0, loaded.stderr
-        assert int(loaded.stdout) == run.config.get("rollout", 1)
-        exported = np.load(tmp_path / "exported.npy")
-        assert np.array_equal(exported, run.policy(obs, steps)), run.algo
+        np.save(tmp_path / f"{run.algo}-obs.npy", obs)
+        np.save(tmp_path / f"{run.algo}-steps.npy", steps)
+        expected[run.algo] = (run.policy(obs, steps), run.config.get("rollout", 1))
+    script = textwrap.dedent(
+        f"""
+        import sys, numpy as np, torch
+        folder = {str(tmp_path)!r}
+        for algo in {sorted(expected)!r}:
+            policy = torch.jit.load(f"{{folder}}/{{algo}}.pt")
+            obs = torch.from_numpy(np.load(f"{{folder}}/{{algo}}-obs.npy"))
+            steps = torch.from_numpy(np.load(f"{{folder}}/{{algo}}-steps.npy"))
+            np.save(f"{{folder}}/{{algo}}-exported.npy", policy(obs, steps).numpy())
+            print(algo, int(policy.rollout))
+        assert not any(m.startswith("dldsctl") for m in sys.modules), "dldsctl imported"
+        """
+    )
+    loaded = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert loaded.returncode == 0, loaded.stderr
+    rollouts = dict(line.split() for line in loaded.stdout.split("\n") if line)
+    for algo, (actions, rollout) in expected.items():
+        assert int(rollouts[algo]) == rollout, algo
+        exported = np.load(tmp_path / f"{algo}-exported.npy")
+        assert np.array_equal(exported, actions), algo
 
 
 def test_export_refuses_bad_input_in_one_line(trained, tmp_path):
