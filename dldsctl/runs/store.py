@@ -258,18 +258,18 @@ class RunLock:
 RUN_DEPTH = 4
 
 
+#: The files of a run directory that dldsctl writes (beside its checkpoint).
+WRITTEN_FILES = ("config.yaml", "metrics.csv", "done", "error.log", "demos.npz", "demos.json")
+
+
 def refuse_linked_run(directory: Path) -> None:
     """LinkError where the run directory or a folder of the store above it (up to the root,
     which may be a link) is a symbolic link, or where a file of the run is one."""
     for folder in [directory, *list(directory.parents)[: RUN_DEPTH - 1]]:
         refuse_link(folder)
     if directory.is_dir():
-        for name in (*RUN_FILES, CHECKPOINT_FILE):
+        for name in (*WRITTEN_FILES, CHECKPOINT_FILE):
             refuse_link(directory / name)
-
-
-#: The files of a run directory that dldsctl writes.
-RUN_FILES = ("config.yaml", "metrics.csv", "done", "error.log", "demos.npz", "demos.json")
 
 
 def held_message(directory: Path) -> str:
