@@ -13,9 +13,9 @@ from dldsctl.runs.config import resolve_config
 from dldsctl.toolchain import compiler_available
 from dldsctl.training.cloning import CloningData
 from dldsctl.training.compiled import CompiledMinibatchStep
+from dldsctl.training.policies.build import build_policy
 from dldsctl.training.ppo import Batch, DemoTerm, LossSettings, make_optimizer, ppo_update
 from dldsctl.training.settings import PPOSettings
-from dldsctl.training.trainer import build_policy
 
 needs_compiler = pytest.mark.skipif(not compiler_available(), reason="no C++ compiler")
 

@@ -35,10 +35,10 @@ def trained(tmp_path_factory):
 
 def _observations(run) -> tuple[np.ndarray, np.ndarray]:
     """100 real observations and their episode steps: the run's own deterministic episode."""
-    from dldsctl.env.metaworld import EnvBatch
+    from dldsctl.env.metaworld import EnvBatch, Stream
 
     policy = run.policy
-    envs = EnvBatch("reach-v3", 1, 7, stream=3)
+    envs = EnvBatch("reach-v3", 1, 7, stream=Stream.EVALUATE)
     obs, rows, steps = envs.reset(0), [], []
     for t in range(100):
         rows.append(obs[0].copy())

@@ -12,7 +12,8 @@ import yaml
 
 from dldsctl.figures import DEFAULT_FILE
 from dldsctl.figures.spec import expand, load, resolve_figure
-from dldsctl.training.trainer import Trainer, build_policy
+from dldsctl.training.policies.build import build_policy
+from dldsctl.training.trainer import Trainer
 
 PROFILES = list(yaml.safe_load(DEFAULT_FILE.read_text())["profiles"])
 

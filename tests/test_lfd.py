@@ -10,18 +10,19 @@ import torch
 import yaml
 from helpers import TINY, TINY_PPO, dldsctl, metrics_without_clock, tiny_run
 
-from dldsctl.env.metaworld import HAND, POSITIONS, EnvBatch
+from dldsctl.env.metaworld import HAND, POSITIONS, EnvBatch, Stream
 from dldsctl.errors import UsageError
-from dldsctl.lfd.demos import DEMO_STREAM, DemoSet, record_demos, spread_variations
+from dldsctl.lfd.demos import DemoSet, record_demos, spread_variations
 from dldsctl.lfd.fitting import extract
-from dldsctl.lfd.seeding import fit_demo_units, seed_units
-from dldsctl.lfd.selection import Score, best, score, selection_envs
 from dldsctl.runs.config import resolve_config
 from dldsctl.runs.store import read_config
 from dldsctl.training.cloning import clone, cloning_data, scaling, shifted
+from dldsctl.training.policies.build import build_policy
 from dldsctl.training.ppo import DemoTerm
 from dldsctl.training.sampler import RunningNorm, collect_round
-from dldsctl.training.trainer import Trainer, build_policy
+from dldsctl.training.seeding import fit_demo_units, seed_units
+from dldsctl.training.selection import Score, best, score, selection_envs
+from dldsctl.training.trainer import Trainer
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +41,7 @@ def test_demos_hold_what_rl_needs_on_goal_variations_that_cover_the_task(assembl
     starts = d.obs[:, 0, 36:39]  # each demo's goal (assembly varies the peg, not the nut)
     assert len({tuple(p) for p in starts.round(6)}) == 10
     drawn = record_demos("assembly-v3", seed=0, episodes=10, steps=1, goals="random")
-    stream = EnvBatch("assembly-v3", 1, 0, stream=DEMO_STREAM)
+    stream = EnvBatch("assembly-v3", 1, 0, stream=Stream.DEMOS)
     np.testing.assert_array_equal(drawn.obs[3, 0], stream.reset(3)[0])  # the stream's draws
     every = np.stack([stream.reset(0, [j])[0, 36:39] for j in range(len(stream.tasks))])
 
@@ -115,7 +116,7 @@ def test_a_cloned_dlds_policy_does_what_the_expert_does(assembly_demos):
     before = rms()
     clone(policy, data, norm, epochs=50, shift=0.0, seed=0)
     assert before > 0.5 and rms() < 0.15
-    envs = EnvBatch("assembly-v3", 10, 0, stream=1)
+    envs = EnvBatch("assembly-v3", 10, 0, stream=Stream.EVALUATION)
     rnd = collect_round(envs, policy, norm, 0, 100, 0.99, deterministic=True, update_norm=False)
     assert rnd.success.mean() >= 0.7
 

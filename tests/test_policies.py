@@ -18,10 +18,11 @@ from dldsctl.training.policies.base import (
     mlp,
     step_log_probs,
 )
+from dldsctl.training.policies.build import build_policy
 from dldsctl.training.policies.dlds import GOAL_SCALE, unit_index
 from dldsctl.training.ppo import Batch, LossSettings, make_optimizer, ppo_update
 from dldsctl.training.settings import PPOSettings
-from dldsctl.training.trainer import Trainer, build_policy
+from dldsctl.training.trainer import Trainer
 
 
 def policy_for(algo: str, **overrides):

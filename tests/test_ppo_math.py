@@ -5,9 +5,9 @@ import torch
 
 from dldsctl.env.metaworld import EnvBatch
 from dldsctl.runs.config import resolve_config
+from dldsctl.training.policies.build import build_policy
 from dldsctl.training.ppo import Batch, decision_advantages
 from dldsctl.training.sampler import Round, collect_round
-from dldsctl.training.trainer import build_policy
 
 
 def test_gae_over_decisions_with_a_truncated_last_decision():

@@ -14,6 +14,7 @@ from __future__ import annotations
 import functools
 import logging
 from dataclasses import dataclass
+from enum import IntEnum
 
 import numpy as np
 
@@ -111,6 +112,18 @@ def _benchmark(task: str, seed: int):
     return metaworld.MT1(task, seed=seed)
 
 
+class Stream(IntEnum):
+    """The env streams of one seed: each use of envs draws its goal variations and env seeds
+    from its own, so that no use shifts another's draws."""
+
+    TRAINING = 0
+    EVALUATION = 1  # the periodic evaluation of a run
+    DEMOS = 2  # recorded demos and the expert's reference returns
+    EVALUATE = 3  # ``dldsctl evaluate``
+    SELECTION = 4  # the selection episodes of cloned candidates
+    RENDER = 5  # ``dldsctl render``
+
+
 class EnvBatch:
     """``num_envs`` Metaworld envs of one task, stepped together, reset together.
 
@@ -126,7 +139,7 @@ class EnvBatch:
         task: str,
         num_envs: int,
         seed: int,
-        stream: int = 0,
+        stream: Stream = Stream.TRAINING,
         render_size: int | None = None,
         env: str = "fast",
         goal: int | None = None,
@@ -148,9 +161,9 @@ class EnvBatch:
             )
         self.envs = [cls(**kwargs) for _ in range(num_envs)]
         for i, env in enumerate(self.envs):
-            env.seed(seed * 10_007 + i + 1_000_003 * stream)
+            env.seed(seed * 10_007 + i + 1_000_003 * int(stream))
         self.seed = seed
-        self.stream = stream
+        self.stream = int(stream)
         self.num_envs = num_envs
         self.goal = goal
 

@@ -12,14 +12,12 @@ from typing import Any
 
 import numpy as np
 
-from dldsctl.env.metaworld import ACTION_DIM, HAND, OBS_DIM, EnvBatch, expert_policy
+from dldsctl.env.metaworld import ACTION_DIM, HAND, OBS_DIM, EnvBatch, Stream, expert_policy
 from dldsctl.errors import UsageError
 from dldsctl.files import write_atomic
-from dldsctl.runs.config import DEMO_GOAL_CHOICES
 
-#: The EnvBatch stream of demos drawn at random (``goals="random"``, ``record_expert``);
-#: training draws its goal variations from stream 0 and evaluation from stream 1.
-DEMO_STREAM = 2
+#: How recorded demos pick their goal variations (``demo_goals``, ``dldsctl demo --goals``).
+DEMO_GOAL_CHOICES = ("spread", "random")
 
 
 @dataclass
@@ -103,7 +101,7 @@ def record_expert(
     The hand position of the reset state is the first row, so a demo of s steps has s + 1 rows.
     """
     policy = expert_policy(task)
-    envs = EnvBatch(task, num_envs=1, seed=seed, stream=DEMO_STREAM)
+    envs = EnvBatch(task, num_envs=1, seed=seed, stream=Stream.DEMOS)
     demos = []
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the experts warn about their own clipped gains
@@ -136,12 +134,12 @@ def record_demos(
 ) -> DemoSet:
     """``episodes`` expert episodes of exactly ``steps`` steps (no stop at success) on the goal
     variations of MT1 seed ``seed``: ``goals="spread"`` picks variations that cover the 50
-    (``spread_variations``), ``"random"`` draws each from the demo stream (``DEMO_STREAM``)."""
+    (``spread_variations``), ``"random"`` draws each from the demo stream (``Stream.DEMOS``)."""
     if goals not in DEMO_GOAL_CHOICES:
         choices = ", ".join(DEMO_GOAL_CHOICES)
         raise UsageError(f"demo goals must be one of {choices}, got '{goals}'")
     policy = expert_policy(task)
-    envs = EnvBatch(task, num_envs=1, seed=seed, stream=DEMO_STREAM, env=env)
+    envs = EnvBatch(task, num_envs=1, seed=seed, stream=Stream.DEMOS, env=env)
     chosen = spread_variations(envs.goal_vectors(), episodes) if goals == "spread" else None
     parts = []
     with warnings.catch_warnings():

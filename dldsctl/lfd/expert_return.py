@@ -10,8 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dldsctl.env.metaworld import EnvBatch, expert_policy
-from dldsctl.lfd.demos import DEMO_STREAM, expert_episode
+from dldsctl.env.metaworld import EnvBatch, Stream, expert_policy
+from dldsctl.lfd.demos import expert_episode
 
 
 @dataclass(frozen=True)
@@ -31,7 +31,7 @@ def expert_return(
     ``seed`` in ``variations`` (the expert and the env are deterministic there, so one episode
     a variation is its exact return)."""
     policy = expert_policy(task)
-    envs = EnvBatch(task, num_envs=1, seed=seed, stream=DEMO_STREAM)
+    envs = EnvBatch(task, num_envs=1, seed=seed, stream=Stream.DEMOS)
     returns, successes = [], []
     discounts = gamma ** np.arange(episode_length)
     try:

@@ -8,6 +8,7 @@ from typing import Any
 
 from dldsctl.env.metaworld import resolve_task
 from dldsctl.errors import UsageError
+from dldsctl.lfd.demos import DEMO_GOAL_CHOICES
 from dldsctl.runs.address import SEED_LIMIT, check_name
 from dldsctl.toolchain import compiler_available
 from dldsctl.training.algos import (
@@ -71,7 +72,7 @@ BASE_DEFAULTS: dict[str, Any] = {
     "bc_epochs": 400,  # behaviour-cloning epochs over the demos before PPO
     "bc_shift": 0.05,  # metres: cloning moves each demo sample by up to this in x and y
     # policies cloned from different starts; the one that succeeds most in deterministic
-    # selection episodes of their own goes on to PPO (lfd/selection.py)
+    # selection episodes of their own goes on to PPO (training/selection.py)
     "bc_candidates": 4,
     "selection_episodes": 10,  # episodes each clone is scored on
     # whether those episodes sample the clone's actions (at demo_log_std), as training does,
@@ -101,8 +102,6 @@ MINIBATCH_UNIT_CHOICES = ("env-steps", "decisions")
 #: The goal protocols (``goals``).
 GOAL_CHOICES = ("variations", "fixed")
 ENV_CHOICES = ("fast", "stock")
-#: How recorded demos pick their goal variations (``demo_goals``, ``dldsctl demo --goals``).
-DEMO_GOAL_CHOICES = ("spread", "random")
 #: What a demo-seeded run's KL stop ends (``demo_kl_stop``).
 DEMO_KL_STOP_CHOICES = ("update", "actor")
 GRAD_CLIP_CHOICES = ("global", "per-network")

@@ -17,13 +17,15 @@ def render_run(
     # imported here: MuJoCo reads MUJOCO_GL when it is first imported
     from PIL import Image
 
-    from dldsctl.env.metaworld import EnvBatch
+    from dldsctl.env.metaworld import EnvBatch, Stream
     from dldsctl.runs.trained import load_trained
     from dldsctl.training.sampler import deterministic_round
     from dldsctl.training.trainer import goal_of
 
     cfg, policy, norm = load_trained(run_dir)
-    envs = EnvBatch(cfg["task"], 1, cfg["seed"], stream=2, render_size=size, goal=goal_of(cfg))
+    envs = EnvBatch(
+        cfg["task"], 1, cfg["seed"], stream=Stream.RENDER, render_size=size, goal=goal_of(cfg)
+    )
     frames: list[np.ndarray] = []
     successes = []
     for episode in range(episodes):

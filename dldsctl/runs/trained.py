@@ -10,16 +10,13 @@ from typing import Any
 import numpy as np
 import torch
 
-from dldsctl.env.metaworld import OBS_DIM, VARIATIONS, EnvBatch, fixed_goal
+from dldsctl.env.metaworld import OBS_DIM, VARIATIONS, EnvBatch, Stream, fixed_goal
 from dldsctl.runs import checkpoint
 from dldsctl.runs.config import check_config, with_added_keys
 from dldsctl.runs.store import require_checkpoint
 from dldsctl.training.policies.base import KStepPolicy
+from dldsctl.training.policies.build import build_policy
 from dldsctl.training.sampler import RunningNorm, deterministic_round, scored_episodes
-from dldsctl.training.trainer import build_policy
-
-#: Env stream of ``evaluate`` (training uses 0, the periodic evaluation 1, ``render`` 2).
-EVALUATE_STREAM = 3
 
 
 def load_trained(run_dir: Path) -> tuple[dict[str, Any], KStepPolicy, RunningNorm | None]:
@@ -63,9 +60,9 @@ def evaluate_fixed_goal(run_dir: Path, num_envs: int = 10) -> FixedGoalEvaluatio
     are deterministic there) and on the other 49 of its seed's MT1 variations."""
     cfg, policy, norm = load_trained(run_dir)
     goal = fixed_goal(cfg["seed"])
-    own_envs = EnvBatch(cfg["task"], 1, cfg["seed"], stream=EVALUATE_STREAM, env=cfg["env"])
+    own_envs = EnvBatch(cfg["task"], 1, cfg["seed"], stream=Stream.EVALUATE, env=cfg["env"])
     others = [v for v in range(VARIATIONS) if v != goal]
-    envs = EnvBatch(cfg["task"], num_envs, cfg["seed"], stream=EVALUATE_STREAM, env=cfg["env"])
+    envs = EnvBatch(cfg["task"], num_envs, cfg["seed"], stream=Stream.EVALUATE, env=cfg["env"])
     try:
         own = Evaluation(1, *variation_scores(own_envs, policy, norm, cfg, [goal]))
         rest = Evaluation(len(others), *variation_scores(envs, policy, norm, cfg, others))
@@ -95,7 +92,7 @@ def evaluate_run(run_dir: Path, episodes: int, seed: int, num_envs: int = 10) ->
     """``episodes`` deterministic (mean-action) episodes of the run's checkpoint."""
     cfg, policy, norm = load_trained(run_dir)
     envs = EnvBatch(
-        cfg["task"], min(episodes, num_envs), seed, stream=EVALUATE_STREAM, env=cfg["env"]
+        cfg["task"], min(episodes, num_envs), seed, stream=Stream.EVALUATE, env=cfg["env"]
     )
     success, mean_return = scored_episodes(
         envs, policy, norm, episodes, cfg["episode_length"], cfg["gamma"]

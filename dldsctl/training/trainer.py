@@ -18,25 +18,20 @@ from typing import Any
 import numpy as np
 import torch
 
-from dldsctl.env.metaworld import OBS_DIM, EnvBatch, fixed_goal
+from dldsctl.env.metaworld import OBS_DIM, EnvBatch, Stream, fixed_goal
 from dldsctl.errors import DivergedError
 from dldsctl.lfd.demos import DemoSet
-from dldsctl.lfd.seeding import start_from_demos
-from dldsctl.training.algos import get_algorithm
 from dldsctl.training.cloning import cloning_data, scaling
 from dldsctl.training.compiled import CompiledMinibatchStep
 from dldsctl.training.policies.base import KStepPolicy
+from dldsctl.training.policies.build import build_policy
 from dldsctl.training.ppo import Batch, DemoTerm, LossSettings, make_optimizer, ppo_update
 from dldsctl.training.sampler import RunningNorm, collect_round, scored_episodes
+from dldsctl.training.seeding import start_from_demos
 from dldsctl.training.settings import PPOSettings, Schedule
 
 #: The demo term stops once its weight falls below this fraction of demo_coef.
 DEMO_TERM_FLOOR = 1e-3
-
-
-def build_policy(cfg: dict[str, Any]) -> KStepPolicy:
-    torch.manual_seed(cfg["seed"])
-    return get_algorithm(cfg["algo"]).build(cfg, OBS_DIM)
 
 
 def goal_of(cfg: dict[str, Any]) -> int | None:
@@ -48,7 +43,7 @@ class Trainer:
     """Holds the state of one run; ``iteration()`` advances it by one PPO iteration.
 
     ``demos`` (a demo-seeded run, config key ``demos``): a ``fresh`` trainer starts its policy
-    from them (``lfd/seeding.py``; ``demo_report`` says what that did), a restored one needs
+    from them (``training/seeding.py``; ``demo_report`` says what that did), a restored one needs
     them for the demo term. The observation normaliser of such a run is the demos' and stays
     fixed: the cloned actor was fitted to that scaling, and a normaliser that drifts towards
     the states of the first noisy rollouts took a cloned assembly policy from 1.0 to 0.0
@@ -67,7 +62,7 @@ class Trainer:
         self.demo_report: dict[str, Any] | None = None
         if demos is not None and fresh:
             self.policy, self.demo_report = start_from_demos(
-                self.policy, self.norm, demos, self.cloning, cfg, build_policy
+                self.policy, self.norm, demos, self.cloning, cfg
             )
         # the policy PPO starts from, frozen: the anchor term pulls the actor's means back to
         # it (``demo_anchor``); a restored trainer gets its parameters from the checkpoint
@@ -88,7 +83,12 @@ class Trainer:
         )
         self.generator = torch.Generator().manual_seed(cfg["seed"] + 1)
         self.envs = EnvBatch(
-            cfg["task"], cfg["num_envs"], cfg["seed"], stream=0, env=cfg["env"], goal=goal_of(cfg)
+            cfg["task"],
+            cfg["num_envs"],
+            cfg["seed"],
+            stream=Stream.TRAINING,
+            env=cfg["env"],
+            goal=goal_of(cfg),
         )
         self.eval_envs: EnvBatch | None = None
         self.per_step_credit = self.settings.credit == "step" and self.policy.rollout > 1
@@ -264,7 +264,7 @@ class Trainer:
                 cfg["task"],
                 min(episodes, cfg["num_envs"]),
                 cfg["seed"],
-                stream=1,
+                stream=Stream.EVALUATION,
                 env=cfg["env"],
                 goal=goal_of(cfg),
             )

@@ -19,13 +19,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from dldsctl.env.metaworld import EnvBatch
+from dldsctl.env.metaworld import EnvBatch, Stream
 from dldsctl.training.policies.base import KStepPolicy
 from dldsctl.training.sampler import RunningNorm, scored_episodes
-
-#: The EnvBatch stream of the selection episodes (training 0, evaluation 1, demos and render 2,
-#: ``dldsctl evaluate`` 3).
-SELECTION_STREAM = 4
 
 
 @dataclass(frozen=True)
@@ -60,7 +56,7 @@ def score(
 
 def noise_seed(seed: int) -> int:
     """The seed of the selection episodes' noise draws in a run of ``seed``."""
-    return int(np.random.SeedSequence([seed, SELECTION_STREAM]).generate_state(1)[0])
+    return int(np.random.SeedSequence([seed, int(Stream.SELECTION)]).generate_state(1)[0])
 
 
 def best(scores: Sequence[Score]) -> int:
@@ -72,4 +68,4 @@ def best(scores: Sequence[Score]) -> int:
 def selection_envs(task: str, seed: int, num_envs: int, episodes: int, env: str) -> EnvBatch:
     """The envs of ``episodes`` selection episodes (``num_envs`` of them, at most one per
     episode)."""
-    return EnvBatch(task, min(num_envs, episodes), seed, stream=SELECTION_STREAM, env=env)
+    return EnvBatch(task, min(num_envs, episodes), seed, stream=Stream.SELECTION, env=env)

@@ -8,7 +8,6 @@ j·T/n … (j+1)·T/n), and unit j is fitted to segment j of every demo by the r
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -16,12 +15,13 @@ import torch
 
 from dldsctl.errors import UsageError
 from dldsctl.lfd.demos import DemoSet
-from dldsctl.lfd.selection import best, noise_seed, score, selection_envs
 from dldsctl.maths import lds
 from dldsctl.maths.unit_fit import UnitFit, fit_pieces
 from dldsctl.training.cloning import CloningData, clone, scaling
 from dldsctl.training.policies.base import KStepPolicy
+from dldsctl.training.policies.build import build_policy
 from dldsctl.training.sampler import RunningNorm
+from dldsctl.training.selection import best, noise_seed, score, selection_envs
 
 
 def fit_demo_units(demos: DemoSet, units: int) -> list[UnitFit]:
@@ -70,13 +70,12 @@ def start_from_demos(
     demos: DemoSet,
     data: CloningData,
     cfg: dict[str, Any],
-    build: Callable[[dict[str, Any]], KStepPolicy],
 ) -> tuple[KStepPolicy, dict[str, Any]]:
     """Everything a demo-seeded run does before PPO: the normaliser from the demo states (as
-    recorded); then ``bc_candidates`` policies (``policy`` and more from ``build`` of a config
-    whose seed is the candidate's), each with the units from the fit, the actor cloned on
+    recorded); then ``bc_candidates`` policies (``policy`` and more built from the config with
+    the candidate's seed), each with the units from the fit, the actor cloned on
     shifted copies of the demos (``bc_shift``) and the noise at ``demo_log_std``; the one whose
-    selection episodes succeed most (``lfd/selection.py``) goes on.
+    selection episodes succeed most (``training/selection.py``) goes on.
     Returns that policy and what was done, for the run's demos.json."""
     if norm is not None:
         norm.update(data.obs)
@@ -84,7 +83,7 @@ def start_from_demos(
     candidates, losses = [], []
     for index in range(cfg["bc_candidates"]):
         seed = candidate_seed(cfg["seed"], index)
-        candidate = policy if index == 0 else build({**cfg, "seed": seed})
+        candidate = policy if index == 0 else build_policy({**cfg, "seed": seed})
         fits = seed_units(candidate, demos, fits)
         losses.append(
             clone(candidate, data, scaling(norm), cfg["bc_epochs"], cfg["bc_shift"], seed)

@@ -1,0 +1,139 @@
+"""The package's layers hold: no module imports from a layer above its own, no module-level
+import cycle, and README's tree shows the layers in the order this test checks."""
+
+from __future__ import annotations
+
+import ast
+import re
+import shutil
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+#: The layers of dldsctl, bottom to top: a module imports only from its own layer and those
+#: before it. README's tree of the package lists them in this order.
+LAYERS = [
+    "errors",
+    "files",
+    "toolchain",
+    "maths",
+    "env",
+    "lfd",
+    "training",
+    "runs",
+    "figures",
+    "api",
+    "cli",
+    "__main__",
+]
+
+
+def module_name(package: Path, path: Path) -> str:
+    parts = path.relative_to(package.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def imports(package: Path) -> list[tuple[str, str, int, bool]]:
+    """Every import of a dldsctl module in ``package``: (importer, imported, line, whether it
+    runs at import time: at module level, outside ``if TYPE_CHECKING``)."""
+    found = []
+    for path in sorted(package.rglob("*.py")):
+        importer = module_name(package, path)
+        tree = ast.parse(path.read_text(), str(path))
+        top = set()
+        for node in tree.body:
+            if isinstance(node, ast.Import | ast.ImportFrom):
+                top.add(id(node))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                names = [node.module]
+                if node.module == "dldsctl":
+                    names = [f"dldsctl.{a.name}" for a in node.names]
+            elif isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            else:
+                continue
+            for name in names:
+                if name == "dldsctl" or name.startswith("dldsctl."):
+                    found.append((importer, name, node.lineno, id(node) in top))
+    return found
+
+
+def layer_of(module: str) -> int:
+    parts = module.split(".")
+    if len(parts) == 1:  # the package's face, dldsctl/__init__.py, re-exports the API
+        return LAYERS.index("api")
+    return LAYERS.index(parts[1])
+
+
+def upward_imports(package: Path) -> list[str]:
+    """'importer:line imports name' for each import from a higher layer."""
+    return [
+        f"{importer}:{line} imports {name}"
+        for importer, name, line, _ in imports(package)
+        if layer_of(name) > layer_of(importer)
+    ]
+
+
+def import_cycles(package: Path) -> list[list[str]]:
+    """Cycles among the module-level imports (the ones that run when a module loads)."""
+    graph: dict[str, set[str]] = {}
+    known = {module_name(package, p) for p in package.rglob("*.py")}
+    for importer, name, _, at_load in imports(package):
+        target = name if name in known else name.rsplit(".", 1)[0]
+        if at_load and target != importer and target in known:
+            graph.setdefault(importer, set()).add(target)
+    cycles, state = [], {}
+
+    def visit(node: str, path: list[str]) -> None:
+        state[node] = "open"
+        for nxt in sorted(graph.get(node, ())):
+            if state.get(nxt) == "open":
+                cycles.append(path[path.index(nxt) :] + [nxt])
+            elif nxt not in state:
+                visit(nxt, [*path, nxt])
+        state[node] = "closed"
+
+    for node in sorted(graph):
+        if node not in state:
+            visit(node, [node])
+    return cycles
+
+
+def test_every_top_level_module_has_a_layer() -> None:
+    package = ROOT / "dldsctl"
+    names = {p.stem if p.is_file() else p.name for p in package.iterdir()}
+    names = {n for n in names if not n.startswith((".", "_")) or n == "__main__"}
+    names.discard("__pycache__")
+    assert names <= set(LAYERS), sorted(names - set(LAYERS))
+
+
+def test_no_module_imports_from_a_layer_above_its_own() -> None:
+    assert upward_imports(ROOT / "dldsctl") == []
+
+
+def test_no_module_level_import_cycle() -> None:
+    assert import_cycles(ROOT / "dldsctl") == []
+
+
+def test_the_checks_find_a_planted_upward_import_and_cycle(tmp_path: Path) -> None:
+    package = tmp_path / "dldsctl"
+    shutil.copytree(ROOT / "dldsctl", package, ignore=shutil.ignore_patterns("__pycache__"))
+    lds = package / "maths" / "lds.py"
+    lds.write_text("from dldsctl.runs.config import BASE_DEFAULTS\n" + lds.read_text())
+    found = upward_imports(package)
+    assert found == ["dldsctl.maths.lds:1 imports dldsctl.runs.config"]
+    errors = package / "errors.py"
+    errors.write_text("import dldsctl.files\n" + errors.read_text())
+    assert ["dldsctl.errors", "dldsctl.files", "dldsctl.errors"] in import_cycles(package)
+
+
+def test_readme_tree_lists_the_layers_in_their_order() -> None:
+    readme = (ROOT / "README.md").read_text()
+    block = readme.split("The package's layers", 1)[1].split("```")[1]
+    listed = re.findall(r"^dldsctl/(\w+)", block, flags=re.MULTILINE)
+    shown = [name for line in block.splitlines() for name in re.findall(r"(\w+)\.py|(\w+)/", line)]
+    assert listed, "README's layer tree is missing"
+    order = [n for n in LAYERS if n in listed]
+    assert listed == order, f"README lists {listed}; the layers are {order}"
+    assert {a or b for a, b in shown} >= set(LAYERS) - {"__main__"}
