@@ -14,7 +14,14 @@ from dldsctl.toolchain import compiler_available
 from dldsctl.training.cloning import CloningData
 from dldsctl.training.compiled import CompiledMinibatchStep
 from dldsctl.training.policies.build import build_policy
-from dldsctl.training.ppo import Batch, DemoTerm, LossSettings, make_optimizer, ppo_update
+from dldsctl.training.ppo import (
+    Batch,
+    DemoTerm,
+    LossSettings,
+    SeededUpdate,
+    make_optimizer,
+    ppo_update,
+)
 from dldsctl.training.settings import PPOSettings
 
 needs_compiler = pytest.mark.skipif(not compiler_available(), reason="no C++ compiler")
@@ -93,9 +100,8 @@ def test_the_demo_terms_and_held_parameters_compile_to_the_eager_step(held):
         step = CompiledMinibatchStep(policy, opt, settings, 0.5) if compiled else None
         generator = torch.Generator().manual_seed(0)
         demo = _demo_term(5)
-        stats = ppo_update(
-            policy, opt, batch, ppo, settings, generator, step, demo, anchor_weight=1
-        )
+        seeded = SeededUpdate(demo, anchor_weight=1)
+        stats = ppo_update(policy, opt, batch, ppo, settings, generator, step, seeded)
         moved = max(float((p - b).abs().max()) for p, b in zip(actor, before, strict=True))
         runs.append((torch.tensor(list(stats.values())), opt.flat.clone(), moved, opt.exp_avg))
     (eager_stats, eager_flat, eager_moved, moments), (stats, flat, moved, _) = runs

@@ -20,7 +20,7 @@ from dldsctl.training.policies.base import (
 )
 from dldsctl.training.policies.build import build_policy
 from dldsctl.training.policies.dlds import GOAL_SCALE, unit_index
-from dldsctl.training.ppo import Batch, LossSettings, make_optimizer, ppo_update
+from dldsctl.training.ppo import Batch, LossSettings, SeededUpdate, make_optimizer, ppo_update
 from dldsctl.training.settings import PPOSettings
 from dldsctl.training.trainer import Trainer
 
@@ -108,8 +108,7 @@ def kl_stopped_update(target: float, hold_actor: bool = False) -> tuple:
         ppo,
         LossSettings.of(ppo, per_step=False),
         torch.Generator().manual_seed(0),
-        target_kl=target,
-        hold_on_stop=actor if hold_actor else None,
+        seeded=SeededUpdate(target_kl=target, hold_on_stop=actor if hold_actor else None),
     )
     return policy, opt, actor
 

@@ -15,12 +15,12 @@ from __future__ import annotations
 
 import functools
 import importlib
-import math
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
 from typing import TYPE_CHECKING, Any
 
 from dldsctl.errors import UsageError, closest
+from dldsctl.training.keys import Key
 
 if TYPE_CHECKING:
     from dldsctl.training.policies.base import KStepPolicy
@@ -30,19 +30,46 @@ GAUSSIAN_MLP = "gaussian:GaussianMLPPolicy"
 DLDS = "dlds:DLDSPolicy"
 NDP = "ndp:NDPPolicy"
 
+
+def _coherent_noise_unsplit(cfg: Any) -> bool:
+    """init_noise changes nothing without a shared offset (k = 1 or independent exploration)
+    or with demos (they set the noise)."""
+    one_action = cfg.get("rollout", 1) == 1
+    return one_action or cfg.get("exploration") != "coherent" or bool(cfg.get("demos"))
+
+
+#: The policy options, each declared once; an algorithm's ``options`` say which it takes and
+#: its defaults (the defaults here give their types).
+OPTION_KEYS: dict[str, Key] = {
+    name: declaration.named(name)
+    for name, declaration in {
+        "rollout": Key(5, "k, the actions one decision applies"),
+        # noise of a k-step decision's actions: "independent" per action number (a diagonal
+        # Gaussian, as the paper states), or "coherent", one offset per action number shared
+        # by the decision's k steps on top of per-step noise
+        "exploration": Key(
+            "coherent",
+            "coherent: one noise offset per decision shared by its k steps; independent",
+            choices=("independent", "coherent"),
+            before="independent",
+        ),
+        # how coherent noise starts: "split", at the same marginal std per action number as
+        # every other policy, exp(init_log_std), its variance half per-step and half shared;
+        # or "per-step", per-step scale exp(init_log_std) and a shared scale of 1 on top
+        "init_noise": Key(
+            "split",
+            "split: coherent noise starts at init_log_std's std, half of it shared; per-step",
+            choices=("split", "per-step"),
+            before="per-step",
+            inert=_coherent_noise_unsplit,
+        ),
+        "units": Key(3, "n, the global dLDS units (unit j = ⌊t/T · n⌋, Eq. 15)"),
+        "residual": Key(True, "whether the policy adds a learned per-step residual"),
+        "dt": Key(1.0, "Euler step of the LDS integration (Eq. 18-19)", above=0),
+    }.items()
+}
 #: Every policy option any algorithm accepts (for "does not apply to …" messages).
-POLICY_OPTION_KEYS = ("rollout", "units", "residual", "dt", "exploration", "init_noise")
-
-#: Noise of a k-step decision's actions (policy option ``exploration``, k-step algorithms):
-#: "independent" per action number (a diagonal Gaussian, as the paper states), or "coherent",
-#: one offset per action number shared by the decision's k steps on top of per-step noise.
-EXPLORATION_CHOICES = ("independent", "coherent")
-
-#: How coherent noise starts (policy option ``init_noise``): "split", at the same marginal std
-#: per action number as every other policy, exp(init_log_std), its variance half per-step and
-#: half shared; or "per-step", per-step scale exp(init_log_std) and a shared scale of 1 on top
-#: (runs stored before the split).
-INIT_NOISE_CHOICES = ("split", "per-step")
+POLICY_OPTION_KEYS = tuple(OPTION_KEYS)
 
 
 @dataclass(frozen=True)
@@ -178,24 +205,18 @@ def is_algorithm(name: Any) -> bool:
 
 
 def validate_options(cfg: dict[str, Any]) -> None:
-    """Range checks of the policy options; UsageError naming the key."""
-    if "rollout" in cfg and not 1 <= cfg["rollout"] <= cfg["episode_length"]:
+    """The checks of the policy options a config holds (their declarations, then the bounds
+    that depend on the episode length); UsageError naming the key."""
+    for name, declaration in OPTION_KEYS.items():
+        if name in cfg and (problem := declaration.problem(cfg[name])):
+            raise UsageError(problem)
+    length = cfg["episode_length"]
+    if "rollout" in cfg and not 1 <= cfg["rollout"] <= length:
         raise UsageError(
-            f"rollout must be between 1 and the episode length {cfg['episode_length']}, "
-            f"got {cfg['rollout']}"
+            f"rollout must be between 1 and the episode length {length}, got {cfg['rollout']}"
         )
-    if "units" in cfg and not 1 <= cfg["units"] <= cfg["episode_length"]:
+    if "units" in cfg and not 1 <= cfg["units"] <= length:
         raise UsageError(
-            f"units must be between 1 and the episode length {cfg['episode_length']} (one "
-            f"segment a step at most), got {cfg['units']}"
-        )
-    if "dt" in cfg and not (math.isfinite(cfg["dt"]) and cfg["dt"] > 0):
-        raise UsageError(f"dt must be a positive finite number, got {cfg['dt']}")
-    if "init_noise" in cfg and cfg["init_noise"] not in INIT_NOISE_CHOICES:
-        raise UsageError(
-            f"init_noise must be one of {', '.join(INIT_NOISE_CHOICES)}, got {cfg['init_noise']}"
-        )
-    if "exploration" in cfg and cfg["exploration"] not in EXPLORATION_CHOICES:
-        raise UsageError(
-            f"exploration must be one of {', '.join(EXPLORATION_CHOICES)}, got {cfg['exploration']}"
+            f"units must be between 1 and the episode length {length} (one segment a step at "
+            f"most), got {cfg['units']}"
         )

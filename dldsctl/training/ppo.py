@@ -281,6 +281,20 @@ class DemoTerm:
         return (*samples, torch.tensor(self.weight))
 
 
+@dataclass(frozen=True)
+class SeededUpdate:
+    """What a demo-seeded run adds to an update: the demo term; ``target_kl`` > 0, a stop at
+    the first minibatch whose approximate KL exceeds 1.5 × target_kl (as SB3's target_kl),
+    after that minibatch's step; with ``hold_on_stop`` only those parameters stop there (held
+    at learning rate 0) and the update goes on for the others (the critic); the weight of the
+    anchor term."""
+
+    demo: DemoTerm | None = None
+    target_kl: float = 0.0
+    hold_on_stop: list[torch.nn.Parameter] | None = None
+    anchor_weight: float = 0.0
+
+
 def ppo_update(
     policy: KStepPolicy,
     optimizer: FlatAdam,
@@ -289,10 +303,7 @@ def ppo_update(
     loss_settings: LossSettings,
     generator: torch.Generator,
     compiled_step: Callable[..., torch.Tensor] | None = None,
-    demo: DemoTerm | None = None,
-    target_kl: float = 0.0,
-    hold_on_stop: list[torch.nn.Parameter] | None = None,
-    anchor_weight: float = 0.0,
+    seeded: SeededUpdate | None = None,
 ) -> dict[str, float]:
     """Clipped-surrogate PPO epochs over shuffled minibatches; returns mean loss statistics.
 
@@ -301,17 +312,17 @@ def ppo_update(
 
     Each epoch shuffles the whole batch once (one gather per field) and normalises the
     advantages of all its minibatches at once; the minibatches are then slices. ``demo``: each
-    minibatch also draws demo samples for the demo term. ``target_kl`` > 0: the update stops
-    at the first minibatch whose approximate KL exceeds 1.5 × target_kl (as SB3's target_kl),
-    after that minibatch's step; with ``hold_on_stop`` only those parameters stop there (held
-    at learning rate 0) and the update goes on for the others (the critic). A batch with
-    ``anchor`` (the reference's mean actions) adds the anchor term of weight ``anchor_weight``."""
+    minibatch also draws demo samples for the demo term (``seeded``, a demo-seeded run's
+    additions, ``SeededUpdate``). A batch with ``anchor`` (the reference's mean actions) adds
+    the anchor term."""
+    seeded = seeded or SeededUpdate()
+    demo, target_kl, hold_on_stop = seeded.demo, seeded.target_kl, seeded.hold_on_stop
     size = batch.obs.shape[0]
     count, mb = settings.minibatch_shape(size, batch.env_steps or size)
     fields = batch.tensor_fields()
     stats: list[torch.Tensor] = []
     kl_exceeded = False
-    weight = torch.tensor(anchor_weight)
+    weight = torch.tensor(seeded.anchor_weight)
     for _ in range(settings.epochs):
         if kl_exceeded and hold_on_stop is None:
             break

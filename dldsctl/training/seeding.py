@@ -22,6 +22,7 @@ from dldsctl.training.policies.base import KStepPolicy
 from dldsctl.training.policies.build import build_policy
 from dldsctl.training.sampler import RunningNorm
 from dldsctl.training.selection import best, noise_seed, score, selection_envs
+from dldsctl.training.settings import RunSettings
 
 
 def fit_demo_units(demos: DemoSet, units: int) -> list[UnitFit]:
@@ -77,23 +78,25 @@ def start_from_demos(
     shifted copies of the demos (``bc_shift``) and the noise at ``demo_log_std``; the one whose
     selection episodes succeed most (``training/selection.py``) goes on.
     Returns that policy and what was done, for the run's demos.json."""
+    run = RunSettings.of(cfg)
+    settings = run.demos
     if norm is not None:
         norm.update(data.obs)
     fits = None
     candidates, losses = [], []
-    for index in range(cfg["bc_candidates"]):
-        seed = candidate_seed(cfg["seed"], index)
+    for index in range(settings.bc_candidates):
+        seed = candidate_seed(run.seed, index)
         candidate = policy if index == 0 else build_policy({**cfg, "seed": seed})
         fits = seed_units(candidate, demos, fits)
         losses.append(
-            clone(candidate, data, scaling(norm), cfg["bc_epochs"], cfg["bc_shift"], seed)
+            clone(candidate, data, scaling(norm), settings.bc_epochs, settings.bc_shift, seed)
         )
         with torch.no_grad():
-            candidate.log_std.fill_(cfg["demo_log_std"])
+            candidate.log_std.fill_(settings.demo_log_std)
             if candidate.shared_log_std is not None:
-                candidate.shared_log_std.fill_(cfg["demo_log_std"])
+                candidate.shared_log_std.fill_(settings.demo_log_std)
         candidates.append(candidate)
-    chosen, selection = _select(candidates, norm, cfg)
+    chosen, selection = _select(candidates, norm, run)
     report: dict[str, Any] = {
         "episodes": demos.episodes,
         "expert_success_steps": demos.success_steps(),
@@ -118,17 +121,17 @@ def candidate_seed(seed: int, index: int) -> int:
 
 
 def _select(
-    candidates: list[KStepPolicy], norm: RunningNorm | None, cfg: dict[str, Any]
+    candidates: list[KStepPolicy], norm: RunningNorm | None, run: RunSettings
 ) -> tuple[int, dict[str, Any] | None]:
     """The index of the candidate that goes on, and the scores it was chosen by (None for a
     single candidate: nothing is run)."""
     if len(candidates) == 1:
         return 0, None
-    episodes = cfg["selection_episodes"]
-    noise = noise_seed(cfg["seed"]) if cfg["selection_noise"] else None
-    envs = selection_envs(cfg["task"], cfg["seed"], cfg["num_envs"], episodes, cfg["env"])
+    episodes, length = run.demos.selection_episodes, run.sampling.episode_length
+    noise = noise_seed(run.seed) if run.demos.selection_noise else None
+    envs = selection_envs(run.task, run.seed, run.sampling.num_envs, episodes, run.execution.env)
     try:
-        scores = [score(c, norm, envs, episodes, cfg["episode_length"], noise) for c in candidates]
+        scores = [score(c, norm, envs, episodes, length, noise) for c in candidates]
     finally:
         envs.close()
     chosen = best(scores)

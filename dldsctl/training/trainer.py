@@ -25,10 +25,17 @@ from dldsctl.training.cloning import cloning_data, scaling
 from dldsctl.training.compiled import CompiledMinibatchStep
 from dldsctl.training.policies.base import KStepPolicy
 from dldsctl.training.policies.build import build_policy
-from dldsctl.training.ppo import Batch, DemoTerm, LossSettings, make_optimizer, ppo_update
+from dldsctl.training.ppo import (
+    Batch,
+    DemoTerm,
+    LossSettings,
+    SeededUpdate,
+    make_optimizer,
+    ppo_update,
+)
 from dldsctl.training.sampler import RunningNorm, collect_round, scored_episodes
 from dldsctl.training.seeding import start_from_demos
-from dldsctl.training.settings import PPOSettings, Schedule
+from dldsctl.training.settings import RunSettings, Schedule
 
 #: The demo term stops once its weight falls below this fraction of demo_coef.
 DEMO_TERM_FLOOR = 1e-3
@@ -37,6 +44,10 @@ DEMO_TERM_FLOOR = 1e-3
 def goal_of(cfg: dict[str, Any]) -> int | None:
     """The one goal variation of a ``goals: fixed`` run; None: one drawn at every reset."""
     return fixed_goal(cfg["seed"]) if cfg["goals"] == "fixed" else None
+
+
+def _goal(run: RunSettings) -> int | None:
+    return fixed_goal(run.seed) if run.sampling.goals == "fixed" else None
 
 
 class Trainer:
@@ -54,10 +65,11 @@ class Trainer:
         self, cfg: dict[str, Any], demos: DemoSet | None = None, fresh: bool = True
     ) -> None:
         self.cfg = cfg
+        self.run = run = RunSettings.of(cfg)
         self.schedule = Schedule.of(cfg)
-        self.settings = PPOSettings.of(cfg)
+        self.settings = run.ppo
         self.policy = build_policy(cfg)
-        self.norm = RunningNorm(OBS_DIM) if cfg["normalize_obs"] else None
+        self.norm = RunningNorm(OBS_DIM) if run.network.normalize_obs else None
         self.cloning = cloning_data(demos, self.policy.rollout) if demos is not None else None
         self.demo_report: dict[str, Any] | None = None
         if demos is not None and fresh:
@@ -67,13 +79,13 @@ class Trainer:
         # the policy PPO starts from, frozen: the anchor term pulls the actor's means back to
         # it (``demo_anchor``); a restored trainer gets its parameters from the checkpoint
         self.reference: KStepPolicy | None = None
-        if demos is not None and cfg["demo_anchor"]:
+        if demos is not None and run.demos.demo_anchor:
             self.reference = copy.deepcopy(self.policy).requires_grad_(False)
         # a cloned policy's noise is small, so the same parameter step moves it much further
         # in KL: a demo-seeded run's actor takes smaller steps (docs/method.md)
         seeded = demos is not None
-        scale = cfg["demo_lr_scale"] if seeded else 1.0
-        critic_scale = cfg["demo_critic_lr_scale"] if seeded else 1.0
+        scale = run.demos.demo_lr_scale if seeded else 1.0
+        critic_scale = run.demos.demo_critic_lr_scale if seeded else 1.0
         self.optimizer = make_optimizer(
             self.policy,
             self.settings.learning_rate * scale,
@@ -81,20 +93,20 @@ class Trainer:
             self.settings.grad_clip,
             critic_lr=self.settings.learning_rate * critic_scale,
         )
-        self.generator = torch.Generator().manual_seed(cfg["seed"] + 1)
+        self.generator = torch.Generator().manual_seed(run.seed + 1)
         self.envs = EnvBatch(
-            cfg["task"],
-            cfg["num_envs"],
-            cfg["seed"],
+            run.task,
+            run.sampling.num_envs,
+            run.seed,
             stream=Stream.TRAINING,
-            env=cfg["env"],
-            goal=goal_of(cfg),
+            env=run.execution.env,
+            goal=_goal(run),
         )
         self.eval_envs: EnvBatch | None = None
         self.per_step_credit = self.settings.credit == "step" and self.policy.rollout > 1
         self.loss = LossSettings.of(self.settings, self.per_step_credit)
         self.compiled_step = None
-        if self.settings.compile:
+        if run.execution.compile:
             self.compiled_step = CompiledMinibatchStep(
                 self.policy, self.optimizer, self.loss, self.settings.max_grad_norm
             )
@@ -137,7 +149,7 @@ class Trainer:
 
     # -- training --------------------------------------------------------------------------
     def iteration(self) -> dict[str, Any]:
-        cfg, sched = self.cfg, self.schedule
+        run, sched = self.run, self.schedule
         it = self.done_iterations
         start = time.perf_counter()
         rounds = [
@@ -146,7 +158,7 @@ class Trainer:
                 self.policy,
                 self.norm,
                 episode=it * sched.rounds + r,
-                episode_length=cfg["episode_length"],
+                episode_length=run.sampling.episode_length,
                 gamma=self.settings.gamma,
                 update_norm=self.cloning is None,  # a cloned actor keeps the demos' scaling
                 record_steps=self.per_step_credit,
@@ -157,8 +169,7 @@ class Trainer:
         batch = Batch.from_rounds(
             rounds, self.settings.gamma, self.settings.gae_lambda, self.values_of
         )
-        warm_up = self.cloning is not None and it < cfg["critic_warmup"]
-        seeded_stop_holds_actor = self.cloning is not None and cfg["demo_kl_stop"] == "actor"
+        warm_up = self.cloning is not None and it < run.demos.critic_warmup
         self.optimizer.hold(self.actor_parameters() if warm_up else None)
         anchored = self.reference is not None and not warm_up
         if anchored:
@@ -171,16 +182,13 @@ class Trainer:
             self.loss,
             self.generator,
             self.compiled_step,
-            self.demo_term(it),
-            cfg["demo_target_kl"] if self.cloning is not None and not warm_up else 0.0,
-            self.actor_parameters() if seeded_stop_holds_actor else None,
-            cfg["demo_anchor"] if anchored else 0.0,
+            self.seeded_update(it, warm_up, anchored),
         )
         update_time = time.perf_counter() - t_update
         train_time = time.perf_counter() - start
         self.check_finite(stats, it + 1)
         self.done_iterations += 1
-        self.episodes += sched.rounds * cfg["num_envs"]
+        self.episodes += sched.rounds * run.sampling.num_envs
         eval_success, eval_return = self.maybe_evaluate()
         self.wall_time += time.perf_counter() - start
         success = np.concatenate([r.success for r in rounds])
@@ -220,20 +228,33 @@ class Trainer:
         with torch.no_grad():
             return self.reference.mean_actions(batch.obs, batch.hand, batch.step)
 
+    def seeded_update(self, iteration: int, warm_up: bool, anchored: bool) -> SeededUpdate | None:
+        """What a demo-seeded run's update adds at ``iteration``: the demo term, the KL stop
+        (off during the critic's warm-up) and the anchor's weight; None for a run from scratch."""
+        if self.cloning is None:
+            return None
+        demos = self.run.demos
+        return SeededUpdate(
+            self.demo_term(iteration),
+            0.0 if warm_up else demos.demo_target_kl,
+            self.actor_parameters() if demos.demo_kl_stop == "actor" else None,
+            demos.demo_anchor if anchored else 0.0,
+        )
+
     def demo_term(self, iteration: int) -> DemoTerm | None:
         """The demo term of ``iteration``: weight demo_coef · demo_decay^i, i counted from the
         first update of the actor; None without demos, or once the weight is below
         ``DEMO_TERM_FLOOR`` of its start."""
-        cfg = self.cfg
-        if self.cloning is None or not cfg["demo_coef"]:
+        demos = self.run.demos
+        if self.cloning is None or not demos.demo_coef:
             return None
-        decay = cfg["demo_decay"] ** max(0, iteration - cfg["critic_warmup"])
+        decay = demos.demo_decay ** max(0, iteration - demos.critic_warmup)
         if decay < DEMO_TERM_FLOOR:
             return None
         normalise = scaling(self.norm)
         obs = torch.as_tensor(normalise(self.cloning.obs), dtype=torch.float32)
-        weight = cfg["demo_coef"] * decay
-        return DemoTerm(self.cloning, obs, weight, cfg["demo_shift"], normalise)
+        weight = demos.demo_coef * decay
+        return DemoTerm(self.cloning, obs, weight, demos.demo_shift, normalise)
 
     def check_finite(self, stats: dict[str, float], iteration: int) -> None:
         """Stop a run whose losses or parameters turned NaN or infinite, before MuJoCo sees
@@ -255,18 +276,18 @@ class Trainer:
 
     def maybe_evaluate(self) -> tuple[float | str, float | str]:
         """Deterministic episodes on a separate env stream every ``eval_every`` iterations."""
-        cfg, it = self.cfg, self.done_iterations
-        episodes = cfg["eval_episodes"]
+        run, it = self.run, self.done_iterations
+        episodes = run.sampling.eval_episodes
         if not self.evaluates_at(it):
             return "", ""
         if self.eval_envs is None:
             self.eval_envs = EnvBatch(
-                cfg["task"],
-                min(episodes, cfg["num_envs"]),
-                cfg["seed"],
+                run.task,
+                min(episodes, run.sampling.num_envs),
+                run.seed,
                 stream=Stream.EVALUATION,
-                env=cfg["env"],
-                goal=goal_of(cfg),
+                env=run.execution.env,
+                goal=_goal(run),
             )
         rounds_needed = math.ceil(episodes / self.eval_envs.num_envs)
         return scored_episodes(
@@ -274,7 +295,7 @@ class Trainer:
             self.policy,
             self.norm,
             episodes,
-            cfg["episode_length"],
+            run.sampling.episode_length,
             self.settings.gamma,
             first_round=it * rounds_needed,
         )
