@@ -23,7 +23,6 @@ from rich.markup import escape
 from rich.table import Table
 
 from dldsctl.errors import Interrupted, UsageError
-from dldsctl.figures import DEFAULT_FILE
 from dldsctl.files import ensure_writable_dir, write_atomic
 
 
@@ -536,16 +535,23 @@ ProfileOpt = Annotated[
         "\\[default: the figure's own profile key, else lite]."
     ),
 ]
-SpecOpt = Annotated[Path, typer.Option(help="The experiments file.")]
+SpecOpt = Annotated[
+    Path | None,
+    typer.Option(
+        help="The experiments file \\[default: experiments.yaml beside --results, else in the "
+        "working directory]."
+    ),
+]
 FigureOutOpt = Annotated[
     Path | None, typer.Option(help="Output folder \\[default: <results>/figures].")
 ]
 
 
-def _figure(fig: str, profile: str | None, spec: Path) -> Any:
+def _figure(fig: str, profile: str | None, spec: Path | None, results: Path) -> Any:
     from dldsctl.figures import spec as experiments
 
-    return experiments.resolve_figure(experiments.load(spec), fig, profile, spec)
+    path = experiments.find(spec, results)
+    return experiments.resolve_figure(experiments.load(path), fig, profile, path)
 
 
 def _missing_message(missing: list, fig: str, profile: str, total: int) -> str:
@@ -571,7 +577,7 @@ def reproduce(
         bool, typer.Option(help="List every run with its state; run nothing.")
     ] = False,
     results: ResultsOpt = Path("results"),
-    spec: SpecOpt = DEFAULT_FILE,
+    spec: SpecOpt = None,
     backend: BackendOpt = "local",
     scheduler: SchedulerOpt = None,
     shared_results: SharedOpt = False,
@@ -585,7 +591,9 @@ def reproduce(
     from dldsctl.figures import spec as experiments
     from dldsctl.runs import store
 
-    figure = _figure(fig, profile, spec)  # a bad name or spec answers before the imports below
+    figure = _figure(
+        fig, profile, spec, results
+    )  # a bad name or spec answers before the imports below
     profile = figure.profile
     runs = experiments.expand(figure, profile, results)
     if dry_run:
@@ -631,7 +639,7 @@ def plot(
     profile: ProfileOpt = None,
     results: ResultsOpt = Path("results"),
     out: FigureOutOpt = None,
-    spec: SpecOpt = DEFAULT_FILE,
+    spec: SpecOpt = None,
 ) -> None:
     """Redraw a figure from results/ alone (mean over seeds, 95% bootstrap band), or the units
     of a dLDS run (`dldsctl plot lds RUN_DIR`)."""
@@ -642,7 +650,7 @@ def plot(
             raise UsageError("plot lds needs a run directory: dldsctl plot lds RUN_DIR")
         console.print(f"wrote {draw_units(run_dir, out)}")
         return
-    figure = _figure(target, profile, spec)  # before matplotlib and pandas load
+    figure = _figure(target, profile, spec, results)  # before matplotlib and pandas load
     profile = figure.profile
     from dldsctl.figures.recipes import draw, runs_of
 
@@ -662,15 +670,19 @@ def status(
     fig: Annotated[str | None, typer.Argument(help="Figure \\[default: every figure].")] = None,
     profile: ProfileOpt = None,
     results: ResultsOpt = Path("results"),
-    spec: SpecOpt = DEFAULT_FILE,
+    spec: SpecOpt = None,
 ) -> None:
     """Each run of a figure: done / partial (iterations, last success) / failed / missing, ETA;
     stale: a run made with other keys than the figure's (before a default changed); damaged:
     marked done, but its files do not agree (the reason in the last column)."""
     from dldsctl.figures import spec as experiments
 
-    names = [fig] if fig else experiments.figure_names(experiments.load(spec))
-    figures = {name: _figure(name, profile, spec) for name in names}  # before pandas loads
+    names = (
+        [fig]
+        if fig
+        else experiments.figure_names(experiments.load(experiments.find(spec, results)))
+    )
+    figures = {name: _figure(name, profile, spec, results) for name in names}  # before pandas loads
     from dldsctl.figures.aggregate import holes_warning, run_summary
     from dldsctl.figures.recipes import runs_of
 
@@ -724,7 +736,7 @@ def table_(
     profile: ProfileOpt = None,
     results: ResultsOpt = Path("results"),
     out: FigureOutOpt = None,
-    spec: SpecOpt = DEFAULT_FILE,
+    spec: SpecOpt = None,
     aggregate: Annotated[
         bool,
         typer.Option(
@@ -739,7 +751,7 @@ def table_(
     With --aggregate: <fig>-<profile>-aggregate.md/.csv and the performance profiles
     <fig>-<profile>-profile.png/.pdf/.csv (rliable, 95% stratified-bootstrap CIs).
     """
-    figure = _figure(fig, profile, spec)  # before matplotlib and pandas load
+    figure = _figure(fig, profile, spec, results)  # before matplotlib and pandas load
     from dldsctl.figures.recipes import tabulate, tabulate_aggregate
 
     made = (tabulate_aggregate if aggregate else tabulate)(
@@ -856,13 +868,15 @@ def convert_checkpoint(
 @app.command("list")
 def list_(
     what: Annotated[str, typer.Argument(help="algos, tasks, figures or keys")],
+    spec: SpecOpt = None,
+    results: ResultsOpt = Path("results"),
 ) -> None:
     """List the algorithms, the Metaworld tasks (the paper's seven marked), the figures of
     experiments.yaml or the config keys (with their defaults and meaning)."""
     if what == "figures":
         from dldsctl.figures import spec as experiments
 
-        doc = experiments.load(DEFAULT_FILE)
+        doc = experiments.load(experiments.find(spec, results))
         for name in experiments.figure_names(doc):
             console.print(f"{name}: {doc['figures'][name].get('title', '')}")
     elif what == "algos":

@@ -379,3 +379,26 @@ def test_a_task_still_being_run_is_left_out_of_the_aggregate_not_shrinking_the_o
     assert scores.scores["train"]["dLDS"].shape == (3, 1)
     assert any("b: left out" in n and "unfinished" in n for n in scores.notes)
     assert any("c: left out" in n and "no finished run" in n for n in scores.notes)
+
+
+def test_plot_and_status_work_from_outside_the_checkout(tmp_path, monkeypatch):
+    """From another working directory the experiments file is the one beside --results (or
+    --spec names it); with neither, one line says how to name it."""
+    monkeypatch.chdir(tmp_path)
+    committed = ROOT / "results"
+    r = runner.invoke(app, ["status", "fig2", "--profile", "headline", "--results", str(committed)])
+    assert r.exit_code == 0, r.output
+    assert r.output.count("done") >= 105
+    out = tmp_path / "figs"
+    args = ["plot", "fig2", "--profile", "headline", "--results", str(committed), "--out", str(out)]
+    r = runner.invoke(app, args)
+    assert r.exit_code == 0, r.output
+    assert {p.name for p in out.iterdir()} >= {"fig2-headline.png", "fig2-headline.csv"}
+    store_copy = tmp_path / "elsewhere" / "results"
+    store_copy.mkdir(parents=True)
+    r = runner.invoke(app, ["status", "fig2", "--results", str(store_copy)])
+    assert r.exit_code == 2 and "--spec FILE" in r.output and "Traceback" not in r.output
+    spec = tmp_path / "mine.yaml"
+    spec.write_text(SPEC.read_text().replace("fig2:", "myfig:", 1))
+    r = runner.invoke(app, ["list", "figures", "--spec", str(spec)])
+    assert r.exit_code == 0 and "myfig:" in r.output and "fig2:" not in r.output

@@ -123,6 +123,20 @@ class _UniqueKeyLoader(yaml.SafeLoader):
 MAX_SEEDS = 1000
 
 
+def find(spec: Path | None, results: Path) -> Path:
+    """The experiments file a command reads: ``spec`` when named, else experiments.yaml beside
+    the store ``results``, else in the working directory; UsageError when there is none."""
+    if spec is not None:
+        return spec
+    for candidate in (results.parent / DEFAULT_FILE, DEFAULT_FILE):
+        if candidate.is_file():
+            return candidate
+    raise UsageError(
+        f"no {DEFAULT_FILE} beside --results {results} or in the working directory; name one "
+        "with --spec FILE"
+    )
+
+
 def load(path: Path = DEFAULT_FILE) -> dict[str, Any]:
     """Parse the YAML; UsageError when it is missing or malformed."""
     if not path.is_file():
