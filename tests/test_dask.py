@@ -14,9 +14,10 @@ from helpers import TINY, TINY_PPO, dldsctl, metrics_without_clock, tiny_run
 from rich.console import Console
 
 from dldsctl.errors import UsageError
-from dldsctl.runs import cluster, executor, store
+from dldsctl.runs import cluster, display, store
 from dldsctl.runs.address import RunAddress
 from dldsctl.runs.config import resolve_config
+from dldsctl.runs.jobs import Job
 
 DASK = str(Path(sys.executable).with_name("dask"))
 SMALL = {"batch_size": 500, "num_envs": 5, "eval_episodes": 2, "eval_every": 1}
@@ -75,14 +76,14 @@ def jobs_for(root: Path, seeds, steps=1000, task="reach-v3"):
     out = []
     for s in seeds:
         cfg = resolve_config("ppo", task, s, steps, SMALL)
-        out.append(executor.Job(cfg, RunAddress.of(cfg).path(root)))
+        out.append(Job(cfg, RunAddress.of(cfg).path(root)))
     return out
 
 
 def run_on(address: str, jobs, **kwargs):
     client = cluster.connect(address)
     try:
-        return executor.execute(
+        return display.execute(
             jobs,
             cluster.DaskBackend(client, **kwargs),
             Console(quiet=True),
@@ -150,7 +151,7 @@ def test_a_worker_killed_mid_run_still_yields_a_complete_run(scheduler, tmp_path
         return row
 
     try:
-        outcomes = executor.execute(
+        outcomes = display.execute(
             jobs,
             cluster.DaskBackend(client),
             Console(quiet=True),
@@ -220,7 +221,7 @@ def test_the_store_owner_holds_each_runs_lock_while_dask_runs_it(scheduler, tmp_
     def sees_the_lock(cfg, files, key, directory=str(job.directory), name=job.name):  # on a worker
         from pathlib import Path as P
 
-        from dldsctl.runs.executor import Outcome as O
+        from dldsctl.runs.jobs import Outcome as O
         from dldsctl.runs.store import RunLock
 
         held = RunLock(P(directory)).is_held_elsewhere()

@@ -26,7 +26,8 @@ from typing import Any
 from dldsctl.errors import UsageError
 from dldsctl.files import write_atomic
 from dldsctl.runs.address import RunAddress
-from dldsctl.runs.executor import Job, Outcome, run_job
+from dldsctl.runs.executor import run_job
+from dldsctl.runs.jobs import Job, Outcome, RunStatus
 from dldsctl.runs.store import RunLock, held_message
 
 #: The files a run returns to the client, ``done`` last so that it is written last.
@@ -149,7 +150,7 @@ def submit_dask(
             if not shared:
                 lock = RunLock(job.directory)
                 if not lock.acquire():
-                    report(Outcome(job.name, "locked", held_message(job.directory)))
+                    report(Outcome(job.name, RunStatus.LOCKED, held_message(job.directory)))
                     continue
                 locks[job.name] = lock
             key = run_id(job)
@@ -161,13 +162,13 @@ def submit_dask(
         for fut in as_completed(list(futures)):
             job = futures[fut]
             if fut.cancelled():
-                report(Outcome(job.name, "interrupted", "cancelled by Ctrl-C"))
+                report(Outcome(job.name, RunStatus.INTERRUPTED, "cancelled by Ctrl-C"))
                 continue
             try:
                 outcome, files = fut.result()
             except Exception as exc:  # KilledWorker, deserialisation errors, …
                 first = (str(exc).splitlines() or [""])[0]
-                report(Outcome(job.name, "failed", f"{type(exc).__name__}: {first}"[:300]))
+                report(Outcome(job.name, RunStatus.FAILED, f"{type(exc).__name__}: {first}"[:300]))
                 continue
             if files:
                 write_back(job.directory, files)

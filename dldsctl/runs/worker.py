@@ -2,7 +2,7 @@
 
 Reads ``{"cfg": …, "directory": …, "tensorboard": …}`` as JSON on stdin, trains (or resumes)
 the run with ``executor.run_job`` and prints its Outcome as the last line of stdout, after
-``executor.OUTCOME_MARKER``. Ctrl-C (SIGINT, forwarded by the parent) stops the run at a
+``local.OUTCOME_MARKER``. Ctrl-C (SIGINT, forwarded by the parent) stops the run at a
 clean point and reports it as interrupted.
 """
 
@@ -14,7 +14,8 @@ import signal
 import sys
 from pathlib import Path
 
-from dldsctl.runs.executor import OUTCOME_MARKER, run_job
+from dldsctl.runs.executor import run_job
+from dldsctl.runs.local import OUTCOME_MARKER
 
 
 def main() -> None:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import statistics
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -184,3 +184,28 @@ class TaskBench:
 
 def _median(values: Iterable[float]) -> float:
     return float(statistics.median(list(values)))
+
+
+def measure_tasks(
+    plans: dict[str, list[dict[str, Any]]],
+    steps: int,
+    repeat: int,
+    step_done: Callable[[str], None] = lambda _: None,
+) -> dict[str, TaskBench]:
+    """Every task of ``plans`` (task → one config per algorithm) measured once per round,
+    ``repeat`` rounds in turns: its random-action rates, then each algorithm's training.
+    ``step_done`` hears what is measured next ("reach-v3: training ppo") before each of the
+    ``repeat · len(plans) · (1 + algorithms)`` measurements."""
+    found = {task: TaskBench(task) for task in plans}
+    for _ in range(repeat):
+        for task, cfgs in plans.items():
+            first = cfgs[0]
+            step_done(f"{task}: random actions")
+            rates = env_rates(task, first["num_envs"], 0, steps, first["episode_length"])
+            found[task].rates.append(rates)
+            for cfg in cfgs:
+                step_done(f"{task}: training {cfg['algo']}")
+                found[task].training.setdefault(cfg["algo"], []).append(
+                    bench(cfg, steps, rates.stock)
+                )
+    return found

@@ -1,0 +1,200 @@
+"""The command-line application: its group, consoles and one-line errors, help text reflowed
+to the terminal, and the entry point."""
+
+from __future__ import annotations
+
+import errno
+import inspect
+import logging
+import re
+import signal
+import sys
+from typing import Any
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+
+from dldsctl.errors import Interrupted, UsageError
+
+#: The order ``dldsctl --help`` lists the commands in.
+COMMAND_ORDER = (
+    "demo",
+    "extract",
+    "run",
+    "bench",
+    "reproduce",
+    "plot",
+    "status",
+    "table",
+    "render",
+    "evaluate",
+    "export",
+    "convert-checkpoint",
+    "list",
+)
+
+
+class _Group(typer.core.TyperGroup):
+    """Turns UsageError anywhere below into one line on stderr and exit code 2, and Ctrl-C
+    into one line and exit code 130 (runs are left partial, to resume)."""
+
+    def list_commands(self, ctx):  # type: ignore[no-untyped-def]
+        """The commands in the order of a session's work (not of their modules' imports)."""
+        names = super().list_commands(ctx)
+        return sorted(names, key=lambda n: COMMAND_ORDER.index(n) if n in COMMAND_ORDER else 99)
+
+    def invoke(self, ctx):  # type: ignore[no-untyped-def]
+        try:
+            return super().invoke(ctx)
+        except UsageError as exc:
+            one_line(str(exc))
+            raise typer.Exit(2) from None
+        except Interrupted as exc:
+            partial = sum(o.status == "interrupted" for o in exc.outcomes)
+            one_line(
+                f"interrupted: {partial} run(s) left partial; the same command resumes them",
+                "stopped:",
+            )
+            raise typer.Exit(130) from None
+        except KeyboardInterrupt:
+            one_line("interrupted", "stopped:")
+            raise typer.Exit(130) from None
+        except OSError as exc:
+            if exc.errno not in _MACHINE_ERRNOS:
+                raise
+            where = f"{exc.filename}: " if exc.filename else ""
+            one_line(f"{where}{exc.strerror} (nothing was left half-written)")
+            raise typer.Exit(1) from None
+        except MemoryError:
+            one_line("out of memory (a smaller batch_size or hidden_sizes needs less)")
+            raise typer.Exit(1) from None
+
+
+#: What the machine (not the input) refuses: a full disk or quota, a read-only folder or one
+#: without permission, too many open files.
+_MACHINE_ERRNOS = {
+    errno.ENOSPC,
+    errno.EDQUOT,
+    errno.EROFS,
+    errno.EACCES,
+    errno.EPERM,
+    errno.EMFILE,
+    errno.ENFILE,
+}
+
+
+err_console = Console(stderr=True)
+# Piped output (logs, grep, tests) gets wide tables instead of elided cells.
+console = Console(width=None if sys.stdout.isatty() else 200)
+app = typer.Typer(
+    cls=_Group,
+    name="dldsctl",
+    help="Train, compare and inspect deep sequenced LDS (dLDS) policies on Metaworld "
+    "(paper: 'Deep Sequenced Linear Dynamical Systems for Manipulation Policy Learning').",
+    rich_markup_mode="rich",
+    context_settings={"help_option_names": ["-h", "--help"]},
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+)
+
+
+def one_line(message: str, label: str = "error:") -> None:
+    """``message`` as one line on stderr, after a red ``label`` (the message is not markup:
+    its square brackets print as they are)."""
+    text = escape(" ".join(message.split()))
+    err_console.print(f"[red]{label}[/red] {text}", highlight=False, soft_wrap=True)
+
+
+def warn(lines: list[str]) -> None:
+    for line in lines:
+        one_line(line, "[yellow]warning:[/yellow]")
+
+
+def note_alias(task: str) -> str:
+    """The Metaworld 3 name of ``task``, saying so when the user gave an alias."""
+    from dldsctl.env.metaworld import resolve_task
+
+    t = resolve_task(task)
+    if t.is_alias:
+        console.print(f"'{t.requested}' is an alias of Metaworld 3's '{t.name}'")
+    return t.name
+
+
+def execution_of(
+    jobs: int | None, backend: str, scheduler: str | None, shared: bool, tensorboard: bool
+) -> Any:
+    from dldsctl.runs.service import Execution
+
+    return Execution(jobs, backend, scheduler, shared, tensorboard)
+
+
+def finish(outcomes: list) -> None:
+    """The summary table; exit 2 if the store refused a run, 1 if a run failed."""
+    from dldsctl.runs.display import summary_table
+    from dldsctl.runs.jobs import RunStatus
+
+    console.print(summary_table(outcomes))
+    refused = [o for o in outcomes if o.status == RunStatus.REFUSED]
+    for o in refused:
+        one_line(o.message)
+    if refused:
+        raise typer.Exit(2)
+    if any(o.status == RunStatus.FAILED for o in outcomes):
+        raise typer.Exit(1)
+
+
+def _interrupt(signum: int, frame: object) -> None:
+    """SIGTERM's handler: the Ctrl-C path (runs stopped at a clean point, left partial)."""
+    raise KeyboardInterrupt
+
+
+_LIST_ITEM = re.compile(r"^(- |\* |\d+\. )")
+
+
+def _reflowed(doc: str) -> str:
+    """A command's docstring with each paragraph and each list item on one line: Typer's rich
+    mode keeps a docstring's line breaks, which a terminal narrower than the source's lines
+    turns into ragged text."""
+    paragraphs = []
+    for paragraph in inspect.cleandoc(doc).split("\n\n"):
+        lines: list[str] = []
+        for line in paragraph.splitlines():
+            line = line.strip()
+            if lines and not _LIST_ITEM.match(line):
+                lines[-1] = f"{lines[-1]} {line}"
+            else:
+                lines.append(line)
+        paragraphs.append("\n".join(lines))
+    return "\n\n".join(paragraphs)
+
+
+def reflow_help() -> None:
+    """Every registered command's help, reflowed (``_reflowed``)."""
+    for command in app.registered_commands:
+        command.help = _reflowed(command.help or inspect.getdoc(command.callback) or "")
+
+
+def main() -> None:
+    """Entry point of the `dldsctl` console script.
+
+    Every error a user can cause ends as one line on stderr: UsageError and click's own usage
+    errors with exit code 2, Ctrl-C with exit code 130 (runs left partial, to resume). SIGTERM
+    (`kill`, a job scheduler's stop) is Ctrl-C: the runs stop at once, partial, not failed.
+    """
+    from typer.exceptions import TyperException
+
+    logging.basicConfig(level=logging.WARNING, format="%(message)s")
+    signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        code = app(standalone_mode=False)
+    except TyperException as exc:  # click's usage errors: unknown option, missing argument, …
+        ctx = getattr(exc, "ctx", None)
+        hint = f" (see: {ctx.command_path} --help)" if ctx is not None else ""
+        if exc.format_message():  # empty for a bare `dldsctl`, which prints its help
+            one_line(f"{exc.format_message()}{hint}")
+        code = getattr(exc, "exit_code", 2)
+    except typer.Abort:
+        one_line("interrupted", "stopped:")
+        code = 130
+    sys.exit(code if isinstance(code, int) else 0)

@@ -1,0 +1,156 @@
+"""Commands on a trained run and the registries: `render`, `evaluate`, `export`,
+`convert-checkpoint` and `list`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from dldsctl.cli.app import app, console, err_console
+from dldsctl.cli.options import Listing, ResultsOpt, SpecOpt
+from dldsctl.errors import UsageError
+from dldsctl.files import ensure_writable_dir
+
+
+# -- a trained run ----------------------------------------------------------------------------
+@app.command()
+def render(
+    run_dir: Annotated[Path, typer.Argument(help="A run directory with a checkpoint.pt.")],
+    out: Annotated[Path, typer.Option(help="Output GIF.")] = Path("rollout.gif"),
+    episodes: Annotated[int, typer.Option(min=1, help="Deterministic episodes to record.")] = 1,
+    every: Annotated[int, typer.Option(min=1, help="Keep one frame every N env steps.")] = 2,
+) -> None:
+    """Record the trained policy with MuJoCo's offscreen renderer (MUJOCO_GL=egl by default)."""
+    from dldsctl.runs.store import require_checkpoint
+
+    require_checkpoint(run_dir)  # before torch and MuJoCo load
+    from dldsctl.runs.render import render_run
+
+    if out.is_dir() or out.suffix.lower() != ".gif":
+        raise UsageError(f"--out {out}: name a .gif file to write")
+    ensure_writable_dir(out.parent, "output directory ")
+    n, successes = render_run(run_dir, episodes, out, every)
+    console.print(f"wrote {out}: {n} frames, success per episode: {successes}")
+
+
+@app.command()
+def evaluate(
+    run_dir: Annotated[Path, typer.Argument(help="A run directory with a checkpoint.pt.")],
+    episodes: Annotated[int, typer.Option(min=1, help="Deterministic episodes.")] = 50,
+    seed: Annotated[
+        int, typer.Option(min=0, max=2**32 - 1, help="Seed of the goal variations.")
+    ] = 1000,
+) -> None:
+    """Deterministic (mean-action) success of a run's checkpoint on goals it never saw.
+
+    The periodic evaluation in metrics.csv uses 10 episodes; this gives a tighter number. A
+    `goals: fixed` run is also scored on its own goal variation and on the other 49 of its
+    seed, one episode each (how far it generalises).
+    """
+    from dldsctl.runs.store import read_config, require_checkpoint
+
+    require_checkpoint(run_dir)  # before torch and MuJoCo load
+    from dldsctl.runs.trained import evaluate_fixed_goal, evaluate_run
+
+    if read_config(run_dir).get("goals") == "fixed":
+        fixed = evaluate_fixed_goal(run_dir)
+        console.print(
+            f"{run_dir}: its goal variation {fixed.variation}: success "
+            f"{fixed.own.success_rate:.2f}, return {fixed.own.mean_return:.1f}; the other "
+            f"{fixed.others.episodes} variations of its seed: success "
+            f"{fixed.others.success_rate:.2f}, mean return {fixed.others.mean_return:.1f}"
+        )
+    result = evaluate_run(run_dir, episodes, seed)
+    console.print(
+        f"{run_dir}: success {result.success_rate:.2f} over {result.episodes} deterministic "
+        f"episodes, mean return {result.mean_return:.1f}"
+    )
+
+
+@app.command()
+def export(
+    run_dir: Annotated[Path, typer.Argument(help="A run directory with a checkpoint.pt.")],
+    out: Annotated[Path, typer.Option(help="The TorchScript file to write.")] = Path("policy.pt"),
+) -> None:
+    """Write the run's trained policy as TorchScript, for use without dldsctl.
+
+    `torch.jit.load(out)` gives a module mapping raw observations (B, 39) and episode steps
+    (B,) to the decision's k mean actions (B, k, 4), the observation normaliser baked in; its
+    buffer `rollout` is k. Clip the actions to [-1, 1] before env.step (docs/api.md).
+    """
+    from dldsctl.runs.store import require_checkpoint
+
+    require_checkpoint(run_dir)  # before torch loads
+    ensure_writable_dir(out.parent if str(out.parent) else Path("."), "output directory ")
+    if out.is_dir():
+        raise UsageError(f"--out {out} is a directory; name the file to write")
+    from dldsctl.runs.export import export_run
+
+    module = export_run(run_dir, out)
+    console.print(f"wrote {out}: TorchScript, {int(module.rollout)} action(s) a decision")
+
+
+@app.command("convert-checkpoint")
+def convert_checkpoint(
+    paths: Annotated[
+        list[Path], typer.Argument(help="Run directories, or folders to search for them.")
+    ],
+) -> None:
+    """Rewrite checkpoints of an older dldsctl (NumPy arrays inside) as tensors only.
+
+    dldsctl reads checkpoints with torch's restricted unpickler, which refuses the NumPy arrays
+    that older checkpoints hold. This converts them once, in place; it admits NumPy's array
+    constructors and nothing else while reading, so a checkpoint that holds any other object
+    is refused here too. The numbers in the file do not change.
+    """
+    from dldsctl.runs import checkpoint
+
+    found = checkpoint.find(paths)
+    converted = sum(checkpoint.convert(d) for d in found)
+    console.print(
+        f"converted {converted} checkpoint(s); {len(found) - converted} already in the "
+        "tensor-only format"
+    )
+
+
+# -- registries -------------------------------------------------------------------------------
+@app.command("list")
+def list_(
+    what: Annotated[Listing, typer.Argument(help="What to list.")],
+    spec: SpecOpt = None,
+    results: ResultsOpt = Path("results"),
+) -> None:
+    """List the algorithms, the Metaworld tasks (the paper's seven marked), the figures of
+    experiments.yaml or the config keys (with their defaults and meaning)."""
+    if what == "figures":
+        from dldsctl.figures import spec as experiments
+
+        doc = experiments.load(experiments.find(spec, results))
+        for name in experiments.figure_names(doc):
+            console.print(f"{name}: {doc['figures'][name].get('title', '')}")
+    elif what == "algos":
+        from dldsctl.training.algos import algorithms, plugins
+
+        table = Table("algorithm", "options (defaults)", "description", "from")
+        for a in algorithms().values():
+            opts = ", ".join(f"{k}={v}" for k, v in a.options.items())
+            table.add_row(a.name, opts, a.summary, a.source)
+        console.print(table)
+        for reason in plugins()[1].values():
+            err_console.print(f"warning: {reason}")
+    elif what == "tasks":
+        from dldsctl.env.metaworld import PAPER_TASKS, all_tasks
+
+        for name in all_tasks():
+            mark = "  [bold](paper)[/bold]" if name in PAPER_TASKS else ""
+            console.print(f"{name}{mark}")
+    else:
+        from dldsctl.runs.config import key_table
+
+        table = Table("key", "default", "algorithms", "meaning")
+        for row in key_table():
+            table.add_row(*row)
+        console.print(table)

@@ -1,0 +1,177 @@
+"""Commands that train: `run` and `bench`."""
+
+from __future__ import annotations
+
+import itertools
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from dldsctl.cli.app import app, console, execution_of, finish, note_alias
+from dldsctl.cli.options import (
+    Backend,
+    BackendOpt,
+    JobsOpt,
+    ResultsOpt,
+    SchedulerOpt,
+    SharedOpt,
+    TensorboardOpt,
+)
+from dldsctl.errors import UsageError
+
+
+@app.command()
+def run(
+    algo: Annotated[str | None, typer.Option(help="Algorithm (see `dldsctl list algos`).")] = None,
+    task: Annotated[str | None, typer.Option(help="Metaworld task, e.g. reach-v2.")] = None,
+    seeds: Annotated[int | None, typer.Option(help="Run seeds 0..N-1.")] = None,
+    seed: Annotated[list[int] | None, typer.Option(help="Run this seed (repeatable).")] = None,
+    steps: Annotated[
+        int | None, typer.Option(help="Env-step budget per run \\[default: 50000].")
+    ] = None,
+    jobs: JobsOpt = None,
+    results: ResultsOpt = Path("results"),
+    experiment: Annotated[
+        str, typer.Option(help="Experiment folder under the results root.")
+    ] = "default",
+    set_: Annotated[
+        list[str] | None,
+        typer.Option("--set", help="Override a config key: key=value (repeatable)."),
+    ] = None,
+    from_: Annotated[
+        Path | None, typer.Option("--from", help="Re-run a stored run's config.yaml exactly.")
+    ] = None,
+    demos: Annotated[
+        Path | None,
+        typer.Option(
+            help="Start from these demos (an .npz of `dldsctl demo` of the same task); "
+            "--set demos=N records N expert demos instead."
+        ),
+    ] = None,
+    backend: BackendOpt = Backend.LOCAL,
+    scheduler: SchedulerOpt = None,
+    shared_results: SharedOpt = False,
+    tensorboard: TensorboardOpt = False,
+) -> None:
+    """Train seeded runs in parallel into results/<experiment>/<task>/<variant>/seed-<n>/.
+
+    Finished runs are skipped, partial ones resume from their checkpoint, and one failing run
+    never stops the others (its traceback is in its error.log; the exit code is then 1).
+    Ctrl-C stops every run at a clean point (exit code 130); the same command resumes them.
+
+    With demonstrations (--set demos=N or --demos FILE) a run starts its policy from them: the
+    dLDS units from their fit, the actor by behaviour cloning (the best of bc_candidates clones
+    in selection_episodes episodes), then PPO with a decaying demo term (docs/method.md); each
+    run keeps its demos as demos.npz.
+    """
+    from dldsctl.runs.service import RunRequest, jobs_of, make
+
+    if seeds is not None and seed:
+        raise UsageError("give either --seeds N or --seed S ..., not both")
+    if seeds is not None and seeds < 1:
+        raise UsageError(f"--seeds must be at least 1, got {seeds}")
+    seed_list = list(range(seeds)) if seeds is not None else (seed or [0])
+    request = RunRequest(algo, task, seed_list, steps, set_ or [], experiment, from_, demos)
+    cfgs, demo_file = request.configs()
+    if from_ is None and task is not None:
+        note_alias(task)
+    execution = execution_of(jobs, backend, scheduler, shared_results, tensorboard)
+    job_list = jobs_of(cfgs, results, execution, demo_file)
+    finish(make(job_list, execution, console))
+
+
+@app.command()
+def bench(
+    task: Annotated[
+        list[str] | None, typer.Option(help="Metaworld task(s) (repeatable). \\[default: reach-v3]")
+    ] = None,
+    algo: Annotated[
+        list[str] | None, typer.Option(help="Algorithm(s) to measure (repeatable).")
+    ] = None,
+    steps: Annotated[int, typer.Option(min=1, help="Env steps per measurement.")] = 20_000,
+    repeat: Annotated[
+        int, typer.Option(min=1, help="Measure everything N times in turns; show the medians.")
+    ] = 1,
+    set_: Annotated[
+        list[str] | None, typer.Option("--set", help="Override a config key: key=value.")
+    ] = None,
+    extract_demo: Annotated[
+        Path | None, typer.Option(help="Also time a 1-unit extraction of this demo.")
+    ] = None,
+) -> None:
+    """Env-steps/s of the stock and the fast env step and of training, measured in this process.
+
+    First the random-action rates of one env batch: stock Metaworld (the anchor), the fast env
+    step (--set env=fast, the default; the same numbers) and MuJoCo's physics alone (the limit).
+    Then, per algorithm, training env-steps/s and its ratio to the stock rate: overall and
+    without the first iteration (which holds torch.compile's one-off compile under --set
+    compile=true), and where the training time goes. With several tasks and --repeat N every
+    task is measured once per round, N rounds, and each column is the median of the N (a
+    single measurement moves by up to ~20% on a shared machine; the ratios move less).
+    """
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from dldsctl.runs.config import resolve_seeds
+    from dldsctl.training.bench import measure_tasks
+
+    names = algo or ["ppo"]
+    plans = {}
+    for name in task or ["reach-v3"]:
+        cfgs = [resolve_seeds(a, name, [0], steps, set_ or [], "bench")[0] for a in names]
+        plans[cfgs[0]["task"]] = cfgs
+    first = next(iter(plans.values()))[0]
+    rounds = f", median of {repeat}" if repeat > 1 else ""
+    columns = (TextColumn("{task.description}"), BarColumn(), TimeElapsedColumn())
+    with Progress(*columns, console=console, transient=True) as progress:
+        bar = progress.add_task("bench", total=repeat * len(plans) * (1 + len(names)))
+
+        measured = itertools.count()
+
+        def next_measurement(what: str) -> None:
+            progress.update(bar, description=what, completed=next(measured))
+
+        found = measure_tasks(plans, steps, repeat, next_measurement)
+    envs = Table(title=f"random-action env-steps/s, {first['num_envs']} envs{rounds}")
+    for col in ("task", "stock", "fast", "physics only", "fast / stock"):
+        envs.add_column(col)
+    envs.add_column("fast time / physics time")
+    for name, measured in found.items():
+        stock, fast, physics, gain, over = measured.env_row()
+        envs.add_row(
+            name, f"{stock:.0f}", f"{fast:.0f}", f"{physics:.0f}", f"{gain:.2f}", f"{over:.2f}"
+        )
+    console.print(envs)
+    table = Table(title=f"training (one process, 1 thread){rounds}")
+    for col in ("task", "algo", "env step", "train steps/s", "train / stock"):
+        table.add_column(col)
+    for col in ("after 1st iteration", "env", "inference", "update", "other"):
+        table.add_column(col)
+    for name, measured in found.items():
+        for a, cfg in zip(names, plans[name], strict=True):
+            rate, ratio, later, shares = measured.training_row(a)
+            table.add_row(
+                name,
+                a,
+                cfg["env"],
+                f"{rate:.0f}",
+                f"{ratio:.2f}",
+                f"{later:.2f}" if later is not None else "-",
+                *(f"{100 * x:.0f}%" for x in shares),
+            )
+    console.print(table)
+    if extract_demo is not None:
+        import torch
+
+        from dldsctl.lfd.demos import load_demo
+        from dldsctl.lfd.fitting import time_extraction
+
+        torch.set_num_threads(1)
+        t = time_extraction(load_demo(extract_demo), str(extract_demo))
+        stable = "stable" if t.least_squares_stable else "not stable"
+        console.print(
+            f"extract {extract_demo} (T={t.rows}, 1 unit): {t.seconds:.2f} s, one-step MSE "
+            f"{t.one_step_mse:.3e} = {t.one_step_mse / t.least_squares_mse:.3f} × least squares "
+            f"({t.least_squares_mse:.3e}, {stable})"
+        )

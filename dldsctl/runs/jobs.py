@@ -1,0 +1,44 @@
+"""A job (one run to make: its config and directory) and what came of it."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+from pathlib import Path
+from typing import Any
+
+from dldsctl.runs.address import RunAddress
+
+
+class RunStatus(StrEnum):
+    """What came of a job."""
+
+    DONE = "done"  # trained to its budget now
+    SKIPPED = "skipped"  # already done
+    LOCKED = "locked"  # another process is making it
+    REFUSED = "refused"  # its files or inputs cannot be used; left as they are
+    FAILED = "failed"  # it raised, or its process died (error.log says how)
+    INTERRUPTED = "interrupted"  # stopped by Ctrl-C; resumes
+
+
+@dataclass
+class Job:
+    cfg: dict[str, Any]
+    directory: Path
+    tensorboard: bool = False  # also write each metrics row as TensorBoard scalars
+
+    @property
+    def name(self) -> str:
+        return RunAddress.of(self.cfg).name
+
+
+@dataclass
+class Outcome:
+    name: str
+    status: RunStatus
+    message: str = ""
+    last: dict[str, Any] | None = None
+    pid: int | None = None  # the process that ran it
+
+    def __post_init__(self) -> None:
+        self.status = RunStatus(self.status)  # also from a worker's JSON
