@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from dldsctl.errors import UsageError
+from dldsctl.runs.run_directory import RunDirectory
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -138,7 +139,7 @@ def open_run(path: str | Path) -> StoredRun:
     """The run in ``path`` (a ``results/<experiment>/<task>/<variant>/seed-<n>`` folder);
     UsageError where it holds no config.yaml."""
     directory = Path(path).expanduser().resolve()
-    if not (directory / "config.yaml").is_file():
+    if not RunDirectory(directory).config.is_file():
         raise UsageError(f"{path}: no config.yaml (not a run directory?)")
     return StoredRun(directory)
 

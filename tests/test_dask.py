@@ -183,7 +183,7 @@ def test_a_run_that_always_kills_its_worker_fails_and_the_others_are_kept(schedu
     assert (jobs[0].directory / "done").exists()
 
 
-def test_a_wrong_address_fails_within_the_timeout():
+def test_a_wrong_address_fails_within_the_timeout(tmp_path):
     start = time.time()
     with pytest.raises(UsageError, match="cannot connect to the dask scheduler at tcp://127.0.0.1"):
         cluster.connect(f"tcp://127.0.0.1:{free_port()}", timeout=2)
@@ -200,8 +200,11 @@ def test_a_wrong_address_fails_within_the_timeout():
         f"tcp://127.0.0.1:{free_port()}",
         "--steps",
         "500",
+        "--results",
+        str(tmp_path),
     )
     assert res.returncode == 2 and "cannot connect to the dask scheduler" in res.stderr
+    assert not any(tmp_path.rglob("config.yaml"))
 
 
 def test_the_store_owner_holds_each_runs_lock_while_dask_runs_it(scheduler, tmp_path):

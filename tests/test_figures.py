@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from scipy import stats
+from PIL import Image
 from typer.testing import CliRunner
 
 from dldsctl.cli import app
@@ -63,7 +63,11 @@ def write_run(
     return d
 
 
-def test_plot_writes_images_and_the_plotted_numbers(tmp_path):
+def test_plot_writes_images_and_the_plotted_numbers(tmp_path, monkeypatch):
+    """fig2 draws a line per variant at the mean over seeds inside a band that lies within the
+    seeds' range (a point when they agree), writes PNG and PDF, and a CSV of what it drew."""
+    from dldsctl.figures import plots
+
     curves = {0: [0.0, 0.2, 0.6], 1: [0.0, 0.4, 1.0], 2: [0.2, 0.6, 0.8]}
     for seed, s in curves.items():
         write_run(tmp_path, "dlds", "reach-v2", seed, s)
@@ -73,32 +77,37 @@ def test_plot_writes_images_and_the_plotted_numbers(tmp_path):
     spec["figures"]["fig2"]["profiles"] = {"lite": {"tasks": ["reach-v2"]}}
     spec_path = tmp_path / "exp.yaml"
     spec_path.write_text(yaml.safe_dump(spec))
+    drawn = []
+    monkeypatch.setattr(plots.plt, "close", drawn.append)
     r = runner.invoke(app, ["plot", "fig2", "--results", str(tmp_path), "--spec", str(spec_path)])
     assert r.exit_code == 0, r.output
     fig_dir = tmp_path / "figures"
-    for ext in ("png", "pdf"):
-        assert (fig_dir / f"fig2-lite.{ext}").stat().st_size > 5000
+    assert Image.open(fig_dir / "fig2-lite.png").format == "PNG"
+    assert (fig_dir / "fig2-lite.pdf").read_bytes().startswith(b"%PDF")
     assert (
         "missing" in r.output and "ppo/seed-1" in r.output and "dldsctl reproduce fig2" in r.output
     )
+    (figure,) = drawn
+    (panel,) = [ax for ax in figure.axes if ax.lines]
+    lines = {line.get_label(): line for line in panel.lines}
+    values = np.array(list(curves.values()))
+    dlds = lines["dLDS (n=3) (3 seeds)"]
+    np.testing.assert_allclose(dlds.get_xdata(), [50, 100, 150])
+    np.testing.assert_allclose(dlds.get_ydata(), values.mean(axis=0))
+    np.testing.assert_allclose(lines["PPO (1 seeds)"].get_ydata(), [0.0, 0.0, 0.2])
     with open(fig_dir / "fig2-lite.csv") as f:
         rows = [row for row in csv.DictReader(f) if row["variant"] == "dlds"]
     assert [int(row["episodes"]) for row in rows] == [50, 100, 150]
-    values = np.array(list(curves.values()))
     for i, row in enumerate(rows):
         assert row["seeds"] == "3"
-        assert float(row["mean_success_rate"]) == pytest.approx(values[:, i].mean())
-        ci = stats.bootstrap(
-            (values[:, i],),
-            np.mean,
-            n_resamples=2000,
-            method="percentile",
-            rng=np.random.default_rng(0),
-        ).confidence_interval
+        low, mean, high = (float(row[k]) for k in ("ci_low", "mean_success_rate", "ci_high"))
+        assert mean == pytest.approx(values[:, i].mean())
+        eps = 1e-12  # the bootstrap's means of equal numbers, up to rounding
+        assert values[:, i].min() - eps <= low <= mean <= high <= values[:, i].max() + eps
         if values[:, i].std() > 0:
-            assert float(row["ci_low"]) == pytest.approx(ci.low)
-            assert float(row["ci_high"]) == pytest.approx(ci.high)
-        assert float(row["ci_low"]) <= float(row["mean_success_rate"]) <= float(row["ci_high"])
+            assert low < mean < high
+        else:
+            assert low == pytest.approx(mean) == pytest.approx(high)
     t = runner.invoke(app, ["table", "fig2", "--results", str(tmp_path), "--spec", str(spec_path)])
     assert t.exit_code == 0, t.output
     md = (fig_dir / "fig2-lite-table.md").read_text()

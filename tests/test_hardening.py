@@ -193,17 +193,17 @@ def test_plot_table_and_status_name_the_finished_runs_whose_cells_are_nan(tmp_pa
 @pytest.mark.parametrize(
     "setting, needle",
     [
-        ("learning_rate=0", "learning_rate"),
-        ("learning_rate=nan", "learning_rate"),
-        ("lds_learning_rate=-1e-3", "lds_learning_rate"),
-        ("gamma=0", "gamma"),
-        ("gamma=1.5", "gamma"),
-        ("gae_lambda=-0.1", "gae_lambda"),
-        ("gae_lambda=1.01", "gae_lambda"),
-        ("hidden_sizes=64,0", "hidden_sizes"),
-        ("hidden_sizes=-4", "hidden_sizes"),
-        ("batch_size=999", "batch_size"),
-        ("clip=0", "clip"),
+        ("learning_rate=0", "learning_rate must be a positive number, got 0.0"),
+        ("learning_rate=nan", "learning_rate must be a positive number, got nan"),
+        ("lds_learning_rate=-1e-3", "lds_learning_rate must be a positive number"),
+        ("gamma=0", "gamma must be in (0, 1], got 0.0"),
+        ("gamma=1.5", "gamma must be in (0, 1], got 1.5"),
+        ("gae_lambda=-0.1", "gae_lambda must be in [0, 1], got -0.1"),
+        ("gae_lambda=1.01", "gae_lambda must be in [0, 1], got 1.01"),
+        ("hidden_sizes=64,0", "hidden_sizes must be one or more positive widths, got [64, 0]"),
+        ("hidden_sizes=-4", "positive widths, got [-4]"),
+        ("batch_size=999", "below one round of num_envs × episode_length = 1000"),
+        ("clip=0", "clip must be a positive number, got 0.0"),
     ],
 )
 def test_nonsense_settings_are_one_line_before_any_run_directory(tmp_path, setting, needle):

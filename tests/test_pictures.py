@@ -24,11 +24,30 @@ def dlds_run(tmp_path_factory):
     return d
 
 
-def test_plot_lds_draws_every_unit(dlds_run, tmp_path):
+def test_plot_lds_draws_every_unit(dlds_run, tmp_path, monkeypatch):
+    """lds.png has a panel per learned unit, titled with that unit's eigenvalues, whose arrows
+    are ẏ = R_j y of the checkpoint's own R_j (read back from it)."""
+    from dldsctl.figures import plots
+    from dldsctl.runs.trained import load_trained
+
+    drawn = []
+    monkeypatch.setattr(plots.plt, "close", drawn.append)
     r = runner.invoke(app, ["plot", "lds", str(dlds_run), "--out", str(tmp_path)])
     assert r.exit_code == 0, r.output
-    img = np.asarray(Image.open(tmp_path / "lds.png"))
-    assert img.shape[1] > 2.5 * img.shape[0]  # three unit panels side by side
+    assert Image.open(tmp_path / "lds.png").size[0] > 0
+    (figure,) = drawn
+    policy = load_trained(dlds_run)[1]
+    units = policy.lds_matrices().detach().double().numpy()
+    panels = [ax for ax in figure.axes if ax.get_title().startswith("unit ")]
+    assert len(panels) == len(units) == 3
+    for j, (ax, rj) in enumerate(zip(panels, units, strict=True)):
+        eig = ", ".join(f"{e:.2f}" for e in sorted(np.linalg.eigvals(rj).real))
+        assert ax.get_title() == f"unit {j}: eig {eig}"
+        arrows = ax.collections[0]  # the quiver
+        points = np.column_stack([arrows.X, arrows.Y, np.zeros(arrows.N)])
+        expected = points @ rj.T
+        np.testing.assert_allclose(arrows.U, expected[:, 0], rtol=1e-6, atol=1e-9)
+        np.testing.assert_allclose(arrows.V, expected[:, 1], rtol=1e-6, atol=1e-9)
 
 
 def tiny_run(root, algo: str):
@@ -68,17 +87,35 @@ def test_render_records_an_upright_gif(dlds_run, tmp_path):
     assert wood[half:].mean() > 0.1 and wood[half:].mean() > 10 * wood[:half].mean()
 
 
-def test_evaluate_reports_deterministic_success_of_the_checkpoint(dlds_run):
+def test_evaluate_reports_what_the_checkpoints_policy_does(dlds_run):
+    """`evaluate` prints the success and return of the checkpoint's mean-action policy: the same
+    numbers as an independent rollout through the Python API on evaluate's env stream, each
+    decision's k actions applied in turn; another seed meets other goal variations."""
+    import dldsctl
+    from dldsctl.env.metaworld import EnvBatch, Stream
     from dldsctl.runs.trained import evaluate_run
 
-    r = runner.invoke(app, ["evaluate", str(dlds_run), "--episodes", "3"])
+    r = runner.invoke(app, ["evaluate", str(dlds_run), "--episodes", "3", "--seed", "5"])
     assert r.exit_code == 0, r.output
-    assert "over 3 deterministic episodes" in r.output
-    first, again = evaluate_run(dlds_run, 3, seed=5), evaluate_run(dlds_run, 3, seed=5)
-    assert first == again  # deterministic: the mean action, fixed goal variations
-    other = evaluate_run(dlds_run, 3, seed=6)
-    assert other.mean_return != first.mean_return  # another seed: other goal variations
-    assert first.success_rate in (0.0, 1 / 3, 2 / 3, 1.0)
+    result = evaluate_run(dlds_run, 3, seed=5)
+    said = " ".join(r.output.split())
+    assert f"success {result.success_rate:.2f} over 3 deterministic episodes" in said
+    assert f"mean return {result.mean_return:.1f}" in said
+    run = dldsctl.open_run(dlds_run)
+    length = run.config["episode_length"]
+    envs = EnvBatch(run.config["task"], 3, 5, stream=Stream.EVALUATE)
+    obs, t = envs.reset(0), 0
+    success, returns = np.zeros(3, dtype=bool), np.zeros(3)
+    while t < length:
+        plans = run.policy(obs, t)  # (3, k, 4), one batch as evaluate makes
+        for j in range(min(plans.shape[1], length - t)):
+            action = np.clip(plans[:, j], -1, 1).astype(np.float64)  # as the tool steps
+            obs, reward, succeeded = envs.step(action)
+            returns, success, t = returns + reward, success | succeeded, t + 1
+    envs.close()
+    assert result.success_rate == pytest.approx(success.mean())
+    assert result.mean_return == pytest.approx(returns.mean(), rel=1e-6)
+    assert evaluate_run(dlds_run, 3, seed=6).mean_return != pytest.approx(result.mean_return)
 
 
 def test_evaluate_refuses_a_directory_without_a_checkpoint(tmp_path):

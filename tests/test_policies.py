@@ -203,16 +203,33 @@ def test_closed_form_dmp_equals_the_sub_step_integration():
 
 @pytest.mark.parametrize("algo", sorted(REGISTRY))
 def test_every_algorithm_trains_two_iterations_on_a_real_task(algo):
+    """Two real iterations update every trainable part of every algorithm's policy (actor,
+    critic, the global units where there are any) with the Adam steps the schedule plans, and
+    report finite losses."""
     cfg = resolve_config(
         algo, "reach-v3", 0, 1000, {"batch_size": 500, "num_envs": 5, "eval_every": 0}
     )
     trainer = Trainer(cfg)
+    before = {name: p.detach().clone() for name, p in trainer.policy.named_parameters()}
     rows = [trainer.iteration() for _ in range(2)]
     trainer.close()
     for row in rows:
         for key in ("policy_loss", "value_loss", "approx_kl", "average_return"):
             assert np.isfinite(row[key]), (key, row)
+        assert 0 <= row["clip_fraction"] <= 1 and row["approx_kl"] != 0
     assert rows[1]["env_steps"] == 1000
+    decisions = 500 // trainer.policy.rollout
+    count, _ = trainer.settings.minibatch_shape(decisions, 500)
+    assert [r["optimizer_steps"] for r in rows] == [cfg["epochs"] * count * i for i in (1, 2)]
+    moved = {
+        name for name, p in trainer.policy.named_parameters() if not torch.equal(p, before[name])
+    }
+    assert any(name.startswith("critic") for name in moved), moved
+    assert any(not name.startswith("critic") for name in moved), moved
+    units = {id(p) for p in trainer.policy.lds_parameters()}
+    for name, p in trainer.policy.named_parameters():
+        if id(p) in units:
+            assert name in moved, f"{algo}: the global unit parameter {name} did not learn"
 
 
 def one_factor_gaussian(mean, log_std, shared_log_std):

@@ -28,18 +28,24 @@ def test_gae_over_decisions_with_a_truncated_last_decision():
 
 
 def test_one_step_decisions_are_ordinary_gae():
-    gamma, lam = 0.99, 0.95
+    """With one-step decisions the advantages are GAE's: by hand on two steps; λ = 0 gives the
+    TD errors, λ = 1 the discounted return to the bootstrap minus the value."""
+    r, v, last = np.array([[1.0], [2.0]]), np.array([[0.5], [1.0]]), np.array([3.0])
+    ones = np.ones(2, dtype=int)
+    adv, ret = decision_advantages(r, ones, v, last, 0.5, 0.5)
+    # δ1 = 2 + 0.5·3 − 1 = 2.5, δ0 = 1 + 0.5·1 − 0.5 = 1; A0 = δ0 + 0.5·0.5·δ1
+    np.testing.assert_allclose(adv[:, 0], [1.0 + 0.25 * 2.5, 2.5])
+    np.testing.assert_allclose(ret, adv + v)
     rng = np.random.default_rng(0)
-    r, v = rng.normal(size=(6, 2)), rng.normal(size=(6, 2))
-    last = rng.normal(size=2)
-    adv, _ = decision_advantages(r, np.ones(6, dtype=int), v, last, gamma, lam)
-    expected = np.zeros_like(r)
-    nxt, run = last, np.zeros(2)
-    for t in reversed(range(6)):
-        run = r[t] + gamma * nxt - v[t] + gamma * lam * run
-        expected[t] = run
-        nxt = v[t]
-    np.testing.assert_allclose(adv, expected)
+    r, v, last = rng.normal(size=(6, 2)), rng.normal(size=(6, 2)), rng.normal(size=2)
+    gamma, ones = 0.9, np.ones(6, dtype=int)
+    td, _ = decision_advantages(r, ones, v, last, gamma, 0.0)
+    nxt = np.vstack([v[1:], last])
+    np.testing.assert_allclose(td, r + gamma * nxt - v)
+    monte_carlo, _ = decision_advantages(r, ones, v, last, gamma, 1.0)
+    discount = gamma ** np.arange(7)
+    returns = [discount[: 6 - t] @ r[t:] + discount[6 - t] * last for t in range(6)]
+    np.testing.assert_allclose(monte_carlo, np.array(returns) - v)
 
 
 def test_collected_decision_rewards_are_discounted_sums_of_env_rewards():

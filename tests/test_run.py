@@ -161,20 +161,56 @@ def test_a_config_stored_before_the_credit_or_exploration_key_reads_as_then(tmp_
 
 def test_bad_input_is_one_line_exit_2(tmp_path):
     cases = [
-        (["--algo", "ppo", "--task", "reech-v2"], "reach-v3"),
-        (["--algo", "ppq", "--task", "reach-v2"], "ppo"),
-        (["--algo", "ppo", "--task", "reach-v2", "--set", "gama=0.9"], "valid keys"),
-        (["--algo", "ppo", "--task", "reach-v2", "--set", "gamma=abc"], "expected float"),
-        (["--algo", "ppo", "--task", "reach-v2", "--set", "units=3"], "does not apply"),
-        (["--algo", "dlds", "--task", "reach-v2", "--set", "units=0"], "units"),
-        (["--algo", "dlds", "--task", "reach-v2", "--set", "rollout=101"], "rollout"),
-        (["--algo", "dlds", "--task", "reach-v2", "--set", "dt=0"], "dt"),
-        (["--algo", "dlds", "--task", "reach-v2", "--set", "credit=episode"], "credit"),
-        (["--algo", "ndp", "--task", "reach-v2", "--set", "exploration=pink"], "exploration"),
-        (["--algo", "ppo", "--task", "reach-v2", "--set", "exploration=coherent"], "does not"),
-        (["--algo", "ppo", "--task", "reach-v2", "--steps", "0"], "--steps"),
-        (["--algo", "ppo", "--task", "reach-v2", "--seeds", "0"], "--seeds"),
-        (["--algo", "ppo", "--task", "reach-v2", "--backend", "slurm"], "--backend"),
+        (["--algo", "ppo", "--task", "reech-v2"], "unknown task 'reech-v2' (did you mean reach-v3"),
+        (["--algo", "ppq", "--task", "reach-v2"], "unknown algorithm 'ppq' (did you mean ppo?)"),
+        (
+            ["--algo", "ppo", "--task", "reach-v2", "--set", "gama=0.9"],
+            "unknown key 'gama'; valid keys: ",
+        ),
+        (
+            ["--algo", "ppo", "--task", "reach-v2", "--set", "gamma=abc"],
+            "--set gamma=abc: expected float",
+        ),
+        (
+            ["--algo", "ppo", "--task", "reach-v2", "--set", "units=3"],
+            "units: option does not apply to algorithm 'ppo'",
+        ),
+        (
+            ["--algo", "dlds", "--task", "reach-v2", "--set", "units=0"],
+            "units must be between 1 and the episode length 100",
+        ),
+        (
+            ["--algo", "dlds", "--task", "reach-v2", "--set", "rollout=101"],
+            "rollout must be between 1 and the episode length 100",
+        ),
+        (
+            ["--algo", "dlds", "--task", "reach-v2", "--set", "dt=0"],
+            "dt must be a positive number, got 0.0",
+        ),
+        (
+            ["--algo", "dlds", "--task", "reach-v2", "--set", "credit=episode"],
+            "credit must be one of decision, step, got episode",
+        ),
+        (
+            ["--algo", "ndp", "--task", "reach-v2", "--set", "exploration=pink"],
+            "must be one of independent, coherent, got pink",
+        ),
+        (
+            ["--algo", "ppo", "--task", "reach-v2", "--set", "exploration=coherent"],
+            "exploration: option does not apply",
+        ),
+        (
+            ["--algo", "ppo", "--task", "reach-v2", "--steps", "0"],
+            "--steps must be positive, got 0",
+        ),
+        (
+            ["--algo", "ppo", "--task", "reach-v2", "--seeds", "0"],
+            "--seeds must be at least 1, got 0",
+        ),
+        (
+            ["--algo", "ppo", "--task", "reach-v2", "--backend", "slurm"],
+            "'slurm' is not one of 'local', 'dask'",
+        ),
         (["--algo", "ppo", "--task", "reach-v2", "--results", "/proc/nope"], "cannot write"),
     ]
     for args, message in cases:

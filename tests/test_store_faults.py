@@ -320,3 +320,25 @@ def test_bad_files_and_options_are_one_line_not_a_traceback(finished, tmp_path):
     args = ["run", "--algo", "ppo", "--task", "reach", "--steps", "1000", *TINY]
     res = dldsctl(*args, "--results", str(tmp_path))
     assert res.returncode == 2 and "not UTF-8" in res.stderr and "Traceback" not in res.stderr
+
+
+@pytest.mark.parametrize(
+    "limit, words",
+    [("ulimit -n 8", "Too many open files"), ("ulimit -v 400000", "out of memory while loading")],
+)
+def test_a_machine_limit_at_start_up_is_one_line_and_writes_no_run(tmp_path, limit, words):
+    """Too few file descriptors or too little address space for torch: one line, exit 1, no
+    traceback, and no run directory left behind."""
+    import subprocess
+    import sys
+
+    command = (
+        f"{limit}; exec {sys.executable} -m dldsctl run --algo ppo --task reach --steps 1000 "
+        f"--results {tmp_path}"
+    )
+    res = subprocess.run(["bash", "-c", command], capture_output=True, text=True, timeout=120)
+    assert res.returncode == 1, (res.stdout, res.stderr)
+    assert "Traceback" not in res.stderr
+    lines = [line for line in res.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and words in lines[0], res.stderr
+    assert not any(tmp_path.rglob("config.yaml"))

@@ -69,6 +69,12 @@ class _Group(typer.core.TyperGroup):
         except MemoryError:
             one_line("out of memory (a smaller batch_size or hidden_sizes needs less)")
             raise typer.Exit(1) from None
+        except ImportError as exc:
+            if not any(sign in str(exc) for sign in _NO_MEMORY_SIGNS):
+                raise
+            first = str(exc).splitlines()[0]
+            one_line(f"out of memory while loading a library ({first}); is memory limited?")
+            raise typer.Exit(1) from None
 
 
 #: What the machine (not the input) refuses: a full disk or quota, a read-only folder or one
@@ -83,6 +89,9 @@ _MACHINE_ERRNOS = {
     errno.ENFILE,
 }
 
+
+#: How the dynamic loader says that a library does not fit the memory (a `ulimit -v`).
+_NO_MEMORY_SIGNS = ("failed to map segment", "cannot allocate memory", "Cannot allocate memory")
 
 err_console = Console(stderr=True)
 # Piped output (logs, grep, tests) gets wide tables instead of elided cells.

@@ -11,6 +11,7 @@ from scipy import stats
 
 from dldsctl.errors import UsageError
 from dldsctl.runs import store
+from dldsctl.runs.run_directory import RunDirectory
 from dldsctl.training.settings import Schedule
 
 BOOTSTRAP_RESAMPLES = 2000
@@ -20,7 +21,7 @@ def load_metrics(directory: Path, metric: str | None = None) -> pd.DataFrame | N
     """A run's metrics.csv (None without rows). Columns a run stored before them lacks
     (``final_success_rate``, ``action_std``, ``optimizer_steps``) are empty; ``metric``
     ``normalised_return`` adds that column (``with_normalised_return``)."""
-    path = directory / "metrics.csv"
+    path = RunDirectory(directory).metrics
     if not path.is_file():
         return None
     try:
@@ -195,7 +196,7 @@ def run_summary(directory: Path, expected: dict | None = None) -> dict:
     if state == "damaged":
         out["error"] = store.damage(directory)
         return out
-    if expected is not None and state != "missing" and (directory / "config.yaml").exists():
+    if expected is not None and state != "missing" and RunDirectory(directory).config.exists():
         differ = store.differing_keys(store.read_config(directory), expected)
         if differ:
             out["state"], out["error"] = "stale", f"made with other {', '.join(differ)}"
@@ -205,14 +206,14 @@ def run_summary(directory: Path, expected: dict | None = None) -> dict:
     if frame is not None:
         out["iterations"] = int(frame["iteration"].iloc[-1])
         out["success"] = float(frame["success_rate"].iloc[-1])
-        if state != "done" and (directory / "config.yaml").exists():
+        if state != "done" and RunDirectory(directory).config.exists():
             cfg = store.read_config(directory)
             remaining = max(0, cfg["total_steps"] - int(frame["env_steps"].iloc[-1]))
             rate = float(frame["env_steps_per_s"].tail(5).mean())
             out["eta_s"] = remaining / rate if rate > 0 else None
     if state == "failed":
         try:
-            text = (directory / "error.log").read_text(errors="replace")
+            text = RunDirectory(directory).error_log.read_text(errors="replace")
         except OSError as exc:
             text = f"error.log cannot be read ({exc.strerror})"
         lines = [ln for ln in text.splitlines() if ln.strip()]

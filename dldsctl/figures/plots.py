@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 from pathlib import Path
 
 import matplotlib
@@ -10,6 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from dldsctl.files import write_atomic  # noqa: E402
 from dldsctl.maths.lds import open_loop_rollout  # noqa: E402
 
 #: The y-axis label of each figure metric (``figures/spec.py``'s METRICS).
@@ -65,9 +67,17 @@ def save_png_pdf(fig, stem: Path, dpi: int) -> list[Path]:
     paths = [stem.with_suffix(".png"), stem.with_suffix(".pdf")]
     for p in paths:
         metadata = {"CreationDate": None} if p.suffix == ".pdf" else None
-        fig.savefig(p, dpi=dpi, metadata=metadata)
+        save_atomic(fig, p, dpi=dpi, metadata=metadata)
     plt.close(fig)
     return paths
+
+
+def save_atomic(fig, path: Path, **options) -> None:
+    """``fig`` written to ``path`` whole or not at all, never through a link (its format from
+    the suffix): a reader never sees half a picture, and a link planted there is refused."""
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format=path.suffix.lstrip("."), **options)
+    write_atomic(path, buffer.getvalue())
 
 
 def plot_lds_units(r: np.ndarray, eigenvalues: list, path: Path, title: str) -> None:
@@ -94,5 +104,5 @@ def plot_lds_units(r: np.ndarray, eigenvalues: list, path: Path, title: str) -> 
         ax.set_ylim(-1.1, 1.1)
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_atomic(fig, path, dpi=110)
     plt.close(fig)

@@ -18,6 +18,7 @@ from dldsctl.figures.spec import Figure, Variant
 from dldsctl.files import ensure_writable_dir, write_atomic
 from dldsctl.runs import store
 from dldsctl.runs.address import RunAddress
+from dldsctl.runs.run_directory import RunDirectory
 
 
 @dataclass(frozen=True)
@@ -79,7 +80,7 @@ def draw(figure: Figure, profile: str, results: Path, out: Path) -> Drawing:
     for task, v, group in _by_panel(runs):
         frames = []
         for r in group:
-            damaged = store.damage(r.directory) if (r.directory / "done").exists() else ""
+            damaged = store.damage(r.directory) if RunDirectory(r.directory).done.exists() else ""
             if damaged:
                 warnings.append(f"{damaged}; the run is left out")
                 continue

@@ -8,7 +8,6 @@ import io
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -264,35 +263,10 @@ def _checked(path: Path, data: np.ndarray) -> np.ndarray:
     return data
 
 
-#: The name of a run's demos in its directory.
-RUN_DEMOS = "demos.npz"
+#: Hex digits of a demo file's digest (the config key ``demo_file``).
+DIGEST_LENGTH = 16
 
 
-def file_digest(path: Path, length: int = 16) -> str:
+def file_digest(path: Path, length: int = DIGEST_LENGTH) -> str:
     """The first ``length`` hex digits of the SHA-256 of a file's bytes."""
     return hashlib.sha256(path.read_bytes()).hexdigest()[:length]
-
-
-def demos_of_run(cfg: dict[str, Any], directory: Path) -> DemoSet | None:
-    """The demos a run trains from: None without; with ``demo_file``, the run's demos.npz
-    (checked against the digest); otherwise the recipe, ``demos`` expert episodes of the
-    run's seed on the goal variations ``demo_goals`` picks, recorded again (the same numbers
-    every time) and kept in the run as demos.npz for inspection."""
-    if cfg["demos"] == 0:
-        return None
-    path = directory / RUN_DEMOS
-    if cfg["demo_file"]:
-        if not path.is_file():
-            raise UsageError(f"{directory}: the run's demos ({RUN_DEMOS}) are missing")
-        if file_digest(path) != cfg["demo_file"]:
-            raise UsageError(f"{path}: not the demos of this run (digest {cfg['demo_file']})")
-        demos = load_demo_set(path, cfg["task"], cfg["episode_length"])
-        if demos.episodes != cfg["demos"]:
-            raise UsageError(f"{path}: {demos.episodes} episodes, the run names {cfg['demos']}")
-        return demos
-    demos = record_demos(
-        cfg["task"], cfg["seed"], cfg["demos"], cfg["episode_length"], cfg["env"], cfg["demo_goals"]
-    )
-    if not path.exists():
-        demos.save(path)
-    return demos

@@ -23,9 +23,10 @@ import torch
 from dldsctl.errors import UsageError
 from dldsctl.files import write_atomic
 from dldsctl.runs.config import with_added_keys
-from dldsctl.runs.store import CHECKPOINT_FILE, differing_keys
+from dldsctl.runs.run_directory import RunDirectory
+from dldsctl.runs.store import differing_keys
 
-FILE = CHECKPOINT_FILE
+FILE = RunDirectory.CHECKPOINT
 #: What a checkpoint holds, with the type each entry must have.
 FIELDS: dict[str, type | tuple[type, ...]] = {
     "policy": dict,

@@ -28,10 +28,10 @@ from dldsctl.files import write_atomic
 from dldsctl.runs.address import RunAddress
 from dldsctl.runs.executor import run_job
 from dldsctl.runs.jobs import Job, Outcome, RunStatus
+from dldsctl.runs.run_directory import RunDirectory
 from dldsctl.runs.store import RunLock, held_message
 
 #: The files a run returns to the client, ``done`` last so that it is written last.
-RUN_FILES = ("config.yaml", "metrics.csv", "checkpoint.pt", "error.log", "done")
 CONNECT_TIMEOUT = 10.0
 ENV_SCHEDULER = "DLDSCTL_SCHEDULER"
 
@@ -85,7 +85,11 @@ def run_remote(
         for name, data in files.items():
             (directory / name).write_bytes(data)
         outcome = run_job(cfg, directory, _publish(key))
-        out = {n: (directory / n).read_bytes() for n in RUN_FILES if (directory / n).exists()}
+        out = {
+            n: (directory / n).read_bytes()
+            for n in RunDirectory.RETURNED
+            if (directory / n).exists()
+        }
         return outcome, out
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
@@ -99,10 +103,10 @@ def run_shared(cfg: dict[str, Any], directory: str, key: str) -> tuple[Outcome, 
 def write_back(directory: Path, files: dict[str, bytes]) -> None:
     """Install a run's returned files into the local run store (atomic, ``done`` last)."""
     directory.mkdir(parents=True, exist_ok=True)
-    for name in RUN_FILES:
+    for name in RunDirectory.RETURNED:
         if name in files:
             write_atomic(directory / name, files[name])
-        elif name in ("error.log", "done"):
+        elif name in (RunDirectory.ERROR_LOG, RunDirectory.DONE):
             (directory / name).unlink(missing_ok=True)
 
 
@@ -187,7 +191,7 @@ def _submit_one(client, job: Job, key: str, shared: bool, remote: Callable | Non
         )
     files = {
         n: (job.directory / n).read_bytes()
-        for n in ("config.yaml", "metrics.csv", "checkpoint.pt")
+        for n in (RunDirectory.CONFIG, RunDirectory.METRICS, RunDirectory.CHECKPOINT)
         if (job.directory / n).exists()
     }
     return client.submit(remote or run_remote, job.cfg, files, key, pure=False, key=key)

@@ -17,6 +17,7 @@ from dldsctl.errors import UsageError
 from dldsctl.files import write_atomic
 from dldsctl.runs import store
 from dldsctl.runs.jobs import Job, Outcome, RunStatus
+from dldsctl.runs.run_directory import RunDirectory
 from dldsctl.runs.stored_run import train_stored
 
 
@@ -65,7 +66,7 @@ def run_job(
     if not locked:
         return Outcome(name, RunStatus.LOCKED, store.held_message(directory))
     try:
-        if (directory / "config.yaml").exists():
+        if RunDirectory(directory).config.exists():
             stored = store.read_config(directory)
             if not _same_run(stored, cfg):
                 raise RuntimeError(
@@ -88,7 +89,7 @@ def run_job(
         return Outcome(name, RunStatus.REFUSED, str(exc).splitlines()[0], pid=os.getpid())
     except BaseException as exc:  # noqa: BLE001 - a run's failure must never reach the others
         with contextlib.suppress(OSError, UsageError):
-            write_atomic(directory / "error.log", traceback.format_exc().encode())
+            write_atomic(RunDirectory(directory).error_log, traceback.format_exc().encode())
         first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         return Outcome(name, RunStatus.FAILED, f"{type(exc).__name__}: {first}", pid=os.getpid())
     finally:

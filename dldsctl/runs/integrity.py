@@ -20,6 +20,8 @@ import math
 import re
 from pathlib import Path
 
+from dldsctl.runs.run_directory import RunDirectory
+
 #: The columns that may be empty in a row: the periodic evaluation's, the clock's (they
 #: measure, they are no result), and (in a file of the older 18 columns) those added since.
 OPTIONAL_COLUMNS = {
@@ -43,8 +45,8 @@ def done_record(directory: Path, iterations: int, env_steps: int) -> bytes:
     record = {
         "iterations": iterations,
         "env_steps": env_steps,
-        "metrics_sha256": digest(directory / "metrics.csv"),
-        "checkpoint_sha256": digest(directory / "checkpoint.pt"),
+        "metrics_sha256": digest(RunDirectory(directory).metrics),
+        "checkpoint_sha256": digest(RunDirectory(directory).checkpoint),
     }
     return (json.dumps(record) + "\n").encode()
 
@@ -53,7 +55,7 @@ def read_done(directory: Path) -> dict:
     """``done``'s record: the JSON of today, ``{"iterations": N}`` from "N iterations" (older
     runs), or ``{}`` for anything else."""
     try:
-        text = (directory / "done").read_text(errors="replace")
+        text = RunDirectory(directory).done.read_text(errors="replace")
     except OSError:
         return {}
     try:
@@ -122,7 +124,7 @@ def row_problem(cells: dict[str, str], number: int, newer: set[str]) -> str:
 
 def problem(directory: Path, columns: list[str], legacy: list[str]) -> str:
     """The first reason the finished run in ``directory`` cannot be used, or ""."""
-    path = directory / "metrics.csv"
+    path = RunDirectory(directory).metrics
     rows, reason = metrics_problem(path, columns, legacy)
     if reason:
         return reason
@@ -131,7 +133,10 @@ def problem(directory: Path, columns: list[str], legacy: list[str]) -> str:
     record = read_done(directory)
     if "iterations" in record and record["iterations"] != rows:
         return f"{path}: {rows} rows, but done records {record['iterations']} iterations"
-    for key, name in (("metrics_sha256", "metrics.csv"), ("checkpoint_sha256", "checkpoint.pt")):
+    for key, name in (
+        ("metrics_sha256", RunDirectory.METRICS),
+        ("checkpoint_sha256", RunDirectory.CHECKPOINT),
+    ):
         if key not in record:
             continue
         try:

@@ -17,6 +17,7 @@ from joblib import Parallel, delayed
 from dldsctl.errors import UsageError
 from dldsctl.files import write_atomic
 from dldsctl.runs.jobs import Job, Outcome, RunStatus
+from dldsctl.runs.run_directory import RunDirectory
 
 
 class Backend(Protocol):
@@ -86,7 +87,7 @@ class LocalBackend:
             if proc.returncode < 0
             else f"its process exited with code {proc.returncode}"
         )
-        log = job.directory / "error.log"
+        log = RunDirectory(job.directory).error_log
         if job.directory.is_dir():
             with contextlib.suppress(OSError, UsageError):
                 write_atomic(log, f"{how} before it reported back\n{err[-20000:]}".encode())

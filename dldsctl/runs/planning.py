@@ -9,6 +9,7 @@ from collections.abc import Iterable
 from dldsctl.errors import UsageError
 from dldsctl.runs import store
 from dldsctl.runs.jobs import Job, Outcome, RunStatus
+from dldsctl.runs.run_directory import RunDirectory
 from dldsctl.runs.stored_run import load_resumable
 
 
@@ -29,7 +30,7 @@ def refusal(job: Job) -> str | None:
     d = job.directory
     try:
         store.refuse_linked_run(d)
-        if (d / "config.yaml").exists():
+        if RunDirectory(d).config.exists():
             store.read_config(d)
         load_resumable(d, job.cfg)
     except UsageError as exc:
@@ -47,7 +48,7 @@ def plan(jobs: Iterable[Job]) -> tuple[list[Job], list[Outcome]]:
         except UsageError as exc:
             skipped.append(Outcome(job.name, RunStatus.REFUSED, str(exc)))
             continue
-        if (d / "done").exists() and (d / "config.yaml").exists():
+        if RunDirectory(d).done.exists() and RunDirectory(d).config.exists():
             try:
                 stored = store.read_config(d)
             except UsageError as exc:

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import io
 import os
 from pathlib import Path
 
 import numpy as np
+
+from dldsctl.files import write_atomic
 
 
 def render_run(
@@ -41,5 +44,8 @@ def render_run(
     envs.close()
     images = [Image.fromarray(f) for f in frames]
     out.parent.mkdir(parents=True, exist_ok=True)
-    images[0].save(out, save_all=True, append_images=images[1:], duration=40 * every, loop=0)
+    gif = io.BytesIO()
+    options = {"save_all": True, "append_images": images[1:], "duration": 40 * every, "loop": 0}
+    images[0].save(gif, format="GIF", **options)
+    write_atomic(out, gif.getvalue())
     return len(images), successes

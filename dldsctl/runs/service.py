@@ -13,10 +13,11 @@ from rich.console import Console
 
 from dldsctl.errors import UsageError
 from dldsctl.files import ensure_writable_dir
-from dldsctl.lfd.demos import RUN_DEMOS, file_digest, load_demo_set
+from dldsctl.lfd.demos import file_digest, load_demo_set
 from dldsctl.runs import config, store
 from dldsctl.runs.address import RunAddress
 from dldsctl.runs.jobs import Job, Outcome
+from dldsctl.runs.run_directory import RunDirectory
 
 BACKENDS = ("local", "dask")
 
@@ -65,12 +66,12 @@ class RunRequest:
         if self.from_run is not None:
             if self.demo_file is not None:
                 raise UsageError("--from re-runs a stored run with its own demos; drop --demos")
-            if not (self.from_run / "config.yaml").is_file():
+            if not RunDirectory(self.from_run).config.is_file():
                 raise UsageError(f"--from {self.from_run}: no config.yaml there")
             stored = store.read_config(self.from_run)
             where = f"{self.from_run / 'config.yaml'}: "
             cfg = config.from_stored(stored, where, self.steps)
-            return [cfg], (self.from_run / RUN_DEMOS if cfg["demo_file"] else None)
+            return [cfg], (RunDirectory(self.from_run).demos if cfg["demo_file"] else None)
         if self.algo is None or self.task is None:
             raise UsageError("run needs --algo and --task (or --from RUN_DIR)")
         demo_keys = None
@@ -109,7 +110,7 @@ def place_demos(source: Path, cfg: dict[str, Any], directories: list[Path], back
     if file_digest(source) != cfg["demo_file"]:
         raise UsageError(f"{source}: not the demos this run names (digest {cfg['demo_file']})")
     for directory in directories:
-        target = directory / RUN_DEMOS
+        target = RunDirectory(directory).demos
         if target.resolve() == source.resolve():
             continue
         if target.is_file() and file_digest(target) == cfg["demo_file"]:

@@ -19,16 +19,16 @@ import yaml
 from dldsctl.errors import UsageError
 from dldsctl.files import LinkError, append_synced, refuse_link, write_atomic
 from dldsctl.runs.config import inert_keys, with_added_keys
+from dldsctl.runs.run_directory import RunDirectory
 
 #: A run's latest checkpoint (``dldsctl.runs.checkpoint``), in its run directory.
-CHECKPOINT_FILE = "checkpoint.pt"
 
 
 def require_checkpoint(directory: Path) -> Path:
     """The checkpoint file of a run directory; UsageError where there is none."""
-    path = directory / CHECKPOINT_FILE
+    path = RunDirectory(directory).checkpoint
     if not path.is_file():
-        raise UsageError(f"{directory}: no {CHECKPOINT_FILE} (not a run directory?)")
+        raise UsageError(f"{directory}: no {RunDirectory.CHECKPOINT} (not a run directory?)")
     return path
 
 
@@ -75,7 +75,7 @@ class StoreError(UsageError):
 
 
 def write_config(directory: Path, cfg: dict[str, Any]) -> None:
-    write_atomic(directory / "config.yaml", yaml.safe_dump(cfg, sort_keys=False).encode())
+    write_atomic(RunDirectory(directory).config, yaml.safe_dump(cfg, sort_keys=False).encode())
 
 
 def read_config(directory: Path) -> dict[str, Any]:
@@ -84,7 +84,7 @@ def read_config(directory: Path) -> dict[str, Any]:
     StoreError (one line naming the file) when it is unreadable, malformed or not a mapping;
     its keys are checked by ``config.check_config``.
     """
-    path = directory / "config.yaml"
+    path = RunDirectory(directory).config
     try:
         stored = yaml.safe_load(path.read_text())
     except (OSError, UnicodeDecodeError) as exc:
@@ -116,7 +116,7 @@ def stale_message(directory: Path, keys: list[str]) -> str:
 
 def read_metrics_rows(directory: Path) -> list[dict[str, str]]:
     """The complete rows of metrics.csv (a row torn by a crash, with cells missing, is not)."""
-    path = directory / "metrics.csv"
+    path = RunDirectory(directory).metrics
     if not path.exists():
         return []
     with open(path, newline="") as f:
@@ -134,7 +134,7 @@ def rows_to_resume(directory: Path, iteration: int) -> list[dict[str, str]]:
     mid-line) are dropped and made again; a file that lacks any covered row, or whose header or
     numbering is not dldsctl's, is refused with a StoreError naming it.
     """
-    path = directory / "metrics.csv"
+    path = RunDirectory(directory).metrics
     if iteration == 0:
         return []
     fix = f"cannot resume the run (delete {directory} to start it over)"
@@ -175,7 +175,7 @@ def rewrite_metrics(
     ``blank_last_eval`` empties the evaluation of the last kept row: a run extended to a larger
     budget evaluated there only because it was its last iteration then.
     """
-    path = directory / "metrics.csv"
+    path = RunDirectory(directory).metrics
     if not path.exists() and not kept:
         return
     if blank_last_eval and kept:
@@ -189,7 +189,7 @@ def rewrite_metrics(
 
 def append_metrics(directory: Path, row: dict[str, Any]) -> None:
     """Append one row (writing the header first if the file is new), flushed to disk."""
-    path = directory / "metrics.csv"
+    path = RunDirectory(directory).metrics
     buf = io.StringIO()
     writer = csv.DictWriter(buf, fieldnames=METRIC_COLUMNS, lineterminator="\n")
     if not path.exists():
@@ -207,7 +207,7 @@ class RunLock:
     """
 
     def __init__(self, directory: Path) -> None:
-        self.path = directory.parent / f".{directory.name}.lock"
+        self.path = RunDirectory(directory).lock
         self.fd: int | None = None
 
     def acquire(self) -> bool:
@@ -259,7 +259,6 @@ RUN_DEPTH = 4
 
 
 #: The files of a run directory that dldsctl writes (beside its checkpoint).
-WRITTEN_FILES = ("config.yaml", "metrics.csv", "done", "error.log", "demos.npz", "demos.json")
 
 
 def refuse_linked_run(directory: Path) -> None:
@@ -268,7 +267,7 @@ def refuse_linked_run(directory: Path) -> None:
     for folder in [directory, *list(directory.parents)[: RUN_DEPTH - 1]]:
         refuse_link(folder)
     if directory.is_dir():
-        for name in (*WRITTEN_FILES, CHECKPOINT_FILE):
+        for name in RunDirectory.WRITTEN:
             refuse_link(directory / name)
 
 
@@ -287,12 +286,12 @@ def damage(directory: Path) -> str:
 def run_state(directory: Path) -> str:
     """done / damaged / failed / partial / missing (a run is also 'running' while its lock is
     held); damaged: marked done, but its files do not agree (``damage`` says how)."""
-    if (directory / "done").exists():
+    if RunDirectory(directory).done.exists():
         return "damaged" if damage(directory) else "done"
     if RunLock(directory).is_held_elsewhere():
         return "running"
-    if (directory / "error.log").exists():
+    if RunDirectory(directory).error_log.exists():
         return "failed"
-    if (directory / CHECKPOINT_FILE).exists() or (directory / "metrics.csv").exists():
+    if RunDirectory(directory).checkpoint.exists() or RunDirectory(directory).metrics.exists():
         return "partial"
     return "missing"

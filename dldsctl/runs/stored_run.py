@@ -18,14 +18,13 @@ from typing import Any
 
 import torch
 
+from dldsctl.errors import UsageError
 from dldsctl.files import write_atomic
-from dldsctl.lfd.demos import demos_of_run
+from dldsctl.lfd.demos import DemoSet, file_digest, load_demo_set, record_demos
 from dldsctl.runs import checkpoint, store
 from dldsctl.runs.integrity import done_record
+from dldsctl.runs.run_directory import RunDirectory
 from dldsctl.training.trainer import Trainer
-
-#: What a demo-seeded run did before PPO (units fitted, cloning loss), in its directory.
-DEMO_REPORT = "demos.json"
 
 
 def load_resumable(
@@ -84,13 +83,13 @@ def train_stored(
     store.write_config(directory, cfg)
     if trainer.demo_report is not None:
         report = json.dumps(trainer.demo_report, indent=2, allow_nan=False).encode()
-        write_atomic(directory / DEMO_REPORT, report)
+        write_atomic(RunDirectory(directory).demo_report, report)
     done = trainer.done_iterations
     # a row that was the last of a smaller budget may have been evaluated for that reason only
     stale_eval = 0 < done < trainer.schedule.iterations and not trainer.evaluates_at(done)
     store.rewrite_metrics(directory, kept, blank_last_eval=stale_eval)
-    (directory / "error.log").unlink(missing_ok=True)
-    (directory / "done").unlink(missing_ok=True)
+    RunDirectory(directory).error_log.unlink(missing_ok=True)
+    RunDirectory(directory).done.unlink(missing_ok=True)
     row: dict[str, Any] = {}
     try:
         while trainer.done_iterations < trainer.schedule.iterations:
@@ -103,6 +102,33 @@ def train_stored(
     finally:
         trainer.close()
     steps = trainer.done_iterations * trainer.schedule.steps_per_iteration
-    write_atomic(directory / "done", done_record(directory, trainer.done_iterations, steps))
+    write_atomic(
+        RunDirectory(directory).done, done_record(directory, trainer.done_iterations, steps)
+    )
     rows = store.read_metrics_rows(directory)
     return rows[-1] if rows else row
+
+
+def demos_of_run(cfg: dict[str, Any], directory: Path) -> DemoSet | None:
+    """The demos a run trains from: None without; with ``demo_file``, the run's demos.npz
+    (checked against the digest); otherwise the recipe, ``demos`` expert episodes of the
+    run's seed on the goal variations ``demo_goals`` picks, recorded again (the same numbers
+    every time) and kept in the run as demos.npz for inspection."""
+    if cfg["demos"] == 0:
+        return None
+    path = RunDirectory(directory).demos
+    if cfg["demo_file"]:
+        if not path.is_file():
+            raise UsageError(f"{directory}: the run's demos ({RunDirectory.DEMOS}) are missing")
+        if file_digest(path) != cfg["demo_file"]:
+            raise UsageError(f"{path}: not the demos of this run (digest {cfg['demo_file']})")
+        demos = load_demo_set(path, cfg["task"], cfg["episode_length"])
+        if demos.episodes != cfg["demos"]:
+            raise UsageError(f"{path}: {demos.episodes} episodes, the run names {cfg['demos']}")
+        return demos
+    demos = record_demos(
+        cfg["task"], cfg["seed"], cfg["demos"], cfg["episode_length"], cfg["env"], cfg["demo_goals"]
+    )
+    if not path.exists():
+        demos.save(path)
+    return demos

@@ -12,8 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from dldsctl.errors import UsageError
-
-SUBDIR = "tensorboard"
+from dldsctl.runs.run_directory import RunDirectory
 
 
 def require() -> None:
@@ -32,7 +31,7 @@ class ScalarLog:
     def __init__(self, directory: Path) -> None:
         from torch.utils.tensorboard import SummaryWriter
 
-        self.writer = SummaryWriter(log_dir=str(directory / SUBDIR))
+        self.writer = SummaryWriter(log_dir=str(RunDirectory(directory).tensorboard))
 
     def write(self, row: dict[str, Any]) -> None:
         step = int(row["env_steps"])

@@ -9,15 +9,13 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from dldsctl.lfd.demos import DEMO_GOAL_CHOICES
+from dldsctl.lfd.demos import DEMO_GOAL_CHOICES, DIGEST_LENGTH
 from dldsctl.training.keys import Key, always, declared_keys, key, settings_of, without_demos
 
 #: Limits that keep a run within what one machine trains (memory and time of an iteration).
 MAX_LAYERS, MAX_WIDTH, MAX_BATCH = 8, 4096, 1_000_000
 #: Metaworld refuses to step past 500 steps per episode.
 MAX_EPISODE_LENGTH = 500
-#: Hex digits of a demo file's digest (config key ``demo_file``).
-DIGEST_LENGTH = 16
 
 
 def _widths_problem(widths: list[int]) -> str | None:
