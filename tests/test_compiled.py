@@ -41,6 +41,7 @@ def _batch(k: int, size: int = 8) -> Batch:
     )
 
 
+@pytest.mark.slow
 @needs_compiler
 @pytest.mark.parametrize("grad_clip", ["global", "per-network"])
 def test_a_compiled_minibatch_step_equals_the_eager_one(grad_clip):
@@ -78,6 +79,7 @@ def _demo_term(k: int, size: int = 16) -> DemoTerm:
     return DemoTerm(data, torch.randn(size, OBS_DIM, generator=gen), weight=0.5)
 
 
+@pytest.mark.slow
 @needs_compiler
 @pytest.mark.parametrize("held", [False, True])
 def test_the_demo_terms_and_held_parameters_compile_to_the_eager_step(held):
@@ -113,6 +115,7 @@ def test_the_demo_terms_and_held_parameters_compile_to_the_eager_step(held):
         assert eager_moved > 1e-4
 
 
+@pytest.mark.slow
 @needs_compiler
 def test_a_compiled_run_is_deterministic_across_processes_and_resumes(tmp_path):
     """Run a: 2 iterations in one process; run b: 1 iteration, then resumed to 2."""

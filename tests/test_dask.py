@@ -93,6 +93,7 @@ def run_on(address: str, jobs, **kwargs):
         client.close()
 
 
+@pytest.mark.slow
 def test_runs_execute_on_workers_and_fill_the_store_as_a_local_run(scheduler, tmp_path):
     res = tiny_run(tmp_path / "local", "--algo ppo --task reach-v2 --seeds 2 --steps 1000")
     assert res.returncode == 0, res.stderr
@@ -113,6 +114,7 @@ def test_runs_execute_on_workers_and_fill_the_store_as_a_local_run(scheduler, tm
         )
 
 
+@pytest.mark.slow
 def test_the_cli_backend_and_shared_results(scheduler, tmp_path):
     res = dldsctl(
         "run",
@@ -138,6 +140,7 @@ def test_the_cli_backend_and_shared_results(scheduler, tmp_path):
     assert len(list(tmp_path.rglob("done"))) == 1
 
 
+@pytest.mark.slow
 def test_a_worker_killed_mid_run_still_yields_a_complete_run(scheduler, tmp_path):
     jobs = jobs_for(tmp_path, [5], steps=3000)
     client = cluster.connect(scheduler)
@@ -166,6 +169,7 @@ def test_a_worker_killed_mid_run_still_yields_a_complete_run(scheduler, tmp_path
     assert (jobs[0].directory / "done").exists()
 
 
+@pytest.mark.slow
 def test_a_run_that_always_kills_its_worker_fails_and_the_others_are_kept(scheduler, tmp_path):
     def kill_own_worker_for_seed_9(cfg, files, key):  # nested: pickled by value for the workers
         if cfg["seed"] == 9:
@@ -183,6 +187,7 @@ def test_a_run_that_always_kills_its_worker_fails_and_the_others_are_kept(schedu
     assert (jobs[0].directory / "done").exists()
 
 
+@pytest.mark.slow
 def test_a_wrong_address_fails_within_the_timeout(tmp_path):
     start = time.time()
     with pytest.raises(UsageError, match="cannot connect to the dask scheduler at tcp://127.0.0.1"):

@@ -90,6 +90,7 @@ def test_an_exported_policy_acts_as_the_tool_does_for_every_algorithm(trained, t
         assert np.array_equal(exported, actions), algo
 
 
+@pytest.mark.slow
 def test_export_refuses_bad_input_in_one_line(trained, tmp_path):
     empty = tmp_path / "not-a-run"
     empty.mkdir()
@@ -102,6 +103,7 @@ def test_export_refuses_bad_input_in_one_line(trained, tmp_path):
     assert res.returncode == 2 and res.stderr.count("\n") == 1, res.stderr
 
 
+@pytest.mark.slow
 def test_the_api_reads_runs_from_any_working_directory(trained, tmp_path):
     """Only the public names of dldsctl, in a fresh process whose cwd is elsewhere."""
     path = next(iter(api.open_store(trained).runs(algo="dlds"))).path

@@ -85,6 +85,7 @@ def test_every_fig2_algorithm_starts_at_the_same_marginal_noise(profile, tmp_pat
         assert std == pytest.approx(math.exp(cfgs[0]["init_log_std"]), rel=1e-6), algo
 
 
+@pytest.mark.slow
 def test_a_fixed_goal_run_trains_and_evaluates_on_its_seeds_one_variation():
     """``goals: fixed``: every reset of training and of the periodic evaluation is on one
     variation, the same for every algorithm of the seed; ``variations`` draws them."""
@@ -167,6 +168,7 @@ def test_threshold_verdicts_name_where_a_claim_flips():
     assert (same.ahead, same.behind, same.flips) == (0, 0, [])
 
 
+@pytest.mark.slow
 def test_a_run_stored_before_the_new_columns_resumes_with_them_empty(tmp_path):
     """A metrics.csv of the 18 older columns: extending the run keeps its rows (the new cells
     empty) and writes the new columns from the next iteration on."""
@@ -195,6 +197,7 @@ def test_a_run_stored_before_the_new_columns_resumes_with_them_empty(tmp_path):
     assert extended[0]["success_rate"] == rows[0]["success_rate"]
 
 
+@pytest.mark.slow
 def test_a_run_made_before_a_default_changed_is_stale_not_done(tmp_path):
     """A finished dlds run whose config.yaml predates init_noise (it reads as per-step) is
     not the run the same command asks for now: `run` refuses it in one line and leaves it as

@@ -16,6 +16,7 @@ NUM_ENVS, EPISODES, LENGTH = 4, (0, 1, 2, 0, 1), 100
 TOUCHING_TASKS = ("push-v3", "soccer-v3")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("policy", ["random", "expert"])
 @pytest.mark.parametrize("task", FAST_TASKS)
 def test_fast_and_stock_steps_are_bit_identical(task, policy):
@@ -91,6 +92,7 @@ def test_the_quaternion_is_scipys_bit_for_bit():
     np.testing.assert_array_equal(quat_from_matrix(skewed), Rotation.from_matrix(skewed).as_quat())
 
 
+@pytest.mark.slow
 def test_a_run_on_the_stock_step_gives_the_same_csv(tmp_path):
     for name, extra in (("fast", []), ("stock", ["--set", "env=stock"])):
         res = dldsctl(
@@ -120,6 +122,7 @@ def test_the_reward_helpers_are_metaworlds_bit_for_bit(sigmoid):
         assert fast_rewards.hamacher_product(a, b) == reward_utils.hamacher_product(a, b)
 
 
+@pytest.mark.slow
 def test_bench_measures_every_task_in_turns_and_shows_the_medians():
     res = dldsctl(
         "bench",

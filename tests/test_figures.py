@@ -290,6 +290,7 @@ def test_a_dry_run_says_what_the_missing_runs_cost(tmp_path):
     assert "about 0 min 24 s with --jobs 2" in r.output  # 13 + 11 on one worker, 13 on the other
 
 
+@pytest.mark.slow
 def test_table_aggregate_gives_rliables_numbers_computed_here_independently(tmp_path):
     """4 seeds × 2 tasks × 2 variants with known scores; every point estimate is recomputed
     here by hand (trimmed means, the optimality gap, pairwise comparisons), and every 95%
@@ -390,6 +391,7 @@ def test_a_task_still_being_run_is_left_out_of_the_aggregate_not_shrinking_the_o
     assert any("c: left out" in n and "no finished run" in n for n in scores.notes)
 
 
+@pytest.mark.slow
 def test_plot_and_status_work_from_outside_the_checkout(tmp_path, monkeypatch):
     """From another working directory the experiments file is the one beside --results (or
     --spec names it); with neither, one line says how to name it."""

@@ -66,6 +66,7 @@ class Payload:
 
 
 # -- 1 ---------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_a_malicious_checkpoint_is_refused_by_every_command_and_runs_nothing(finished, tmp_path):
     run = copy_run(finished, tmp_path / "results")
     (run / "done").unlink()  # partial: `run` would resume it
@@ -89,6 +90,7 @@ def test_a_malicious_checkpoint_is_refused_by_every_command_and_runs_nothing(fin
     assert not (run / "done").exists() and not (run / "error.log").exists()
 
 
+@pytest.mark.slow
 def test_an_old_numpy_checkpoint_converts_once_to_the_same_numbers(finished, tmp_path):
     run = copy_run(finished, tmp_path)
     new = torch.load(run / "checkpoint.pt", weights_only=True)
@@ -109,6 +111,7 @@ def test_an_old_numpy_checkpoint_converts_once_to_the_same_numbers(finished, tmp
 
 
 # -- 2 ---------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_no_name_from_a_user_or_a_file_writes_outside_the_results_root(finished, tmp_path):
     results = tmp_path / "inside" / "results"
     for experiment in ("../../escape", str(tmp_path / "absolute"), "..", ".hidden", "a/b", ""):
@@ -141,6 +144,7 @@ def test_no_name_from_a_user_or_a_file_writes_outside_the_results_root(finished,
 
 
 # -- 3 ---------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_resume_holds_exactly_the_rows_its_checkpoint_covers(finished, tmp_path):
     reference = metrics_without_clock(finished / "metrics.csv")
     torn = copy_run(finished, tmp_path / "torn")
@@ -163,6 +167,7 @@ def test_resume_holds_exactly_the_rows_its_checkpoint_covers(finished, tmp_path)
     assert not (short / "done").exists()
 
 
+@pytest.mark.slow
 def test_plot_table_and_status_name_the_finished_runs_whose_cells_are_nan(tmp_path):
     """A finished run with a NaN training cell and an empty scheduled evaluation is damaged:
     each reader names its file, the row and the column in one warning and leaves it out."""
@@ -214,6 +219,7 @@ def test_nonsense_settings_are_one_line_before_any_run_directory(tmp_path, setti
     assert not tmp_path.exists() or not any(tmp_path.iterdir())
 
 
+@pytest.mark.slow
 def test_the_same_checks_serve_run_from_and_experiments_yaml(finished, tmp_path):
     one_line_error(tiny_run(tmp_path / "r", "--algo ppo --task reach --seed -1"), "seed")
     run = copy_run(finished, tmp_path / "src")
@@ -230,6 +236,7 @@ def test_the_same_checks_serve_run_from_and_experiments_yaml(finished, tmp_path)
     assert not (tmp_path / "r").exists()
 
 
+@pytest.mark.slow
 def test_a_diverging_run_stops_with_a_clear_error_and_a_finite_checkpoint(tmp_path):
     args = ("--algo", "ppo", "--task", "reach", "--steps", "1500", "--results", "r", *TINY)
     res = dldsctl("run", *args, "--set", "learning_rate=1e30", cwd=tmp_path)
@@ -269,6 +276,7 @@ def wait_for_rows(results: Path, runs: int, rows: int = 1, timeout: float = 120)
     raise AssertionError("the runs did not start")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seeds, presses", [(1, 1), (2, 2)])
 def test_ctrl_c_leaves_every_run_partial_and_exits_130(tmp_path, seeds, presses):
     proc = start_run(
@@ -292,6 +300,7 @@ def test_ctrl_c_leaves_every_run_partial_and_exits_130(tmp_path, seeds, presses)
         assert done >= 1 and len(store.rows_to_resume(run, done)) == done
 
 
+@pytest.mark.slow
 def test_kill_stops_the_runs_as_ctrl_c_does(tmp_path):
     """SIGTERM (`kill PID`) reaches the workers at once: the run stops partial, not failed one
     iteration later, and no worker is left writing the store."""
@@ -308,6 +317,7 @@ def test_kill_stops_the_runs_as_ctrl_c_does(tmp_path):
 
 
 # -- 6 ---------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_a_killed_worker_fails_its_own_run_and_the_others_finish(tmp_path):
     proc = start_run(
         tmp_path, "--algo", "ppo", "--task", "reach", "--seeds", "2", "--steps", "3000"
@@ -326,6 +336,7 @@ def test_a_killed_worker_fails_its_own_run_and_the_others_finish(tmp_path):
 
 
 # -- 7 ---------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_tracebacks_become_one_line(finished, tmp_path):
     blocker = tmp_path / "a-file"
     blocker.write_text("")
@@ -375,6 +386,7 @@ except SystemExit as exc:
 """
 
 
+@pytest.mark.slow
 def test_a_mistyped_name_is_answered_before_torch_or_matplotlib_load(tmp_path):
     for args in (
         ("run", "--algo", "ppq", "--task", "reach"),
@@ -399,6 +411,7 @@ def test_a_mistyped_name_is_answered_before_torch_or_matplotlib_load(tmp_path):
         assert len(res.stderr.strip().splitlines()) == 1, res.stderr
 
 
+@pytest.mark.slow
 def test_extract_writes_all_three_files_or_none(tmp_path):
     one_dim = tmp_path / "line.npy"
     np.save(one_dim, np.linspace(0.0, 0.3, 40)[:, None] + 0.01 * np.sin(np.arange(40))[:, None])

@@ -81,6 +81,7 @@ def test_seeding_gives_the_policy_the_units_of_the_fit(assembly_demos):
     assert [(f.start, f.end) for f in fits] == [(0, 34), (34, 67), (67, 100)]
 
 
+@pytest.mark.slow
 def test_seeded_units_move_the_hand_as_the_fit_whatever_the_euler_step(assembly_demos):
     """A policy of Euler step dt moves the hand by dt · R (y − g) an env step: seeded, its R is
     the fit's R / dt; a dt too small for the fitted eigenvalues is one line."""
@@ -95,6 +96,7 @@ def test_seeded_units_move_the_hand_as_the_fit_whatever_the_euler_step(assembly_
         seed_units(small, assembly_demos)
 
 
+@pytest.mark.slow
 def test_a_cloned_dlds_policy_does_what_the_expert_does(assembly_demos):
     """The mean of a cloned dLDS policy stays within 0.15 of the expert's actions (RMS over the
     demo states; a full action is 1, i.e. 1 cm of hand motion per step; before cloning the
@@ -166,6 +168,7 @@ def cloned_success(cfg: dict, demos: DemoSet, episodes: int = 20) -> float:
     return float(np.concatenate([r.success for r in rounds]).mean())
 
 
+@pytest.mark.slow
 def test_shifted_or_spread_demos_generalise_to_goals_the_demos_do_not_show(assembly_demos):
     """10 demos drawn at random show 10 goal variations; cloned as recorded for 200 epochs,
     the dLDS policy succeeds on fewer than half of 20 new ones (it fits the 10), cloned from
@@ -180,6 +183,7 @@ def test_shifted_or_spread_demos_generalise_to_goals_the_demos_do_not_show(assem
     assert cloned_success(plain, assembly_demos) >= 0.7
 
 
+@pytest.mark.slow
 def test_a_demo_seeded_run_goes_on_with_the_clone_that_succeeds_most(assembly_demos):
     """Clones of the same demos differ (measured on assembly: 0.03 to 1.0 on new goals). With
     3 candidates the run's policy is the one whose selection episodes (20 asked for) succeed
@@ -219,6 +223,7 @@ def test_a_demo_seeded_run_goes_on_with_the_clone_that_succeeds_most(assembly_de
     assert best([Score(0.5, 10.0), Score(0.7, 1.0), Score(0.7, 5.0), Score(0.7, 5.0)]) == 2
 
 
+@pytest.mark.slow
 def test_the_anchor_holds_the_actor_near_the_policy_ppo_started_from(assembly_demos):
     """demo_anchor: the same first PPO update (the same clone, the same batch) moves the
     actor's means on the demo states less the larger the anchor's weight, and the reference
@@ -247,6 +252,7 @@ def test_the_anchor_holds_the_actor_near_the_policy_ppo_started_from(assembly_de
     assert 0 < moved_by[100.0] < 0.1 * moved_by[0.0]
 
 
+@pytest.mark.slow
 def test_demo_keys_change_no_run_from_scratch(tmp_path):
     """Without demos the demo keys name no variant and do not tell runs apart: a run stored
     before bc_shift existed (read as 0, with bc_epochs 50) is the run of today's defaults."""
@@ -270,6 +276,7 @@ def test_demo_keys_change_no_run_from_scratch(tmp_path):
 DEMO_RUN = ["--set", "demos=2", "--set", "bc_epochs=3", "--set", "critic_warmup=1", *TINY]
 
 
+@pytest.mark.slow
 def test_a_demo_seeded_run_keeps_its_demos_resumes_and_reruns_exactly(tmp_path):
     """With the anchor on, whose reference policy the checkpoint keeps, and clones chosen in
     episodes that sample their actions (noise draws of their own)."""
@@ -297,6 +304,7 @@ def test_a_demo_seeded_run_keeps_its_demos_resumes_and_reruns_exactly(tmp_path):
     assert metrics_without_clock(rerun) == metrics_without_clock(run_dir / "metrics.csv")
 
 
+@pytest.mark.slow
 def test_a_demo_file_trains_and_reruns_from_its_run(tmp_path):
     demo = tmp_path / "d.npz"
     made = dldsctl("demo", "--task", "reach-v2", "--episodes", "2", "--out", str(demo))
@@ -328,6 +336,7 @@ def _demo_file(tmp_path, name: str, **changes) -> str:
     return str(path)
 
 
+@pytest.mark.slow
 def test_bad_demo_input_is_one_line_exit_2(tmp_path):
     run = ["run", "--algo", "dlds", "--steps", "1000", "--results", str(tmp_path / "r")]
     nan_obs = record_demos("reach-v3", 0, 1, 100).obs.copy()
@@ -354,6 +363,7 @@ def test_bad_demo_input_is_one_line_exit_2(tmp_path):
     assert not list((tmp_path / "r").rglob("config.yaml"))
 
 
+@pytest.mark.slow
 def test_extract_reads_a_demo_record_and_reports_both_errors(tmp_path):
     demo = tmp_path / "d.npz"
     assert dldsctl("demo", "--task", "reach", "--episodes", "3", "--out", str(demo)).returncode == 0

@@ -87,6 +87,7 @@ def test_render_records_an_upright_gif(dlds_run, tmp_path):
     assert wood[half:].mean() > 0.1 and wood[half:].mean() > 10 * wood[:half].mean()
 
 
+@pytest.mark.slow
 def test_evaluate_reports_what_the_checkpoints_policy_does(dlds_run):
     """`evaluate` prints the success and return of the checkpoint's mean-action policy: the same
     numbers as an independent rollout through the Python API on evaluate's env stream, each

@@ -201,6 +201,7 @@ def test_closed_form_dmp_equals_the_sub_step_integration():
     assert (far[:, -1] - goal).abs().max() < (y0 - goal).abs().max()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("algo", sorted(REGISTRY))
 def test_every_algorithm_trains_two_iterations_on_a_real_task(algo):
     """Two real iterations update every trainable part of every algorithm's policy (actor,

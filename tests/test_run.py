@@ -14,6 +14,7 @@ from helpers import TINY, TINY_PPO, dldsctl, metrics_without_clock, tiny_run
 from dldsctl.runs.store import METRIC_COLUMNS, RunLock
 
 
+@pytest.mark.slow
 def test_run_writes_the_run_store_and_skips_when_done(tmp_path):
     res = tiny_run(tmp_path, "--algo ppo --task reach-v2 --seeds 2 --steps 1000")
     assert res.returncode == 0, res.stderr
@@ -39,6 +40,7 @@ def test_run_writes_the_run_store_and_skips_when_done(tmp_path):
     assert again.stdout.count("already done, skipped") == 2
 
 
+@pytest.mark.slow
 def test_same_config_and_seed_give_identical_metrics_in_two_processes(tmp_path):
     for name in ("a", "b"):
         res = dldsctl(
@@ -61,6 +63,7 @@ def test_same_config_and_seed_give_identical_metrics_in_two_processes(tmp_path):
     assert len(metrics_without_clock(a)) == 2
 
 
+@pytest.mark.slow
 def test_a_killed_run_resumes_to_the_identical_csv(tmp_path):
     args = ["run", "--algo", "ppo", "--task", "reach", "--seed", "0", "--steps", "2500", *TINY]
     ref = dldsctl(*args, "--results", str(tmp_path / "ref"))
@@ -89,6 +92,7 @@ def test_a_killed_run_resumes_to_the_identical_csv(tmp_path):
     assert len(metrics_without_clock(csv_path)) == 5
 
 
+@pytest.mark.slow
 def test_a_run_with_a_damaged_checkpoint_is_refused_and_the_others_run(tmp_path):
     variant = TINY_PPO
     broken = tmp_path / "default" / "reach-v3" / variant / "seed-1"
@@ -103,6 +107,7 @@ def test_a_run_with_a_damaged_checkpoint_is_refused_and_the_others_run(tmp_path)
     assert (broken.parent / "seed-0" / "done").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("deleted", [False, True])
 def test_a_locked_run_is_skipped(tmp_path, deleted):
     d = tmp_path / "default" / "reach-v3" / TINY_PPO / "seed-0"
@@ -120,6 +125,7 @@ def test_a_locked_run_is_skipped(tmp_path, deleted):
     assert not (d / "metrics.csv").exists()
 
 
+@pytest.mark.slow
 def test_from_reruns_a_stored_config_exactly(tmp_path):
     res = dldsctl(
         "run",
@@ -159,6 +165,7 @@ def test_a_config_stored_before_the_credit_or_exploration_key_reads_as_then(tmp_
     assert "exploration" not in read_config(tmp_path)
 
 
+@pytest.mark.slow
 def test_bad_input_is_one_line_exit_2(tmp_path):
     cases = [
         (["--algo", "ppo", "--task", "reech-v2"], "unknown task 'reech-v2' (did you mean reach-v3"),
@@ -226,6 +233,7 @@ def test_bad_input_is_one_line_exit_2(tmp_path):
     assert not any(tmp_path.rglob("config.yaml"))
 
 
+@pytest.mark.slow
 def test_workers_stop_when_the_run_command_is_killed(tmp_path):
     args = ["run", "--algo", "ppo", "--task", "reach", "--seeds", "2", "--steps", "50000", *TINY]
     proc = subprocess.Popen(
@@ -258,6 +266,7 @@ def _alive(pid: int) -> bool:
         return False
 
 
+@pytest.mark.slow
 def test_extending_a_finished_run_equals_running_the_larger_budget(tmp_path):
     # evaluated every 2 iterations: the 1-iteration run evaluates at its last iteration, the
     # 3-iteration run does not evaluate there, so the extension must drop that evaluation
@@ -277,6 +286,7 @@ def test_extending_a_finished_run_equals_running_the_larger_budget(tmp_path):
     assert extended == direct
 
 
+@pytest.mark.slow
 def test_minibatch_size_is_the_minibatch_count_it_implies(tmp_path):
     """500 samples an iteration: minibatches of 50 are 10 minibatches, not the default 32."""
     runs = {

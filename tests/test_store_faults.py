@@ -48,6 +48,7 @@ def _flip(path):
     path.write_bytes(bytes(data))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "damage, words",
     [
@@ -75,6 +76,7 @@ def test_resuming_a_damaged_run_is_refused_and_changes_nothing(finished, tmp_pat
     assert {p.name: p.read_bytes() for p in run.iterdir()} == before  # no error.log either
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("linked", [".seed-0.lock", "error.log", "metrics.csv", "seed-0"])
 def test_nothing_is_written_through_a_link_in_the_store(finished, tmp_path, linked):
     """A link where the store has a file (or the run directory itself): `run`
@@ -164,6 +166,7 @@ def _damaged_copy(two_iterations, tmp_path, damage):
 DAMAGE = [*sorted(CSV_DAMAGE), "non-utf8", "a-directory", "changed-checkpoint"]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("damage", DAMAGE)
 def test_a_damaged_finished_run_is_damaged_not_done(two_iterations, tmp_path, damage):
     from dldsctl.runs import store
@@ -174,6 +177,7 @@ def test_a_damaged_finished_run_is_damaged_not_done(two_iterations, tmp_path, da
     assert ("metrics.csv" in reason or "checkpoint.pt" in reason) and "\n" not in reason
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("damage", ["lost-last-row", "non-utf8"])
 def test_every_reader_names_a_damaged_finished_run(two_iterations, tmp_path, damage):
     """status, plot, table and run ("already done") each name the damaged metrics.csv in one
@@ -207,6 +211,7 @@ BOUNDS = [
 ]
 
 
+@pytest.mark.slow
 def test_values_no_run_can_finish_with_are_one_line_before_any_directory(tmp_path):
     for extra, word in BOUNDS:
         res = dldsctl(
@@ -236,6 +241,7 @@ def test_a_spec_with_a_duplicate_figure_or_absurd_seeds_is_one_line(tmp_path):
         assert res.returncode == 2 and word in res.stderr, res.stderr
 
 
+@pytest.mark.slow
 def test_a_second_reproduce_names_what_the_first_is_making_and_draws_nothing(
     two_iterations, tmp_path
 ):
@@ -262,6 +268,7 @@ def test_a_second_reproduce_names_what_the_first_is_making_and_draws_nothing(
     assert not (results / "figures").exists()
 
 
+@pytest.mark.slow
 def test_a_full_disk_is_one_line_and_keeps_the_older_file(two_iterations, tmp_path, monkeypatch):
     """Every write dldsctl makes goes through a temporary file and a rename: when the disk is
     full (here: fsync fails as on a full filesystem), `table` exits 1 with one line, the older
@@ -293,6 +300,7 @@ def test_a_full_disk_is_one_line_and_keeps_the_older_file(two_iterations, tmp_pa
     assert sorted(p.name for p in out.iterdir()) == ["one-tiny-table.md"]
 
 
+@pytest.mark.slow
 def test_bad_files_and_options_are_one_line_not_a_traceback(finished, tmp_path):
     import numpy as np
 
@@ -322,6 +330,7 @@ def test_bad_files_and_options_are_one_line_not_a_traceback(finished, tmp_path):
     assert res.returncode == 2 and "not UTF-8" in res.stderr and "Traceback" not in res.stderr
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "limit, words",
     [("ulimit -n 8", "Too many open files"), ("ulimit -v 400000", "out of memory while loading")],

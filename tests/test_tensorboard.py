@@ -4,10 +4,12 @@ import csv
 import subprocess
 import sys
 
+import pytest
 from helpers import TINY, TINY_PPO, dldsctl
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
 
+@pytest.mark.slow
 def test_every_metrics_column_is_a_scalar_at_its_env_step(tmp_path):
     res = dldsctl(
         *["run", "--algo", "ppo", "--task", "reach", "--steps", "1000", "--tensorboard"],

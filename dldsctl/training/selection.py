@@ -1,14 +1,11 @@
 """Choosing among cloned policies: the clone whose selection episodes succeed most.
 
-Behaviour cloning from 10 demos is a lottery: two clones of the same demos, trained on
-different draws of shifts and minibatches, can succeed in 1.0 and 0.03 of new goal variations
-(docs/research-log.md, item 18). A demo-seeded run therefore clones ``bc_candidates``
-policies and keeps the one that succeeds most, by the mean return on a tie, on
-``selection_episodes`` episodes of a stream of its own (neither training's, evaluation's nor
-the demos'). The episodes act with the mean action, or, with ``selection_noise``, sample the
-clone's actions as training does: a clone that succeeds with the mean action in every episode
-can still fail in some of them with noise as small as e^-5 (item 21). Every candidate meets
-the same goal variations and the same noise draws.
+A demo-seeded run clones ``bc_candidates`` policies and keeps the one that succeeds most, by
+the mean return on a tie, on ``selection_episodes`` episodes of a stream of its own (neither
+training's, evaluation's nor the demos'). The episodes act with the mean action, or, with
+``selection_noise``, sample the clone's actions as training does. Every candidate meets the
+same goal variations and the same noise draws. Why cloning needs a choice: docs/method.md,
+"Demo-seeded training".
 """
 
 from __future__ import annotations

@@ -56,9 +56,8 @@ class Trainer:
     ``demos`` (a demo-seeded run, config key ``demos``): a ``fresh`` trainer starts its policy
     from them (``training/seeding.py``; ``demo_report`` says what that did), a restored one needs
     them for the demo term. The observation normaliser of such a run is the demos' and stays
-    fixed: the cloned actor was fitted to that scaling, and a normaliser that drifts towards
-    the states of the first noisy rollouts took a cloned assembly policy from 1.0 to 0.0
-    deterministic success in four iterations without a single actor update.
+    fixed: the cloned actor was fitted to that scaling (docs/method.md says what a drifting
+    one does to a cloned policy).
     """
 
     def __init__(
