@@ -185,6 +185,8 @@ def test_a_run_that_always_kills_its_worker_fails_and_the_others_are_kept(schedu
     assert outcomes["seed-9"].status == "failed" and "KilledWorker" in outcomes["seed-9"].message
     assert outcomes["seed-0"].status == "done"
     assert (jobs[0].directory / "done").exists()
+    assert "KilledWorker" in (jobs[1].directory / "error.log").read_text()
+    assert store.run_state(jobs[1].directory) == "failed"
 
 
 @pytest.mark.slow

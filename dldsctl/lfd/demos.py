@@ -182,11 +182,6 @@ def load_demo_set(path: Path, task: str, steps: int | None) -> DemoSet:
     expected = (obs.shape[0], obs.shape[1] - 1, ACTION_DIM)
     if actions.shape != expected:
         raise UsageError(f"{path}: actions must be {expected} to match obs, got {actions.shape}")
-    if steps is not None and actions.shape[1] != steps:
-        raise UsageError(
-            f"{path}: demos of {actions.shape[1]} steps, the run's episodes have {steps} "
-            "(record them with --max-steps equal to episode_length)"
-        )
     for key in ("obs", "actions", "rewards"):
         if not np.issubdtype(arrays[key].dtype, np.number) or not np.all(np.isfinite(arrays[key])):
             raise UsageError(f"{path}: {key} contains NaN, inf or non-numbers")
@@ -194,7 +189,20 @@ def load_demo_set(path: Path, task: str, steps: int | None) -> DemoSet:
     success = arrays["success"].astype(bool)
     if rewards.shape != actions.shape[:2] or success.shape != actions.shape[:2]:
         raise UsageError(f"{path}: rewards and success must be (episodes, steps) like actions")
-    return DemoSet(task, obs.astype(np.float64), actions.astype(np.float64), rewards, success)
+    demos = DemoSet(task, obs.astype(np.float64), actions.astype(np.float64), rewards, success)
+    if steps is not None:
+        check_demo_steps(demos, path, steps)
+    return demos
+
+
+def check_demo_steps(demos: DemoSet, path: Path, steps: int) -> None:
+    """UsageError (one line) unless the demos' episodes have the run's ``steps`` steps."""
+    recorded = demos.actions.shape[1]
+    if recorded != steps:
+        raise UsageError(
+            f"{path}: demos of {recorded} steps, the run's episodes have {steps} "
+            "(record them with --max-steps equal to episode_length)"
+        )
 
 
 def load_trajectories(path: Path) -> list[np.ndarray]:

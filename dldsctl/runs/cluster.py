@@ -16,6 +16,7 @@ and it takes a second to load.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 import tempfile
@@ -27,7 +28,7 @@ from dldsctl.errors import UsageError
 from dldsctl.files import write_atomic
 from dldsctl.runs.address import RunAddress
 from dldsctl.runs.executor import run_job
-from dldsctl.runs.jobs import Job, Outcome, RunStatus
+from dldsctl.runs.jobs import STOPPED, Job, Outcome, RunStatus
 from dldsctl.runs.run_directory import RunDirectory
 from dldsctl.runs.store import RunLock, held_message
 
@@ -110,6 +111,16 @@ def write_back(directory: Path, files: dict[str, bytes]) -> None:
             (directory / name).unlink(missing_ok=True)
 
 
+def record_failure(directory: Path, message: str) -> None:
+    """A run the cluster lost (its worker killed, its task unreadable) gets an error.log in the
+    store, as a local run's failure does, so that `status` shows it failed and why; the rest
+    of the run's files are left as they were (it resumes from them)."""
+    text = f"{message}\nthe dask task of this run failed; the workers' logs say more\n"
+    with contextlib.suppress(OSError, UsageError):
+        directory.mkdir(parents=True, exist_ok=True)
+        write_atomic(RunDirectory(directory).error_log, text.encode())
+
+
 class DaskBackend:
     """Runs as futures on a dask.distributed cluster (``submit_dask``); Ctrl-C cancels them.
 
@@ -166,13 +177,15 @@ def submit_dask(
         for fut in as_completed(list(futures)):
             job = futures[fut]
             if fut.cancelled():
-                report(Outcome(job.name, RunStatus.INTERRUPTED, "cancelled by Ctrl-C"))
+                report(Outcome(job.name, RunStatus.INTERRUPTED, STOPPED))
                 continue
             try:
                 outcome, files = fut.result()
             except Exception as exc:  # KilledWorker, deserialisation errors, …
                 first = (str(exc).splitlines() or [""])[0]
-                report(Outcome(job.name, RunStatus.FAILED, f"{type(exc).__name__}: {first}"[:300]))
+                message = f"{type(exc).__name__}: {first}"[:300]
+                record_failure(job.directory, message)
+                report(Outcome(job.name, RunStatus.FAILED, message))
                 continue
             if files:
                 write_back(job.directory, files)

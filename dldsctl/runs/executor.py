@@ -16,7 +16,7 @@ import torch
 from dldsctl.errors import UsageError
 from dldsctl.files import write_atomic
 from dldsctl.runs import store
-from dldsctl.runs.jobs import Job, Outcome, RunStatus
+from dldsctl.runs.jobs import STOPPED, Job, Outcome, RunStatus
 from dldsctl.runs.run_directory import RunDirectory
 from dldsctl.runs.stored_run import train_stored
 
@@ -84,7 +84,7 @@ def run_job(
             last = train_stored(cfg, directory, report)
         return Outcome(name, RunStatus.DONE, last=last, pid=os.getpid())
     except KeyboardInterrupt:
-        return Outcome(name, RunStatus.INTERRUPTED, "stopped by Ctrl-C; resumes", pid=os.getpid())
+        return Outcome(name, RunStatus.INTERRUPTED, STOPPED, pid=os.getpid())
     except UsageError as exc:  # the run's files or inputs cannot be used: left as they are
         return Outcome(name, RunStatus.REFUSED, str(exc).splitlines()[0], pid=os.getpid())
     except BaseException as exc:  # noqa: BLE001 - a run's failure must never reach the others

@@ -9,6 +9,9 @@ from typing import Any
 
 from dldsctl.runs.address import RunAddress
 
+#: What an interrupted run's outcome says, on every backend.
+STOPPED = "stopped by Ctrl-C; resumes"
+
 
 class RunStatus(StrEnum):
     """What came of a job."""

@@ -16,7 +16,7 @@ from joblib import Parallel, delayed
 
 from dldsctl.errors import UsageError
 from dldsctl.files import write_atomic
-from dldsctl.runs.jobs import Job, Outcome, RunStatus
+from dldsctl.runs.jobs import STOPPED, Job, Outcome, RunStatus
 from dldsctl.runs.run_directory import RunDirectory
 
 
@@ -79,9 +79,7 @@ class LocalBackend:
             if line.startswith(OUTCOME_MARKER):
                 return Outcome(**json.loads(line[len(OUTCOME_MARKER) :]))
         if self.stopping.is_set():
-            return Outcome(
-                job.name, RunStatus.INTERRUPTED, "stopped by Ctrl-C; resumes", pid=proc.pid
-            )
+            return Outcome(job.name, RunStatus.INTERRUPTED, STOPPED, pid=proc.pid)
         how = (
             f"its process was killed by {signal.Signals(-proc.returncode).name}"
             if proc.returncode < 0

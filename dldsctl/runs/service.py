@@ -13,7 +13,7 @@ from rich.console import Console
 
 from dldsctl.errors import UsageError
 from dldsctl.files import ensure_writable_dir
-from dldsctl.lfd.demos import file_digest, load_demo_set
+from dldsctl.lfd.demos import check_demo_steps, file_digest, load_demo_set
 from dldsctl.runs import config, store
 from dldsctl.runs.address import RunAddress
 from dldsctl.runs.jobs import Job, Outcome
@@ -60,7 +60,8 @@ class RunRequest:
     demo_file: Path | None = None
 
     def configs(self) -> tuple[list[dict[str, Any]], Path | None]:
-        """The checked configs, and the demo file their runs start from (or None)."""
+        """The checked configs, and the demo file their runs start from (or None: read once
+        here and checked against the configs' task and episode length)."""
         if self.steps is not None and self.steps <= 0:
             raise UsageError(f"--steps must be positive, got {self.steps}")
         if self.from_run is not None:
@@ -71,7 +72,13 @@ class RunRequest:
             stored = store.read_config(self.from_run)
             where = f"{self.from_run / 'config.yaml'}: "
             cfg = config.from_stored(stored, where, self.steps)
-            return [cfg], (RunDirectory(self.from_run).demos if cfg["demo_file"] else None)
+            if not cfg["demo_file"]:
+                return [cfg], None
+            demos = RunDirectory(self.from_run).demos
+            if not demos.is_file():
+                raise UsageError(f"{demos}: the demos of this run are missing")
+            load_demo_set(demos, cfg["task"], cfg["episode_length"])
+            return [cfg], demos
         if self.algo is None or self.task is None:
             raise UsageError("run needs --algo and --task (or --from RUN_DIR)")
         demo_keys = None
@@ -83,6 +90,8 @@ class RunRequest:
         cfgs = config.resolve_seeds(
             self.algo, self.task, self.seeds, self.steps, self.pairs, self.experiment, demo_keys
         )
+        if self.demo_file is not None:
+            check_demo_steps(demos, self.demo_file, cfgs[0]["episode_length"])
         return cfgs, self.demo_file
 
 
@@ -100,13 +109,10 @@ def jobs_of(
 
 
 def place_demos(source: Path, cfg: dict[str, Any], directories: list[Path], backend: str) -> None:
-    """Copy a demo file into every run directory as demos.npz (checked against the config:
-    the task, the episode length, the digest), where it is not already."""
+    """Copy a demo file (``RunRequest.configs`` has read and checked it) into every run
+    directory as demos.npz, where it is not already; the digest is the config's."""
     if backend != "local":
         raise UsageError("runs from a demo file (--demos) work with the local backend only")
-    if not source.is_file():
-        raise UsageError(f"{source}: the demos of this run are missing")
-    load_demo_set(source, cfg["task"], cfg["episode_length"])
     if file_digest(source) != cfg["demo_file"]:
         raise UsageError(f"{source}: not the demos this run names (digest {cfg['demo_file']})")
     for directory in directories:
