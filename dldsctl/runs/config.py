@@ -25,25 +25,24 @@ from dldsctl.training.settings import BASE_KEYS
 BASE_DEFAULTS: dict[str, Any] = {name: k.default for name, k in BASE_KEYS.items()}
 
 
-def declarations() -> dict[str, Key]:
-    """Every declared key: the base keys, then the policy options."""
-    return {**BASE_KEYS, **OPTION_KEYS}
+#: Every declared key: the base keys, then the policy options.
+DECLARATIONS: dict[str, Key] = {**BASE_KEYS, **OPTION_KEYS}
 
 
 def inert_keys(cfg: dict[str, Any]) -> set[str]:
     """The keys of a config (or of overrides over the defaults) that change no number it
     gives, by their declarations (e.g. ``env`` always, the demo keys without demos)."""
-    return {name for name, k in declarations().items() if k.is_inert(cfg)}
+    return {name for name, k in DECLARATIONS.items() if k.is_inert(cfg)}
 
 
 #: What every config key means, one line each (``dldsctl list keys``; docs/store.md's table is
 #: checked against it and the defaults by a test).
-KEY_MEANINGS: dict[str, str] = {name: k.meaning for name, k in declarations().items()}
+KEY_MEANINGS: dict[str, str] = {name: k.meaning for name, k in DECLARATIONS.items()}
 
 #: Keys added after runs were first stored, with the value that reproduces those older runs
 #: (a policy option only for the algorithms that take it).
 ADDED_KEYS: dict[str, Any] = {
-    name: k.before for name, k in declarations().items() if k.before is not ORIGINAL
+    name: k.before for name, k in DECLARATIONS.items() if k.before is not ORIGINAL
 }
 
 

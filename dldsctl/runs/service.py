@@ -126,13 +126,12 @@ def place_demos(source: Path, cfg: dict[str, Any], directories: list[Path], back
 
 
 def make(jobs: list[Job], execution: Execution, console: Console) -> list[Outcome]:
-    """Make the runs of ``jobs`` on the execution's backend, one progress line per run; the
-    dask backend's client lives for this call only."""
+    """Make the runs of ``jobs`` (from ``jobs_of``, which checked the execution) on its
+    backend, one progress line per run; the dask backend's client lives for this call only."""
     from dldsctl.runs.display import execute, progress_from_store
     from dldsctl.runs.local import LocalBackend
     from dldsctl.runs.planning import parallel_runs
 
-    execution.check()
     if execution.backend == "local":
         return execute(jobs, LocalBackend(parallel_runs(execution.jobs, len(jobs))), console)
     from dldsctl.runs import cluster

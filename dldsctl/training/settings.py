@@ -313,11 +313,6 @@ class RunSettings:
             *(settings_of(group, cfg) for group in GROUPS),
         )
 
-    @property
-    def seeded(self) -> bool:
-        """Whether the run starts from demos (config key ``demos``)."""
-        return self.demos.demos > 0
-
 
 @dataclass
 class Schedule:

@@ -46,10 +46,6 @@ def goal_of(cfg: dict[str, Any]) -> int | None:
     return fixed_goal(cfg["seed"]) if cfg["goals"] == "fixed" else None
 
 
-def _goal(run: RunSettings) -> int | None:
-    return fixed_goal(run.seed) if run.sampling.goals == "fixed" else None
-
-
 class Trainer:
     """Holds the state of one run; ``iteration()`` advances it by one PPO iteration.
 
@@ -99,7 +95,7 @@ class Trainer:
             run.seed,
             stream=Stream.TRAINING,
             env=run.execution.env,
-            goal=_goal(run),
+            goal=goal_of(self.cfg),
         )
         self.eval_envs: EnvBatch | None = None
         self.per_step_credit = self.settings.credit == "step" and self.policy.rollout > 1
@@ -286,7 +282,7 @@ class Trainer:
                 run.seed,
                 stream=Stream.EVALUATION,
                 env=run.execution.env,
-                goal=_goal(run),
+                goal=goal_of(self.cfg),
             )
         rounds_needed = math.ceil(episodes / self.eval_envs.num_envs)
         return scored_episodes(
