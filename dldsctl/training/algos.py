@@ -2,7 +2,7 @@
 it accepts; the built-in algorithms and those installed packages add (plugins).
 
 Adding an algorithm is one entry here (plus, for a new family, a module under ``policies/``
-whose class builds itself with ``from_config``). A family is named by its module and class and
+whose class builds itself with ``from_settings``). A family is named by its module and class and
 imported when a policy is built: checking a config's names and options needs no torch.
 
 A plugin is an installed package with an entry point in the group ``dldsctl.algorithms``
@@ -23,7 +23,7 @@ from dldsctl.errors import UsageError, closest
 from dldsctl.training.keys import Key
 
 if TYPE_CHECKING:
-    from dldsctl.training.policies.base import KStepPolicy
+    from dldsctl.training.policies.base import KStepPolicy, PolicySettings
 
 #: The policy families, as "module:class" under dldsctl.training.policies.
 GAUSSIAN_MLP = "gaussian:GaussianMLPPolicy"
@@ -96,9 +96,9 @@ class Algorithm:
             module = f"dldsctl.training.policies.{module}"
         return getattr(importlib.import_module(module), cls)
 
-    def build(self, cfg: dict[str, Any], obs_dim: int) -> KStepPolicy:
-        """The policy of a run's config."""
-        return self.family.from_config(cfg, obs_dim, **self.fixed)
+    def build(self, settings: PolicySettings) -> KStepPolicy:
+        """The policy of a run's settings."""
+        return self.family.from_settings(settings, **self.fixed)
 
 
 #: Options of every k-step algorithm (k > 1 by default).

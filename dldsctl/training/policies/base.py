@@ -12,7 +12,8 @@ per-step noise s_i·e_i, a one-factor Gaussian with covariance diag(s²) + c²·
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from typing import Any
 
 import torch
@@ -91,17 +92,6 @@ class PolicyShape:
     coherent: bool  # config key ``exploration``: coherent (True) or independent
     split_noise: bool = True  # config key ``init_noise``: split (True) or per-step
 
-    @staticmethod
-    def of(cfg: dict[str, Any], obs_dim: int) -> PolicyShape:
-        return PolicyShape(
-            obs_dim,
-            cfg.get("rollout", 1),
-            cfg["hidden_sizes"],
-            cfg["init_log_std"],
-            cfg.get("exploration", "independent") == "coherent",
-            cfg.get("init_noise", "split") == "split",
-        )
-
     def initial_log_stds(self) -> tuple[float, float | None]:
         """The initial log of the per-step scale s and of the shared scale c (None: no shared
         offset, at k = 1 or with independent exploration)."""
@@ -113,11 +103,26 @@ class PolicyShape:
         return self.init_log_std, INIT_SHARED_LOG_STD
 
 
+@dataclass(frozen=True)
+class PolicySettings:
+    """What a policy family is built from, read once from a run's config
+    (``policies/build.policy_settings``): the shape every family shares, the episode length,
+    the built-in options beyond the shape (None where the algorithm does not take one) and a
+    plugin's own options by name, typed as its ``Algorithm.options`` declare them."""
+
+    shape: PolicyShape
+    episode_length: int
+    units: int | None = None  # n, the dLDS units
+    residual: bool | None = None  # whether a learned per-step residual is added
+    dt: float | None = None  # the Euler step of the LDS integration
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+
 class KStepPolicy(nn.Module):
     """Base class: a critic V(s), a learned log-std per action number, and ``mean_actions``.
 
-    A policy family builds itself from a run's config with ``from_config`` (the registry of
-    ``training/algos.py`` names the family and its fixed arguments).
+    A policy family builds itself from a run's settings with ``from_settings`` (the registry
+    of ``training/algos.py`` names the family and its fixed arguments).
     """
 
     def __init__(self, shape: PolicyShape) -> None:
@@ -132,9 +137,9 @@ class KStepPolicy(nn.Module):
         )
 
     @classmethod
-    def from_config(cls, cfg: dict[str, Any], obs_dim: int, **fixed: Any) -> KStepPolicy:
-        """The policy of a run's config (its family's options read from ``cfg``)."""
-        return cls(PolicyShape.of(cfg, obs_dim), **fixed)
+    def from_settings(cls, settings: PolicySettings, **fixed: Any) -> KStepPolicy:
+        """The policy of a run's settings (a family with options reads them here)."""
+        return cls(settings.shape, **fixed)
 
     def mean_actions(self, obs: Tensor, hand: Tensor, step: Tensor) -> Tensor:
         """Mean of the k actions, (B, k, 4). ``obs`` normalised, ``hand`` raw, ``step`` (B,)."""

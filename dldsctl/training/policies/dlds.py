@@ -17,7 +17,7 @@ from torch import Tensor, nn
 
 from dldsctl.env.metaworld import ACTION_SCALE
 from dldsctl.maths import lds
-from dldsctl.training.policies.base import KStepPolicy, PolicyShape, mlp
+from dldsctl.training.policies.base import KStepPolicy, PolicySettings, PolicyShape, mlp
 
 #: Goals are predicted relative to y_t, in metres per unit of network output.
 GOAL_SCALE = 0.3
@@ -70,10 +70,9 @@ class DLDSPolicy(KStepPolicy):
             )
 
     @classmethod
-    def from_config(cls, cfg: dict[str, Any], obs_dim: int, **fixed: Any) -> DLDSPolicy:
-        shape = PolicyShape.of(cfg, obs_dim)
-        options = (cfg["units"], cfg["residual"], cfg["dt"], cfg["episode_length"])
-        return cls(shape, *options, **fixed)
+    def from_settings(cls, settings: PolicySettings, **fixed: Any) -> DLDSPolicy:
+        s = settings
+        return cls(s.shape, s.units, s.residual, s.dt, s.episode_length, **fixed)
 
     def lds_parameters(self) -> list[nn.Parameter]:
         return list(self.eigen.values()) if self.eigen is not None else []

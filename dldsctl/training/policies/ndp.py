@@ -15,7 +15,7 @@ from torch import Tensor
 
 from dldsctl.env.metaworld import ACTION_SCALE
 from dldsctl.maths.dmp import BASES, dmp_coefficients, dmp_rollout
-from dldsctl.training.policies.base import KStepPolicy, PolicyShape, mlp
+from dldsctl.training.policies.base import KStepPolicy, PolicySettings, PolicyShape, mlp
 from dldsctl.training.policies.dlds import GOAL_SCALE, RESIDUAL_SCALE
 
 #: The NDP release scales the network's DMP outputs up by 100.
@@ -37,8 +37,8 @@ class NDPPolicy(KStepPolicy):
         self.register_buffer("dmp_phi", phi, persistent=False)
 
     @classmethod
-    def from_config(cls, cfg: dict[str, Any], obs_dim: int, **fixed: Any) -> NDPPolicy:
-        return cls(PolicyShape.of(cfg, obs_dim), cfg["residual"], **fixed)
+    def from_settings(cls, settings: PolicySettings, **fixed: Any) -> NDPPolicy:
+        return cls(settings.shape, settings.residual, **fixed)
 
     def mean_actions(self, obs: Tensor, hand: Tensor, step: Tensor) -> Tensor:
         out = self.actor(obs)

@@ -8,7 +8,7 @@ import torch
 from torch import Tensor
 
 from dldsctl.env.metaworld import ACTION_SCALE
-from dldsctl.training.policies.base import KStepPolicy, PolicyShape, mlp
+from dldsctl.training.policies.base import KStepPolicy, PolicySettings, PolicyShape, mlp
 
 #: Goals are predicted relative to the hand, in metres per unit of network output.
 GOAL_SCALE = 0.3
@@ -24,8 +24,8 @@ class GoalSpringPolicy(KStepPolicy):
         self.actor = mlp([shape.obs_dim, *shape.hidden_sizes, 3 + 1 + shape.rollout], 0.01)
 
     @classmethod
-    def from_config(cls, cfg: dict[str, Any], obs_dim: int, **fixed: Any) -> GoalSpringPolicy:
-        return cls(PolicyShape.of(cfg, obs_dim), cfg["gain_scale"], **fixed)
+    def from_settings(cls, settings: PolicySettings, **fixed: Any) -> GoalSpringPolicy:
+        return cls(settings.shape, settings.extra["gain_scale"], **fixed)
 
     def mean_actions(self, obs: Tensor, hand: Tensor, step: Tensor) -> Tensor:
         out = self.actor(obs)
