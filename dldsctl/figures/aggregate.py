@@ -69,7 +69,7 @@ def metric_holes(directory: Path, frame: pd.DataFrame, metric: str) -> list[int]
         try:
             cfg = store.read_config(directory)
             schedule = Schedule.of(cfg)
-            expected = frame["iteration"].map(lambda i: schedule.evaluates_at(int(i), cfg))
+            expected = frame["iteration"].map(lambda i: schedule.evaluates_at(int(i)))
         except (UsageError, KeyError, TypeError, ValueError):
             return []
         missing &= expected.astype(bool)

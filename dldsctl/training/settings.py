@@ -316,21 +316,25 @@ class RunSettings:
 
 @dataclass
 class Schedule:
-    """How a budget of env steps splits into iterations of whole episodes."""
+    """How a budget of env steps splits into iterations of whole episodes, and which of them
+    are evaluated."""
 
     rounds: int  # episodes per env per iteration
     steps_per_iteration: int
     iterations: int
+    eval_every: int = 0
+    eval_episodes: int = 0
 
     @staticmethod
     def of(cfg: Mapping[str, Any]) -> Schedule:
-        per_round = cfg["num_envs"] * cfg["episode_length"]
-        rounds = max(1, math.ceil(cfg["batch_size"] / per_round))
+        sampling: SamplingSettings = settings_of(SamplingSettings, cfg)
+        per_round = sampling.num_envs * sampling.episode_length
+        rounds = max(1, math.ceil(sampling.batch_size / per_round))
         steps = rounds * per_round
-        return Schedule(rounds, steps, max(1, math.ceil(cfg["total_steps"] / steps)))
+        iterations = max(1, math.ceil(cfg["total_steps"] / steps))
+        return Schedule(rounds, steps, iterations, sampling.eval_every, sampling.eval_episodes)
 
-    def evaluates_at(self, iteration: int, cfg: Mapping[str, Any]) -> bool:
+    def evaluates_at(self, iteration: int) -> bool:
         """Whether ``iteration`` is evaluated: every ``eval_every`` iterations and at the last."""
-        every, episodes = cfg["eval_every"], cfg["eval_episodes"]
-        last = iteration == self.iterations
-        return bool(episodes and every and (iteration % every == 0 or last))
+        every, last = self.eval_every, iteration == self.iterations
+        return bool(self.eval_episodes and every and (iteration % every == 0 or last))

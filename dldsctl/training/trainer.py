@@ -267,7 +267,7 @@ class Trainer:
 
     def evaluates_at(self, iteration: int) -> bool:
         """Whether ``iteration`` is evaluated: every ``eval_every`` iterations and at the last."""
-        return self.schedule.evaluates_at(iteration, self.cfg)
+        return self.schedule.evaluates_at(iteration)
 
     def maybe_evaluate(self) -> tuple[float | str, float | str]:
         """Deterministic episodes on a separate env stream every ``eval_every`` iterations."""
