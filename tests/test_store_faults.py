@@ -158,12 +158,46 @@ def _damaged_copy(two_iterations, tmp_path, damage):
         csv_path.mkdir()
     elif damage == "changed-checkpoint":
         _flip(run / "checkpoint.pt")
+    elif damage in LEGACY_DAMAGE:
+        (run / "done").write_text("2 iterations")  # a done of before the digests
+        _edit_checkpoint(run / "checkpoint.pt", LEGACY_DAMAGE[damage])
     else:
         csv_path.write_text("".join(CSV_DAMAGE[damage](_rows(csv_path))))
     return results, run
 
 
-DAMAGE = [*sorted(CSV_DAMAGE), "non-utf8", "a-directory", "changed-checkpoint"]
+#: Checkpoints that a done without digests (written before them) cannot vouch for.
+LEGACY_DAMAGE = {
+    "legacy-checkpoint-behind": lambda state: state.update(iteration=1),
+    "legacy-checkpoint-of-another-run": lambda state: state["config"].update(learning_rate=0.5),
+}
+DAMAGE = [
+    *sorted(CSV_DAMAGE),
+    "non-utf8",
+    "a-directory",
+    "changed-checkpoint",
+    *LEGACY_DAMAGE,
+]
+
+
+@pytest.mark.slow
+def test_a_finished_run_without_digests_is_checked_by_what_its_files_allow(
+    two_iterations, tmp_path
+):
+    """A done written before the digests ("2 iterations"): done while its checkpoint and CSV
+    agree, damaged (naming the checkpoint) when the checkpoint is one iteration behind."""
+    from dldsctl.runs import store
+
+    results = tmp_path / "results"
+    shutil.copytree(two_iterations / "results", results)
+    run = next(results.rglob("seed-0"))
+    (run / "done").write_text("2 iterations")
+    assert store.run_state(run) == "done"
+    _edit_checkpoint(run / "checkpoint.pt", LEGACY_DAMAGE["legacy-checkpoint-behind"])
+    assert store.run_state(run) == "damaged"
+    assert store.damage(run) == (
+        f"{run / 'checkpoint.pt'}: at iteration 1, but metrics.csv has 2 rows"
+    )
 
 
 @pytest.mark.slow
@@ -178,7 +212,7 @@ def test_a_damaged_finished_run_is_damaged_not_done(two_iterations, tmp_path, da
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("damage", ["lost-last-row", "non-utf8"])
+@pytest.mark.parametrize("damage", ["lost-last-row", "non-utf8", "legacy-checkpoint-behind"])
 def test_every_reader_names_a_damaged_finished_run(two_iterations, tmp_path, damage):
     """status, plot, table and run ("already done") each name the damaged metrics.csv in one
     line, leave the run out, and change no file of it."""
@@ -189,11 +223,12 @@ def test_every_reader_names_a_damaged_finished_run(two_iterations, tmp_path, dam
         out = [] if command[0] == "status" else ["--out", str(tmp_path / "f")]
         res = dldsctl(*command, *common, *out)
         assert "Traceback" not in res.stdout + res.stderr, (command, res.stderr)
-        assert "metrics.csv" in res.stdout + res.stderr, (command, res.stdout, res.stderr)
+        named = "checkpoint.pt" if damage.startswith("legacy") else "metrics.csv"
+        assert named in res.stdout + res.stderr, (command, res.stdout, res.stderr)
     again = ["run", "--algo", "ppo", "--task", "reach", "--steps", "1000", *TINY]
     res = dldsctl(*again, "--experiment", "tiny", "--results", str(results))
     assert res.returncode != 0 and "Traceback" not in res.stderr
-    assert "metrics.csv" in res.stdout + res.stderr
+    assert named in res.stdout + res.stderr
     assert sorted(p.name for p in run.iterdir()) == before
 
 

@@ -6,8 +6,8 @@ line, the first thing that does not hold: metrics.csv's iterations 1…N consecu
 increasing, every training cell a finite number (evaluation cells empty or finite, the newer
 columns empty only in a file of the older 18), N equal to ``done``'s iterations and its digests
 equal to the files'. Runs whose ``done`` predates these records ("N iterations", or anything
-else) are checked with what their files allow: the CSV, and its row count where ``done`` names
-one.
+else) are checked with what their files allow: the CSV, its row count where ``done`` names
+one, and the checkpoint (readable, the run's own by config.yaml, at the CSV's last iteration).
 """
 
 from __future__ import annotations
@@ -20,7 +20,10 @@ import math
 import re
 from pathlib import Path
 
+from dldsctl.errors import UsageError
+from dldsctl.runs import checkpoint
 from dldsctl.runs.run_directory import RunDirectory
+from dldsctl.runs.store import read_config
 
 #: The columns that may be empty in a row: the periodic evaluation's, the clock's (they
 #: measure, they are no result), and (in a file of the older 18 columns) those added since.
@@ -145,4 +148,21 @@ def problem(directory: Path, columns: list[str], legacy: list[str]) -> str:
             return f"{directory / name}: missing, but done records it"
         if found != record[key]:
             return f"{directory / name}: changed since the run finished (its digest differs)"
+    if "checkpoint_sha256" not in record:
+        return checkpoint_problem(directory, rows)
+    return ""
+
+
+def checkpoint_problem(directory: Path, rows: int) -> str:
+    """Why the checkpoint of a finished run without digests does not go with its metrics.csv
+    of ``rows`` rows and its config.yaml (another run's, unreadable, another iteration), or ""."""
+    path = RunDirectory(directory).checkpoint
+    try:
+        state = checkpoint.load(directory, read_config(directory))
+    except UsageError as exc:
+        return str(exc)
+    if state is None:
+        return f"{path}: missing, but the run is marked done"
+    if state["iteration"] != rows:
+        return f"{path}: at iteration {state['iteration']}, but metrics.csv has {rows} rows"
     return ""
