@@ -2,6 +2,7 @@
 
 import contextlib
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -239,3 +240,54 @@ def test_the_store_owner_holds_each_runs_lock_while_dask_runs_it(scheduler, tmp_
 
     [probe] = run_on(scheduler, [job], remote=sees_the_lock)
     assert probe.message == "held"
+
+
+def _cli(*args: str) -> subprocess.Popen:
+    """`dldsctl ARGS` started in the background, as a user starts it in a second terminal."""
+    env = {**os.environ, "COLUMNS": "200"}
+    return subprocess.Popen(
+        [sys.executable, "-m", "dldsctl", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+
+
+def _wait_for_writer(directory: Path, proc: subprocess.Popen, timeout: float = 120) -> None:
+    """Until the run's lock is held by a process other than this one (``proc`` is writing)."""
+    deadline = time.monotonic() + timeout
+    while not store.RunLock(directory).is_held_elsewhere():
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "the first run never took its lock"
+        time.sleep(0.2)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("first", ["local", "dask"])
+def test_a_local_and_a_dask_run_of_one_config_started_together(scheduler, tmp_path, first):
+    """Two `dldsctl run` of one config on one store, one local and one on the cluster: the
+    second is skipped with a line naming the holder's pid, the first finishes, and the run's
+    metrics.csv has each iteration once, the numbers of a run made alone."""
+    common = ["run", "--algo", "ppo", "--task", "reach-v2", "--seed", "0", "--steps", "4000"]
+    on_dask = ["--backend", "dask", "--scheduler", scheduler]
+    backends = {"local": [], "dask": on_dask}
+    second = "dask" if first == "local" else "local"
+    results = tmp_path / "results"
+    [job] = jobs_for(results, [0], steps=4000)
+    one = _cli(*common, *TINY, "--results", str(results), *backends[first])
+    _wait_for_writer(job.directory, one)
+    other = dldsctl(*common, *TINY, "--results", str(results), *backends[second])
+    out, err = one.communicate(timeout=300)
+    assert one.returncode == 0, err
+    assert other.returncode == 0 and "Traceback" not in other.stderr, other.stderr
+    holder = re.search(r"locked .*another dldsctl process \(pid (\d+)\)", other.stdout)
+    assert holder, other.stdout
+    # a dask run's lock is held by the process that owns the store, a local one's by its worker
+    assert first == "local" or int(holder.group(1)) == one.pid
+    rows = metrics_without_clock(job.directory / "metrics.csv")
+    assert [int(r["iteration"]) for r in rows] == list(range(1, 9))
+    alone = tiny_run(tmp_path / "alone", " ".join(common[1:]))
+    assert alone.returncode == 0, alone.stderr
+    [made_alone] = (tmp_path / "alone").rglob("metrics.csv")
+    assert rows == metrics_without_clock(made_alone)
