@@ -78,12 +78,13 @@ def reproduce(
         for col in ("task", "variant", "seed", "state", "run directory"):
             table.add_column(col)
         for cfg, d in runs:
-            table.add_row(cfg["task"], cfg["variant"], str(cfg["seed"]), store.run_state(d), str(d))
+            state = store.planned_state(d, cfg)
+            table.add_row(cfg["task"], cfg["variant"], str(cfg["seed"]), state, str(d))
         console.print(table)
         from dldsctl.runs.estimate import cost, describe
         from dldsctl.runs.planning import parallel_runs
 
-        left = sum(store.run_state(d) not in ("done", "running") for _, d in runs)
+        left = sum(store.planned_state(d, cfg) not in ("done", "running") for cfg, d in runs)
         console.print(describe(cost(runs, results, parallel_runs(jobs, left))))
         return
     from dldsctl.figures.recipes import draw

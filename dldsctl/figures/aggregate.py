@@ -196,11 +196,10 @@ def run_summary(directory: Path, expected: dict | None = None) -> dict:
     if state == "damaged":
         out["error"] = store.damage(directory)
         return out
-    if expected is not None and state != "missing" and RunDirectory(directory).config.exists():
-        differ = store.differing_keys(store.read_config(directory), expected)
-        if differ:
-            out["state"], out["error"] = "stale", f"made with other {', '.join(differ)}"
-            state = "stale"
+    differ = store.stale_keys(directory, expected) if expected and state != "missing" else []
+    if differ:
+        out["state"], out["error"] = "stale", f"made with other {', '.join(differ)}"
+        state = "stale"
     frame = load_metrics(directory)
     out["holes"] = metric_holes(directory, frame, "success_rate") if frame is not None else []
     if frame is not None:

@@ -34,6 +34,7 @@ class Cost:
     unknown: int  # runs with no finished run to take a rate from
     by_other_task: int  # runs whose rate comes from the same algorithm on other tasks
     finished_runs: int  # finished runs of the store that gave rates
+    stale: int = 0  # of the runs to do, those stored with other keys (refused until moved away)
 
 
 Key = tuple[str, str, bool, str]  # task, algo, compile, env
@@ -64,14 +65,6 @@ def _steps_done(directory: Path) -> int:
     return int(rows[-1]["env_steps"]) if rows else 0
 
 
-def _is_stale(directory: Path, cfg: dict[str, Any]) -> bool:
-    """Whether the run stored in ``directory`` was made with other keys than ``cfg``."""
-    try:
-        return bool(store.differing_keys(store.read_config(directory), cfg))
-    except store.StoreError:
-        return False
-
-
 def makespan(durations: list[float], jobs: int) -> float:
     """Wall time of ``durations`` on ``jobs`` workers, longest first to the least loaded."""
     loads = [0.0] * max(1, jobs)
@@ -89,13 +82,14 @@ def cost(runs: list[tuple[dict[str, Any], Path]], results: Path, jobs: int) -> C
         by_engine.setdefault((algo, compiled, env), []).extend(values)
         by_name.setdefault(algo, []).extend(values)
     durations: list[float] = []
-    todo = partial = steps = unknown = other = 0
+    todo = partial = steps = unknown = other = stale_runs = 0
     for cfg, directory in runs:
-        state = store.run_state(directory)
-        stale = state != "missing" and _is_stale(directory, cfg)
-        if state in ("done", "running") and not stale:
+        state = store.planned_state(directory, cfg)
+        stale = state == "stale"
+        if state in ("done", "running"):
             continue
         todo += 1
+        stale_runs += stale
         done_steps = _steps_done(directory) if state != "missing" and not stale else 0
         partial += done_steps > 0
         left = max(0, cfg["total_steps"] - done_steps)
@@ -119,6 +113,7 @@ def cost(runs: list[tuple[dict[str, Any], Path]], results: Path, jobs: int) -> C
         unknown=unknown,
         by_other_task=other,
         finished_runs=sum(len(v) for v in rates.values()),
+        stale=stale_runs,
     )
 
 
@@ -136,4 +131,9 @@ def describe(c: Cost) -> str:
         line += f" ({c.by_other_task} runs by the same algorithm's rate on other tasks)"
     if c.unknown:
         line += f"; {c.unknown} runs have no finished run of their algorithm and are not timed"
+    if c.stale:
+        line += (
+            f"; {c.stale} of them are stale (stored with other keys): they are refused until "
+            "moved away, or made under another --results"
+        )
     return line

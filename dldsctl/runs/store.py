@@ -295,3 +295,23 @@ def run_state(directory: Path) -> str:
     if RunDirectory(directory).checkpoint.exists() or RunDirectory(directory).metrics.exists():
         return "partial"
     return "missing"
+
+
+def stale_keys(directory: Path, cfg: dict[str, Any]) -> list[str]:
+    """The keys in which the run stored in ``directory`` differs from ``cfg`` (a run made before
+    a default changed: ``run`` and ``reproduce`` refuse to write over it); [] where none is
+    stored or its config.yaml cannot be read (that is said where it is read)."""
+    if not RunDirectory(directory).config.exists():
+        return []
+    try:
+        return differing_keys(read_config(directory), cfg)
+    except StoreError:
+        return []
+
+
+def planned_state(directory: Path, cfg: dict[str, Any]) -> str:
+    """``run_state``, or ``stale`` where a run is stored there with other keys than ``cfg``."""
+    state = run_state(directory)
+    if state not in ("missing", "damaged") and stale_keys(directory, cfg):
+        return "stale"
+    return state
