@@ -49,3 +49,25 @@ def metrics_without_clock(path: Path) -> list[dict[str, str]]:
 def tiny_run(results: Path, args: str) -> subprocess.CompletedProcess:
     """`dldsctl run ARGS --results RESULTS` with the tiny budget of TINY."""
     return dldsctl("run", *args.split(), "--results", str(results), *TINY)
+
+
+def one_run_spec(path: Path, algo: str, profile: str, steps: int) -> Path:
+    """An experiments.yaml at ``path`` with one figure, ``one``: ``algo`` on reach, one seed of
+    ``steps`` env steps under ``profile`` with TINY's overrides."""
+    import yaml
+
+    overrides = {"batch_size": 500, "num_envs": 5, "eval_episodes": 2, "eval_every": 1}
+    spec = {
+        "profiles": {profile: {"seeds": 1, "steps": steps, "overrides": overrides}},
+        "figures": {
+            "one": {
+                "title": "one run",
+                "metric": "success_rate",
+                "tasks": ["reach-v2"],
+                "variants": [{"algo": algo, "label": algo}],
+                "profile": profile,
+            }
+        },
+    }
+    path.write_text(yaml.safe_dump(spec))
+    return path

@@ -202,8 +202,7 @@ def test_a_run_made_before_a_default_changed_is_stale_not_done(tmp_path):
     """A finished dlds run whose config.yaml predates init_noise (it reads as per-step) is
     not the run the same command asks for now: `run` refuses it in one line and leaves it as
     it was, and `reproduce --dry-run` lists it as stale, to be moved away."""
-    import yaml
-    from helpers import TINY, dldsctl
+    from helpers import TINY, dldsctl, one_run_spec
 
     args = ["run", "--algo", "dlds", "--task", "reach", "--steps", "500", *TINY]
     assert dldsctl(*args, "--results", str(tmp_path)).returncode == 0
@@ -217,21 +216,8 @@ def test_a_run_made_before_a_default_changed_is_stale_not_done(tmp_path):
     assert "other init_noise" in res.stdout + res.stderr
     assert (config.parent / "metrics.csv").read_text() == before
     assert (config.parent / "done").exists()
-    overrides = {"batch_size": 500, "num_envs": 5, "eval_episodes": 2, "eval_every": 1}
-    spec = {
-        "profiles": {"default": {"seeds": 1, "steps": 500, "overrides": overrides}},
-        "figures": {
-            "one": {
-                "title": "one run",
-                "metric": "success_rate",
-                "tasks": ["reach-v2"],
-                "variants": [{"algo": "dlds", "label": "dLDS"}],
-                "profile": "default",
-            }
-        },
-    }
-    (tmp_path / "spec.yaml").write_text(yaml.safe_dump(spec))
-    dry = ["reproduce", "one", "--dry-run", "--spec", str(tmp_path / "spec.yaml")]
+    spec = one_run_spec(tmp_path / "spec.yaml", "dlds", "default", 500)
+    dry = ["reproduce", "one", "--dry-run", "--spec", str(spec)]
     res = dldsctl(*dry, "--results", str(tmp_path))
     assert res.returncode == 0, res.stderr
     assert "│ stale" in res.stdout and "1 of them are stale" in res.stdout, res.stdout

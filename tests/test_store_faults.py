@@ -7,7 +7,7 @@ import shutil
 
 import pytest
 import torch
-from helpers import TINY, dldsctl
+from helpers import TINY, dldsctl, one_run_spec
 
 
 @pytest.fixture(scope="module")
@@ -123,26 +123,11 @@ CSV_DAMAGE = {
 @pytest.fixture(scope="module")
 def two_iterations(tmp_path_factory):
     """A finished two-iteration ppo run under a profile of its own, and a spec naming it."""
-    import yaml
-
     root = tmp_path_factory.mktemp("two")
     args = ["run", "--algo", "ppo", "--task", "reach", "--steps", "1000", *TINY]
     res = dldsctl(*args, "--experiment", "tiny", "--results", str(root / "results"))
     assert res.returncode == 0, res.stderr
-    overrides = {"batch_size": 500, "num_envs": 5, "eval_episodes": 2, "eval_every": 1}
-    spec = {
-        "profiles": {"tiny": {"seeds": 1, "steps": 1000, "overrides": overrides}},
-        "figures": {
-            "one": {
-                "title": "one run",
-                "metric": "success_rate",
-                "tasks": ["reach-v2"],
-                "variants": [{"algo": "ppo", "label": "PPO"}],
-                "profile": "tiny",
-            }
-        },
-    }
-    (root / "spec.yaml").write_text(yaml.safe_dump(spec))
+    one_run_spec(root / "spec.yaml", "ppo", "tiny", 1000)
     return root
 
 
