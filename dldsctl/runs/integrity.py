@@ -7,7 +7,8 @@ increasing, every training cell a finite number (evaluation cells empty or finit
 columns empty only in a file of the older 18), N equal to ``done``'s iterations and its digests
 equal to the files'. Runs whose ``done`` predates these records ("N iterations", or anything
 else) are checked with what their files allow: the CSV, its row count where ``done`` names
-one, and the checkpoint (readable, the run's own by config.yaml, at the CSV's last iteration).
+one, and the checkpoint where it has one (readable, the run's own by config.yaml, at the CSV's
+last iteration).
 """
 
 from __future__ import annotations
@@ -155,14 +156,13 @@ def problem(directory: Path, columns: list[str], legacy: list[str]) -> str:
 
 def checkpoint_problem(directory: Path, rows: int) -> str:
     """Why the checkpoint of a finished run without digests does not go with its metrics.csv
-    of ``rows`` rows and its config.yaml (another run's, unreadable, another iteration), or ""."""
+    of ``rows`` rows and its config.yaml (another run's, unreadable, another iteration), or ""
+    (also where it has none: such a run is read by its CSV alone)."""
     path = RunDirectory(directory).checkpoint
     try:
         state = checkpoint.load(directory, read_config(directory))
     except UsageError as exc:
         return str(exc)
-    if state is None:
-        return f"{path}: missing, but the run is marked done"
-    if state["iteration"] != rows:
+    if state is not None and state["iteration"] != rows:
         return f"{path}: at iteration {state['iteration']}, but metrics.csv has {rows} rows"
     return ""
