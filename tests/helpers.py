@@ -40,6 +40,17 @@ def dldsctl(
     )
 
 
+def dldsctl_started(*args: str) -> subprocess.Popen:
+    """`dldsctl ARGS` started in the background, as a user starts it in a second terminal."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "dldsctl", *args],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "COLUMNS": "200"},
+    )
+
+
 def metrics_without_clock(path: Path) -> list[dict[str, str]]:
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))

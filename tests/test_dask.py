@@ -11,7 +11,14 @@ import time
 from pathlib import Path
 
 import pytest
-from helpers import TINY, TINY_PPO, dldsctl, metrics_without_clock, tiny_run
+from helpers import (
+    TINY,
+    TINY_PPO,
+    dldsctl,
+    dldsctl_started,
+    metrics_without_clock,
+    tiny_run,
+)
 from rich.console import Console
 
 from dldsctl.errors import UsageError
@@ -242,18 +249,6 @@ def test_the_store_owner_holds_each_runs_lock_while_dask_runs_it(scheduler, tmp_
     assert probe.message == "held"
 
 
-def _cli(*args: str) -> subprocess.Popen:
-    """`dldsctl ARGS` started in the background, as a user starts it in a second terminal."""
-    env = {**os.environ, "COLUMNS": "200"}
-    return subprocess.Popen(
-        [sys.executable, "-m", "dldsctl", *args],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=env,
-    )
-
-
 def _wait_for_writer(directory: Path, proc: subprocess.Popen, timeout: float = 120) -> None:
     """Until the run's lock is held by a process other than this one (``proc`` is writing)."""
     deadline = time.monotonic() + timeout
@@ -275,7 +270,7 @@ def test_a_local_and_a_dask_run_of_one_config_started_together(scheduler, tmp_pa
     second = "dask" if first == "local" else "local"
     results = tmp_path / "results"
     [job] = jobs_for(results, [0], steps=4000)
-    one = _cli(*common, *TINY, "--results", str(results), *backends[first])
+    one = dldsctl_started(*common, *TINY, "--results", str(results), *backends[first])
     _wait_for_writer(job.directory, one)
     other = dldsctl(*common, *TINY, "--results", str(results), *backends[second])
     out, err = one.communicate(timeout=300)

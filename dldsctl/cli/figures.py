@@ -77,14 +77,14 @@ def reproduce(
         table = Table(title=f"{fig} ({profile}): {len(runs)} runs, {figure.steps} env steps each")
         for col in ("task", "variant", "seed", "state", "run directory"):
             table.add_column(col)
-        for cfg, d in runs:
-            state = store.planned_state(d, cfg)
+        states = [store.planned_state(d, cfg) for cfg, d in runs]
+        for (cfg, d), state in zip(runs, states, strict=True):
             table.add_row(cfg["task"], cfg["variant"], str(cfg["seed"]), state, str(d))
         console.print(table)
         from dldsctl.runs.estimate import cost, describe
         from dldsctl.runs.planning import parallel_runs
 
-        left = sum(store.planned_state(d, cfg) not in ("done", "running") for cfg, d in runs)
+        left = sum(state not in ("done", "running") for state in states)
         console.print(describe(cost(runs, results, parallel_runs(jobs, left))))
         return
     from dldsctl.figures.recipes import draw

@@ -196,7 +196,8 @@ def run_summary(directory: Path, expected: dict | None = None) -> dict:
     if state == "damaged":
         out["error"] = store.damage(directory)
         return out
-    differ = store.stale_keys(directory, expected) if expected and state != "missing" else []
+    stored = expected is not None and state != "missing"
+    differ = store.stale_keys(directory, expected) if stored else []
     if differ:
         out["state"], out["error"] = "stale", f"made with other {', '.join(differ)}"
         state = "stale"
