@@ -94,7 +94,7 @@ def test_plot_writes_images_and_the_plotted_numbers(tmp_path, monkeypatch):
     dlds = lines["dLDS (n=3) (3 seeds)"]
     np.testing.assert_allclose(dlds.get_xdata(), [50, 100, 150])
     np.testing.assert_allclose(dlds.get_ydata(), values.mean(axis=0))
-    np.testing.assert_allclose(lines["PPO (1 seeds)"].get_ydata(), [0.0, 0.0, 0.2])
+    np.testing.assert_allclose(lines["PPO (1 seed)"].get_ydata(), [0.0, 0.0, 0.2])
     with open(fig_dir / "fig2-lite.csv") as f:
         rows = [row for row in csv.DictReader(f) if row["variant"] == "dlds"]
     assert [int(row["episodes"]) for row in rows] == [50, 100, 150]

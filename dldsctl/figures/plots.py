@@ -45,7 +45,8 @@ def plot_figure(
     for ax, (task, lines) in zip(axes.flat, panels.items(), strict=False):
         for i, (label, c) in enumerate(lines):
             color = plt.get_cmap("tab10")(i % 10)
-            ax.plot(c.episodes, c.mean, color=color, lw=1.6, label=f"{label} ({c.seeds} seeds)")
+            seeds = f"{c.seeds} seed" + ("" if c.seeds == 1 else "s")
+            ax.plot(c.episodes, c.mean, color=color, lw=1.6, label=f"{label} ({seeds})")
             ax.fill_between(c.episodes, c.low, c.high, color=color, alpha=0.2, lw=0)
         ax.set_title(task.removesuffix("-v3"))
         ax.set_xlabel("environment episodes")
