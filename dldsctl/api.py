@@ -60,14 +60,7 @@ class TrainedPolicy:
                 torch.as_tensor(raw[:, HAND].copy(), dtype=torch.float32),
                 torch.as_tensor(steps.copy()),
             )
-            if deterministic:
-                actions = dist.mean
-            else:
-                noise = torch.randn(dist.mean.shape, generator=generator)
-                shared = torch.randn(dist.mean[:, :1].shape, generator=generator)
-                actions = dist.mean + dist.log_std.exp() * noise
-                if dist.shared_log_std is not None:
-                    actions = actions + dist.shared_log_std.exp() * shared
+            actions = dist.mean if deterministic else dist.sample(generator)
         out = actions.numpy()
         return out[0] if single else out
 

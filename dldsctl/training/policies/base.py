@@ -41,15 +41,21 @@ class KStepGaussian:
     log_std: Tensor  # (k, 4) per-step scale s, shared by the batch
     shared_log_std: Tensor | None = None  # (4,) scale c of the offset shared by the k steps
 
-    def sample(self) -> Tensor:
+    def sample(self, generator: torch.Generator | None = None) -> Tensor:
+        """Actions drawn from ``generator`` (torch's global one if None)."""
         if self.shared_log_std is None:
-            return self.mean + self.log_std.exp() * torch.randn_like(self.mean)
-        shared = torch.randn_like(self.mean[:, :1])
+            return self.mean + self.log_std.exp() * _normal_like(self.mean, generator)
+        shared = _normal_like(self.mean[:, :1], generator)
         return (
             self.mean
             + self.shared_log_std.exp() * shared
-            + self.log_std.exp() * torch.randn_like(self.mean)
+            + self.log_std.exp() * _normal_like(self.mean, generator)
         )
+
+
+def _normal_like(like: Tensor, generator: torch.Generator | None) -> Tensor:
+    """Standard normal numbers of ``like``'s shape and dtype (``randn_like`` takes no generator)."""
+    return torch.randn(like.shape, generator=generator, dtype=like.dtype, device=like.device)
 
 
 class TanhMLP(nn.Sequential):
