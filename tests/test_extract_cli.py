@@ -121,3 +121,21 @@ def test_unwritable_output_and_unknown_task(tmp_path, reach_demo):
     assert r.exit_code == 2 and "cannot write" in r.output
     r = runner.invoke(app, ["demo", "--task", "reech-v2", "--out", str(tmp_path / "d.npy")])
     assert r.exit_code == 2 and "reach-v3" in r.output
+
+
+def test_the_clis_choices_are_the_ones_the_library_accepts():
+    """Each choice-valued option offers exactly what its module accepts (the CLI keeps its own
+    copies so that a mistyped value is answered before torch loads)."""
+    from dldsctl.cli import options
+    from dldsctl.lfd.demos import DEMO_GOAL_CHOICES
+    from dldsctl.lfd.fitting import SEGMENTS
+    from dldsctl.maths.unit_fit import LOSSES
+    from dldsctl.runs.service import BACKENDS
+
+    for enum, library in [
+        (options.DemoGoals, DEMO_GOAL_CHOICES),
+        (options.Segment, SEGMENTS),
+        (options.Loss, LOSSES),
+        (options.Backend, BACKENDS),
+    ]:
+        assert tuple(member.value for member in enum) == library, enum.__name__

@@ -13,6 +13,9 @@ from dldsctl.errors import UsageError
 from dldsctl.maths import lds, unit_fit
 from dldsctl.maths.unit_fit import UnitFit
 
+#: How a demo is segmented: Eq. 15's equal segments, or automatic breakpoints (one demo).
+SEGMENTS = ("equal", "auto")
+
 
 @dataclass
 class Extraction:
@@ -101,8 +104,8 @@ def extract(
         raise UsageError(f"--units must be at least 1, got {units}")
     if loss not in unit_fit.LOSSES:
         raise UsageError(f"--loss must be one of {', '.join(unit_fit.LOSSES)}, got '{loss}'")
-    if segment not in ("equal", "auto"):
-        raise UsageError(f"--segment must be 'equal' or 'auto', got '{segment}'")
+    if segment not in SEGMENTS:
+        raise UsageError(f"--segment must be one of {', '.join(SEGMENTS)}, got '{segment}'")
     if segment == "auto" and len(ys) > 1:
         raise UsageError(
             f"--segment auto fits one demo; {demo} holds {len(ys)} (use --segment equal)"
