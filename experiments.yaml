@@ -35,7 +35,15 @@
 #           docs/ppo-fidelity.md says why both stand side by side.
 #   paper-setting - the paper's most likely setting: Appendix C's settings, one fixed goal
 #           variation per run (`goals: fixed`, Metaworld v2's single-task protocol), the paper's
-#           1M env steps (10,000 episodes), 3 seeds; fig2 on its four hard tasks and fig5.
+#           1M env steps (10,000 episodes), 3 seeds; fig2 on its four hard tasks and fig5, 10
+#           seeds on bin-picking and push (`task_seeds`), where runs learn and the headline turns.
+#   ablations - the ablations of §5.2 where the tasks are learnt: headline-standard's runs
+#           (`extends`: the same folder, steps, overrides and defaults, so fig2's runs are
+#           shared), 5 seeds, on faucet-open and push (the fig3/fig6/fig9 tasks that dLDS
+#           learns at 3,000 episodes). The claims (below) are decided under it.
+#
+# A figure's profile entry may give `task_seeds` ({task: seeds}) for tasks whose seed count
+# differs from the profile's.
 #
 # A profile's `defaults` are keys its committed runs were made with where today's defaults
 # differ (they predate the key): they apply to every variant that takes the key without naming
@@ -76,6 +84,9 @@ profiles:
     seeds: 3
     steps: 1000000
     overrides: {compile: true, goals: fixed}
+  ablations:
+    extends: headline-standard
+    seeds: 5
 
 figures:
   fig2:
@@ -84,7 +95,7 @@ figures:
     tasks: [faucet-open-v2, reach-v2, soccer-v2, assembly-v2, push-v2, box-close-v2, bin-picking-v2]
     profiles:
       lite: {tasks: [reach-v2, faucet-open-v2, push-v2, soccer-v2]}
-      paper-setting: {tasks: [assembly-v2, box-close-v2, bin-picking-v2, push-v2]}
+      paper-setting: {tasks: [assembly-v2, box-close-v2, bin-picking-v2, push-v2], task_seeds: {bin-picking-v2: 10, push-v2: 10}}
     variants:
       - {algo: ppo, label: PPO}
       - {algo: ppo-multi, label: PPO-Multi}
@@ -96,7 +107,9 @@ figures:
     title: "Global dLDS units vs LDS predicted every decision (O-LDS) (Fig. 3)"
     metric: success_rate
     tasks: [faucet-open-v2, reach-v2, push-v2, assembly-v2]
-    profiles: {lite: {tasks: [reach-v2, push-v2]}}
+    profiles:
+      lite: {tasks: [reach-v2, push-v2]}
+      ablations: {tasks: [faucet-open-v2, push-v2]}
     variants:
       - {algo: dlds, label: dLDS}
       - {algo: olds, label: O-LDS}
@@ -105,7 +118,9 @@ figures:
     title: "Number of dLDS units n (Fig. 4)"
     metric: success_rate
     tasks: [reach-v2, bin-picking-v2]
-    profiles: {lite: {tasks: [reach-v2]}}
+    profiles:
+      lite: {tasks: [reach-v2]}
+      ablations: {tasks: [faucet-open-v2, push-v2]}
     variants:
       - {algo: dlds, overrides: {units: 1}, label: "n=1"}
       - {algo: dlds, label: "n=3"}
@@ -117,7 +132,9 @@ figures:
     title: "Residual vs no residual (Fig. 5)"
     metric: success_rate
     tasks: [box-close-v2, bin-picking-v2]
-    profiles: {lite: {tasks: [push-v2]}}
+    profiles:
+      lite: {tasks: [push-v2]}
+      paper-setting: {task_seeds: {bin-picking-v2: 10}}
     variants:
       - {algo: dlds, label: "dLDS"}
       - {algo: dlds-nores, label: "dLDS, no residual"}
@@ -126,7 +143,9 @@ figures:
     title: "Rollout length k (Fig. 6)"
     metric: success_rate
     tasks: [faucet-open-v2, reach-v2, push-v2, assembly-v2]
-    profiles: {lite: {tasks: [reach-v2]}}
+    profiles:
+      lite: {tasks: [reach-v2]}
+      ablations: {tasks: [faucet-open-v2, push-v2]}
     variants:
       - {algo: dlds, overrides: {rollout: 1}, label: "k=1"}
       - {algo: dlds, overrides: {rollout: 2}, label: "k=2"}
@@ -149,7 +168,9 @@ figures:
     title: "Number of dLDS units n, more tasks (Fig. 8)"
     metric: success_rate
     tasks: [faucet-open-v2, reach-v2, assembly-v2, bin-picking-v2]
-    profiles: {lite: {tasks: [reach-v2, push-v2]}}
+    profiles:
+      lite: {tasks: [reach-v2, push-v2]}
+      ablations: {tasks: [faucet-open-v2, push-v2]}
     variants:
       - {algo: dlds, overrides: {units: 1}, label: "n=1"}
       - {algo: dlds, label: "n=3"}
@@ -161,12 +182,26 @@ figures:
     title: "Residual vs none for dLDS and NDP (Fig. 9)"
     metric: success_rate
     tasks: [faucet-open-v2, reach-v2, push-v2, box-close-v2, bin-picking-v2]
-    profiles: {lite: {tasks: [reach-v2, push-v2]}}
+    profiles:
+      lite: {tasks: [reach-v2, push-v2]}
+      ablations: {tasks: [faucet-open-v2, push-v2]}
     variants:
       - {algo: dlds, label: "dLDS"}
       - {algo: dlds-nores, label: "dLDS, no residual"}
       - {algo: ndp, label: "NDP"}
       - {algo: ndp-res, label: "NDP-Residual"}
+
+  rollout-vs-ppo:
+    title: "Rollout length k beside PPO's decision at every step (push; not a paper figure)"
+    profile: ablations
+    metric: success_rate
+    tasks: [push-v2]
+    variants:
+      - {algo: ppo, label: PPO}
+      - {algo: dlds, overrides: {rollout: 1}, label: "dLDS, k=1"}
+      - {algo: dlds, overrides: {rollout: 2}, label: "dLDS, k=2"}
+      - {algo: dlds, label: "dLDS, k=5"}
+      - {algo: dlds, overrides: {rollout: 10}, label: "dLDS, k=10"}
 
   action-noise:
     title: "Action noise: the marginal std each action number is sampled with (fig2's runs)"
@@ -174,7 +209,7 @@ figures:
     tasks: [faucet-open-v2, reach-v2, soccer-v2, assembly-v2, push-v2, box-close-v2, bin-picking-v2]
     profiles:
       lite: {tasks: [reach-v2, faucet-open-v2, push-v2, soccer-v2]}
-      paper-setting: {tasks: [assembly-v2, box-close-v2, bin-picking-v2, push-v2]}
+      paper-setting: {tasks: [assembly-v2, box-close-v2, bin-picking-v2, push-v2], task_seeds: {bin-picking-v2: 10, push-v2: 10}}
     variants:
       - {algo: ppo, label: PPO}
       - {algo: ppo-multi, label: PPO-Multi}
@@ -188,7 +223,7 @@ figures:
     tasks: [faucet-open-v2, reach-v2, soccer-v2, assembly-v2, push-v2, box-close-v2, bin-picking-v2]
     profiles:
       lite: {tasks: [reach-v2, faucet-open-v2, push-v2, soccer-v2]}
-      paper-setting: {tasks: [assembly-v2, box-close-v2, bin-picking-v2, push-v2]}
+      paper-setting: {tasks: [assembly-v2, box-close-v2, bin-picking-v2, push-v2], task_seeds: {bin-picking-v2: 10, push-v2: 10}}
     variants:
       - {algo: ppo, label: PPO}
       - {algo: ppo-multi, label: PPO-Multi}
@@ -254,3 +289,237 @@ figures:
       - {algo: ppo, overrides: {demos: 10, demo_log_std: -3, demo_lr_scale: 0.1}, label: "PPO + 10 demos"}
       - {algo: dlds, label: "dLDS (n=3)"}
       - {algo: dlds, overrides: {demos: 10, demo_log_std: -3, demo_lr_scale: 0.1}, label: "dLDS + 10 demos"}
+
+# The paper's claims (§5.1, §5.2 and the captions of its figures), each decided by `dldsctl
+# claims` under every profile of `claim_profiles` (docs/method.md, "Deciding the paper's
+# claims"). A claim reads its figure's runs: its `subject` (a variant's label) stands in its
+# `relation` (ahead, behind, level; fails, learns) to the variants `against` (for fails and
+# learns: the variants whose runs show that the task is learnable) on its `tasks` (default:
+# the figure's under the profile), by its `measure`: final (training success of the last 3
+# iterations), efficiency (the area under the training-success curve, normalised to [0, 1]) or
+# return (the average discounted return of the last 3 iterations).
+claim_profiles: [headline, headline-standard, paper-setting, ablations]
+
+claims:
+  - id: headline
+    quote: "dLDS Policy outperforms the other baselines consistently across all tasks"
+    source: "§5.1"
+    figure: fig2
+    subject: "dLDS (n=3)"
+    relation: ahead
+    against: [PPO, PPO-Multi, NDP, NDP-Residual]
+    measure: final
+  - id: sample-efficiency
+    quote: "significantly more sample-efficient than baselines on several environments"
+    source: "Fig. 2"
+    figure: fig2
+    subject: "dLDS (n=3)"
+    relation: ahead
+    against: [PPO, PPO-Multi, NDP, NDP-Residual]
+    measure: efficiency
+  - id: returns
+    quote: "our novel dLDS policy is able to consistently outperforms baseline algorithms"
+    source: "Fig. 7 (average discounted return)"
+    figure: fig2
+    subject: "dLDS (n=3)"
+    relation: ahead
+    against: [PPO, PPO-Multi, NDP, NDP-Residual]
+    measure: return
+  - id: ahead-beyond-easy
+    quote: "for other tasks, dLDS policy outperforms other algorithms"
+    source: "§5.1"
+    figure: fig2
+    subject: "dLDS (n=3)"
+    relation: ahead
+    against: [PPO, PPO-Multi, NDP, NDP-Residual]
+    measure: final
+    tasks: [soccer-v2, assembly-v2, push-v2, box-close-v2, bin-picking-v2]
+  - id: ndp-level-easy
+    quote: "For the tasks 'faucet-open-v2' and 'reach-v2', both NDP and dLDS Policy have similar performance"
+    source: "§5.1"
+    figure: fig2
+    subject: NDP
+    relation: level
+    against: ["dLDS (n=3)"]
+    measure: final
+    tasks: [faucet-open-v2, reach-v2]
+  - id: ppo-competitive
+    quote: "PPO is competitive for task 'push-v2' and 'soccer-v2'"
+    source: "§5.1"
+    figure: fig2
+    subject: PPO
+    relation: level
+    against: ["dLDS (n=3)"]
+    measure: final
+    tasks: [push-v2, soccer-v2]
+  - id: ppo-does-not-scale
+    quote: "However, its performance does not scale to other tasks"
+    source: "§5.1"
+    figure: fig2
+    subject: PPO
+    relation: behind
+    against: ["dLDS (n=3)"]
+    measure: final
+    tasks: [faucet-open-v2, reach-v2, assembly-v2, box-close-v2, bin-picking-v2]
+  - id: ppo-multi-above-ppo
+    quote: "Multi-PPO is comparatively better than PPO"
+    source: "§5.1"
+    figure: fig2
+    subject: PPO-Multi
+    relation: ahead
+    against: [PPO]
+    measure: final
+  - id: ppo-multi-fails
+    quote: "but fails to learn the tasks 'faucet-open-v2' and 'assembly-v2'"
+    source: "§5.1"
+    figure: fig2
+    subject: PPO-Multi
+    relation: fails
+    against: [PPO, NDP, NDP-Residual, "dLDS (n=3)"]
+    measure: final
+    tasks: [faucet-open-v2, assembly-v2]
+  - id: ndp-behind-hard
+    quote: "its performance in harder tasks ('assembly-v2', 'box-close-v2' and 'bin-picking-v2') is significantly lower than that of the dLDS Policy"
+    source: "§5.1"
+    figure: fig2
+    subject: NDP
+    relation: behind
+    against: ["dLDS (n=3)"]
+    measure: final
+    tasks: [assembly-v2, box-close-v2, bin-picking-v2]
+  - id: ndp-res-level-easy
+    quote: "NDP-Residual shows comparative performance to NDP and dLDS in tasks 'faucet-open-v2' and 'reach-v2'"
+    source: "§5.1"
+    figure: fig2
+    subject: NDP-Residual
+    relation: level
+    against: [NDP, "dLDS (n=3)"]
+    measure: final
+    tasks: [faucet-open-v2, reach-v2]
+  - id: ndp-res-above-ndp
+    quote: "NDP-Residual outperforms the vanilla-NDP algorithm in other tasks except 'assembly-v2'"
+    source: "§5.1"
+    figure: fig2
+    subject: NDP-Residual
+    relation: ahead
+    against: [NDP]
+    measure: final
+    tasks: [soccer-v2, push-v2, box-close-v2, bin-picking-v2]
+  - id: ndp-fail-assembly
+    quote: "'assembly-v2', where both the algorithms fail to learn anything meaningful"
+    source: "§5.1"
+    figure: fig2
+    subject: [NDP, NDP-Residual]
+    relation: fails
+    against: [PPO, PPO-Multi, "dLDS (n=3)"]
+    measure: final
+    tasks: [assembly-v2]
+  - id: olds-behind
+    quote: "dLDS policy is easily able to outperform the O-LDS policy"
+    source: "§5.2.1, Fig. 3"
+    figure: fig3
+    subject: dLDS
+    relation: ahead
+    against: [O-LDS]
+    measure: final
+  - id: n3-best
+    quote: "across our evaluation tasks, n = 3 consistently achieves the highest performance"
+    source: "§5.2.2, Fig. 4"
+    figure: fig4
+    subject: "n=3"
+    relation: ahead
+    against: ["n=1", "n=5", "n=10", "n=20"]
+    measure: final
+  - id: n1-enough-simple
+    quote: "For simpler tasks like 'faucet-open-v2' and 'reach' even a single dLDS based policy was simple enough to achieve high performance"
+    source: "Fig. 4"
+    figure: fig4
+    subject: "n=1"
+    relation: level
+    against: ["n=3"]
+    measure: final
+    tasks: [faucet-open-v2, reach-v2]
+  - id: n-any-easy
+    quote: "For the task 'faucet-open-v2' and 'reach-v2' all the version of our policy (num_lds=1, 3, 5, 10, 20) are competitive"
+    source: "Fig. 8"
+    figure: fig8
+    subject: "n=3"
+    relation: level
+    against: ["n=1", "n=5", "n=10", "n=20"]
+    measure: final
+    tasks: [faucet-open-v2, reach-v2]
+  - id: n1-fails-complex
+    quote: "cannot learn to perform a complex task like 'bin-picking-v2' or 'assembly-v2'"
+    source: "§5.2.2"
+    figure: fig8
+    subject: "n=1"
+    relation: fails
+    against: ["n=3", "n=5", "n=10", "n=20"]
+    measure: final
+    tasks: [bin-picking-v2, assembly-v2]
+  - id: modest-bank-complex
+    quote: "for complex tasks like 'assembly-v2' and 'bin-picking-v2' ... access to a modest bank of dLDS's improves performance"
+    source: "Fig. 8"
+    figure: fig8
+    subject: "n=3"
+    relation: ahead
+    against: ["n=1"]
+    measure: final
+    tasks: [assembly-v2, bin-picking-v2]
+  - id: n20-behind
+    quote: "having a very high number of dLDS's (e.g., 20) makes the policy too complex, and hence its performance is affected"
+    source: "§5.2.2"
+    figure: fig8
+    subject: "n=20"
+    relation: behind
+    against: ["n=3"]
+    measure: final
+  - id: k5-best
+    quote: "a rollout length of 5 performs best across tasks"
+    source: "Fig. 6"
+    figure: fig6
+    subject: "k=5"
+    relation: ahead
+    against: ["k=1", "k=2", "k=10"]
+    measure: final
+  - id: residual-dlds-efficiency
+    quote: "including a residual term significantly improves the sample efficiency ... of the dLDS policy"
+    source: "§5.2.3, Fig. 5"
+    figure: fig5
+    subject: dLDS
+    relation: ahead
+    against: ["dLDS, no residual"]
+    measure: efficiency
+  - id: residual-dlds-final
+    quote: "including a residual term significantly improves the ... performance of the dLDS policy"
+    source: "§5.2.3, Fig. 5"
+    figure: fig5
+    subject: dLDS
+    relation: ahead
+    against: ["dLDS, no residual"]
+    measure: final
+  - id: residual-range-dlds
+    quote: "adding a residual term ... can improve performance substantially on a range of tasks"
+    source: "§5.2.3, Fig. 9 (dLDS)"
+    figure: fig9
+    subject: dLDS
+    relation: ahead
+    against: ["dLDS, no residual"]
+    measure: final
+  - id: residual-range-ndp
+    quote: "adding a residual term ... for both dLDS and or NDP – can improve performance substantially on a range of tasks"
+    source: "§5.2.3, Fig. 9 (NDP)"
+    figure: fig9
+    subject: NDP-Residual
+    relation: ahead
+    against: [NDP]
+    measure: final
+  - id: residual-ndp-hard
+    quote: "showing similar improvements over NDP on the 'box-close-v2'. and 'bin-picking-v2' tasks"
+    source: "§5.2.3"
+    figure: fig9
+    subject: NDP-Residual
+    relation: ahead
+    against: [NDP]
+    measure: final
+    tasks: [box-close-v2, bin-picking-v2]

@@ -82,3 +82,31 @@ def one_run_spec(path: Path, algo: str, profile: str, steps: int) -> Path:
     }
     path.write_text(yaml.safe_dump(spec))
     return path
+
+
+def metrics_row(iteration: int, success: float, **more: object) -> dict[str, object]:
+    """A metrics.csv row of iteration ``iteration`` (5,000 env steps, 50 episodes an
+    iteration) with training success ``success``, every column filled but the evaluation's."""
+    from dldsctl.runs import store
+
+    row: dict[str, object] = {c: "" for c in store.METRIC_COLUMNS}
+    row.update(
+        iteration=iteration,
+        env_steps=5000 * iteration,
+        episodes=50 * iteration,
+        success_rate=success,
+        final_success_rate=success,
+        average_return=100 * success,
+        average_discounted_return=50 * success,
+        policy_loss=0.0,
+        value_loss=1.0,
+        entropy=1.0,
+        approx_kl=0.0,
+        clip_fraction=0.0,
+        action_std=1.0,
+        optimizer_steps=320 * iteration,
+        wall_time_s=iteration,
+        env_steps_per_s=1000.0,
+    )
+    row.update(more)
+    return row

@@ -22,7 +22,7 @@ def _fig2_configs(profile: str, tmp_path) -> list[dict]:
     """Seed 0 of every fig2 algorithm on the profile's first task, one iteration's budget."""
     figure = resolve_figure(load(), "fig2", profile)
     first = figure.tasks[0]
-    cfgs = [cfg for cfg, _ in expand(figure, profile, tmp_path) if cfg["task"] == first]
+    cfgs = [cfg for cfg, _ in expand(figure, tmp_path) if cfg["task"] == first]
     return [c for c in cfgs if c["seed"] == 0]
 
 
@@ -59,7 +59,7 @@ def test_minibatches_of_k_step_decisions_hold_the_same_env_steps():
     """minibatch_size counts env steps: 1,000 five-step decisions make PPO's 78 minibatches
     (5,000 // 64), of 12 decisions (60 actions); as decisions (runs stored before) they made 15."""
     figure = resolve_figure(load(), "fig2", "headline-standard")
-    cfgs = {cfg["algo"]: cfg for cfg, _ in expand(figure, "headline-standard", DEFAULT_FILE)}
+    cfgs = {cfg["algo"]: cfg for cfg, _ in expand(figure, DEFAULT_FILE)}
     from dldsctl.training.settings import PPOSettings
 
     ppo = PPOSettings.of(cfgs["ppo"])

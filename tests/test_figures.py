@@ -6,6 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from helpers import metrics_row
 from PIL import Image
 from typer.testing import CliRunner
 
@@ -37,26 +38,7 @@ def write_run(
     d.mkdir(parents=True)
     store.write_config(d, cfg)
     for i, s in enumerate(success, start=1):
-        row = {c: "" for c in store.METRIC_COLUMNS}
-        row.update(
-            iteration=i,
-            env_steps=5000 * i,
-            episodes=50 * i,
-            success_rate=s,
-            final_success_rate=s,
-            average_return=100 * s,
-            average_discounted_return=50 * s,
-            eval_success_rate=s if i == len(success) else "",
-            policy_loss=0.0,
-            value_loss=1.0,
-            entropy=1.0,
-            approx_kl=0.0,
-            clip_fraction=0.0,
-            action_std=1.0,
-            optimizer_steps=320 * i,
-            wall_time_s=i,
-            env_steps_per_s=1000.0,
-        )
+        row = metrics_row(i, s, eval_success_rate=s if i == len(success) else "")
         store.append_metrics(d, row)
     if done:
         (d / "done").write_text("done\n")
@@ -146,8 +128,8 @@ def test_shared_runs_have_one_directory(tmp_path):
     doc = experiments.load(SPEC)
     fig2 = experiments.resolve_figure(doc, "fig2", "lite", SPEC)
     fig4 = experiments.resolve_figure(doc, "fig4", "lite", SPEC)
-    dirs2 = {d for _, d in experiments.expand(fig2, "lite", tmp_path)}
-    dirs4 = {d for _, d in experiments.expand(fig4, "lite", tmp_path)}
+    dirs2 = {d for _, d in experiments.expand(fig2, tmp_path)}
+    dirs4 = {d for _, d in experiments.expand(fig4, tmp_path)}
     assert tmp_path / "lite" / "reach-v3" / "dlds" / "seed-0" in dirs2 & dirs4
     assert tmp_path / "lite" / "reach-v3" / "dlds_units=5" / "seed-0" in dirs4
 
@@ -256,7 +238,7 @@ def test_a_profiles_overrides_reach_every_variant(tmp_path):
     path = tmp_path / "spec.yaml"
     path.write_text(yaml.safe_dump(doc))
     fig4 = experiments.resolve_figure(experiments.load(path), "fig4", "tuned", path)
-    cfgs = [cfg for cfg, _ in experiments.expand(fig4, "tuned", tmp_path)]
+    cfgs = [cfg for cfg, _ in experiments.expand(fig4, tmp_path)]
     assert {c["clip"] for c in cfgs} == {0.2, 0.3}
     assert all(c["clip"] == 0.3 for c in cfgs if c["units"] == 7)  # the variant's own wins
     assert all("clip=" in c["variant"] for c in cfgs)  # the run's name says what it ran

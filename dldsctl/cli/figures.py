@@ -72,7 +72,7 @@ def reproduce(
         fig, profile, spec, results
     )  # a bad name or spec answers before the imports below
     profile = figure.profile
-    runs = experiments.expand(figure, profile, results)
+    runs = experiments.expand(figure, results)
     if dry_run:
         table = Table(title=f"{fig} ({profile}): {len(runs)} runs, {figure.steps} env steps each")
         for col in ("task", "variant", "seed", "state", "run directory"):
@@ -134,7 +134,7 @@ def plot(
     from dldsctl.figures.recipes import draw, runs_of
 
     drawing = draw(figure, profile, results, out or results / "figures")
-    total = len(runs_of(figure, profile, results))
+    total = len(runs_of(figure, results))
     if not drawing.paths:
         warn(drawing.warnings)
         raise UsageError(_missing_message(drawing.missing, target, profile, total))
@@ -224,3 +224,58 @@ def table_(
     warn(made.warnings)
     for path in made.paths:
         console.print(f"wrote {path}")
+
+
+@app.command()
+def claims(
+    profile: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="A profile to decide the claims under; repeat it for several "
+            "\\[default: experiments.yaml's claim_profiles]."
+        ),
+    ] = None,
+    results: ResultsOpt = Path("results"),
+    out: FigureOutOpt = None,
+    spec: SpecOpt = None,
+) -> None:
+    """Decide every claim of experiments.yaml's `claims:` (the paper's §5.1 and §5.2) under each
+    profile: holds, reversed, not shown or untestable, with the numbers and the runs read.
+
+    One rule for every claim (docs/method.md): rliable's probability of improvement with a 95%
+    stratified-bootstrap interval, scores compared as counts of successful episodes. Writes
+    claims.md, claims.csv and claims-runs.csv (every run read or lacking) into <results>/figures.
+    A verdict is a result, not an error: exit 0, whatever the claims' runs lack.
+    """
+    from dldsctl.figures import spec as experiments
+    from dldsctl.figures.claim_spec import load_claims
+
+    path = experiments.find(spec, results)
+    doc = experiments.load(path)
+    claim_list = load_claims(doc, path)
+    profiles = list(profile or experiments.claim_profiles(doc, path))
+    known = list((doc.get("profiles") or {}).keys())
+    for p in profiles:
+        if p not in known:
+            from dldsctl.errors import closest
+
+            raise UsageError(f"{path}: no profile '{p}'{closest(p, known)}")
+    from dldsctl.figures.claims import cell, report
+
+    made = report(claim_list, profiles, doc, path, results, out or results / "figures")
+    table = Table(title=f"the paper's claims under {', '.join(profiles)}", show_lines=True)
+    table.add_column("claim")
+    for p in profiles:
+        table.add_column(p)
+    by = {(d.claim.id, d.profile): d for d in made.decisions}
+    for c in claim_list:
+        table.add_row(c.id, *(cell(by[(c.id, p)]).replace("**", "") for p in profiles))
+    console.print(table)
+    lacking = {r.directory for d in made.decisions for r in d.runs if r.state != "read"}
+    if lacking:
+        console.print(
+            f"[yellow]{len(lacking)} runs the claims read are not in the store as finished runs "
+            f"(each named in {made.paths[2]})[/yellow]"
+        )
+    for p in made.paths:
+        console.print(f"wrote {p}")

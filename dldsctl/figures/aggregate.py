@@ -38,6 +38,15 @@ def load_metrics(directory: Path, metric: str | None = None) -> pd.DataFrame | N
     return frame
 
 
+def success_counts(frame: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """Each iteration's successful training episodes and episodes: the success rate is a
+    fraction of the iteration's episodes, so the counts are exact, and runs with equal counts
+    tie exactly where their float means may differ in the last bit."""
+    episodes = np.diff(frame["episodes"].to_numpy(dtype=np.int64), prepend=0)
+    successes = np.rint(frame["success_rate"].to_numpy(dtype=float) * episodes).astype(np.int64)
+    return successes, episodes
+
+
 #: The figure metric that divides a run's average discounted return by the scripted expert's
 #: under the run's goal protocol (``runs/references.py``).
 NORMALISED_RETURN = "normalised_return"

@@ -39,9 +39,9 @@ def _atomic_csv(path: Path) -> Iterator[io.StringIO]:
     write_atomic(path, buffer.getvalue().encode())
 
 
-def runs_of(figure: Figure, profile: str, results: Path) -> list[FigureRun]:
+def runs_of(figure: Figure, results: Path) -> list[FigureRun]:
     """Every run of the figure in the store under ``results`` (from ``Figure.runs``)."""
-    return [FigureRun(v, a, a.path(results)) for v, a in figure.runs(profile)]
+    return [FigureRun(v, a, a.path(results)) for v, a in figure.runs()]
 
 
 def _by_panel(runs: list[FigureRun]) -> list[tuple[str, Variant, list[FigureRun]]]:
@@ -73,7 +73,7 @@ class Drawing:
 
 def draw(figure: Figure, profile: str, results: Path, out: Path) -> Drawing:
     """Plot what exists (into ``out``, created if need be)."""
-    runs = runs_of(figure, profile, results)
+    runs = runs_of(figure, results)
     panels: dict[str, list] = {}
     rows = []
     warnings = []
@@ -151,7 +151,7 @@ def final_table(
     its last because the cells after it are empty or NaN.
     """
     out = []
-    for task, v, group in _by_panel(runs_of(figure, profile, results)):
+    for task, v, group in _by_panel(runs_of(figure, results)):
         values = []
         for r in group:
             state = store.run_state(r.directory)
@@ -303,7 +303,7 @@ def tabulate_aggregate(figure: Figure, profile: str, results: Path, out: Path) -
     (``<fig>-<profile>-profile.png/.pdf/.csv``). UsageError without finished runs."""
     from dldsctl.figures import statistics as st
 
-    runs = runs_of(figure, profile, results)
+    runs = runs_of(figure, results)
     labels = [v.label for v in figure.variants]
     cells = st.load_cells(runs, lambda r: r.variant.label)
     left_out = [
@@ -318,7 +318,7 @@ def tabulate_aggregate(figure: Figure, profile: str, results: Path, out: Path) -
             f"make them with: dldsctl reproduce {figure.name} --profile {profile}"
         )
     tasks = list(dict.fromkeys(r.address.task for r in runs))
-    scores = st.score_set(cells, tasks, labels)
+    scores = st.score_set(cells, tasks, labels, {t: figure.seeds_of(t) for t in tasks})
     reference = _reference(figure)
     rows: list[dict] = []
     for measure in st.MEASURES:

@@ -57,19 +57,25 @@ class Figure:
     variants: list[Variant]
     seeds: int
     steps: int
-    profile: str  # the profile it is resolved for (its runs' experiment folder)
+    profile: str  # the profile it is resolved for
     #: the label of the variant the aggregate statistics compare the others with (``None``:
     #: the figure's first plain dLDS variant)
     reference: str | None = None
+    #: seeds of the tasks that differ from ``seeds`` (a figure's profile entry ``task_seeds``)
+    task_seeds: dict[str, int] = field(default_factory=dict)
+    #: the experiment folder of its runs: the profile's name, or the profile it ``extends``
+    folder: str = ""
 
-    def runs(self, profile: str) -> list[tuple[Variant, RunAddress]]:
-        """Every run of the figure, task × variant × seed in that order (its experiment folder
-        is the profile)."""
+    def seeds_of(self, task: str) -> int:
+        return self.task_seeds.get(task, self.seeds)
+
+    def runs(self) -> list[tuple[Variant, RunAddress]]:
+        """Every run of the figure, task × variant × seed in that order."""
         return [
-            (v, RunAddress(profile, task, v.name, seed))
+            (v, RunAddress(self.folder or self.profile, task, v.name, seed))
             for task in self.tasks
             for v in self.variants
-            for seed in range(self.seeds)
+            for seed in range(self.seeds_of(task))
         ]
 
 
@@ -157,6 +163,30 @@ def figure_names(doc: dict[str, Any]) -> list[str]:
     return list((doc.get("figures") or {}).keys())
 
 
+def runs_in(doc: dict[str, Any], figure: str, profile: str) -> bool:
+    """Whether ``figure`` is run under ``profile``: every figure under a profile of its own,
+    under one that ``extends`` another only a figure with an entry for it (the rest are the
+    extended profile's)."""
+    raw = (doc.get("profiles") or {}).get(profile)
+    if not isinstance(raw, dict) or "extends" not in raw:
+        return True
+    entry = ((doc.get("figures") or {}).get(figure) or {}).get("profiles") or {}
+    return isinstance(entry, dict) and profile in entry
+
+
+def claim_profiles(doc: dict[str, Any], path: Path) -> list[str]:
+    """The profiles ``dldsctl claims`` decides under without ``--profile``: the file's
+    ``claim_profiles`` (each a profile of it)."""
+    raw = doc.get("claim_profiles")
+    if not isinstance(raw, list) or not raw or not all(isinstance(p, str) for p in raw):
+        raise SpecError(f"{path}: claim_profiles: expected a non-empty list of profile names")
+    profiles = list((doc.get("profiles") or {}).keys())
+    for p in raw:
+        if p not in profiles:
+            raise SpecError(f"{path}: claim_profiles: no profile '{p}'{closest(p, profiles)}")
+    return raw
+
+
 def _overrides(where: str, algo: str, raw: dict[str, Any]) -> dict[str, Any]:
     """``raw`` config overrides of ``algo``, typed and checked against its keys."""
     defaults = defaults_for(algo)
@@ -203,7 +233,7 @@ def resolve_figure(
     metric = _expect(f"{fw}.metric", _field(fw, fig, "metric"), str, "a string")
     if metric not in METRICS:
         raise SpecError(f"{fw}.metric: unknown metric '{metric}' (one of {', '.join(METRICS)})")
-    base = _expect(f"{where}: profiles.{profile}", profiles[profile], dict, "a mapping")
+    base, folder = _profile(where, profiles, profile)
     own = _expect(f"{fw}.profiles", fig.get("profiles") or {}, dict, "a mapping")
     prof = {
         **base,
@@ -224,6 +254,7 @@ def resolve_figure(
     )
     declared = _tasks(f"{fw}.tasks", _field(fw, fig, "tasks"))
     tasks = _tasks(f"{fw}.profiles.{profile}.tasks", prof["tasks"]) if "tasks" in prof else declared
+    task_seeds = _task_seeds(f"{pw}.task_seeds", prof.get("task_seeds") or {}, tasks)
     variants = []
     raw_variants = _expect(f"{fw}.variants", _field(fw, fig, "variants"), list, "a list")
     for i, v in enumerate(raw_variants):
@@ -254,14 +285,63 @@ def resolve_figure(
         raise SpecError(
             f"{fw}.reference: '{reference}' is not a variant's label (one of {', '.join(labels)})"
         )
-    return Figure(name, title, metric, tasks, variants, seeds, steps, profile, reference)
+    return Figure(
+        name, title, metric, tasks, variants, seeds, steps, profile, reference, task_seeds, folder
+    )
 
 
-def expand(figure: Figure, profile: str, results: Path) -> list[tuple[dict[str, Any], Path]]:
+#: Keys a profile that ``extends`` another takes from it and may not set itself: they decide
+#: its runs' configs, which it shares.
+SHARED_PROFILE_KEYS = ("steps", "overrides", "defaults")
+
+
+def _profile(where: str, profiles: dict[str, Any], name: str) -> tuple[dict[str, Any], str]:
+    """Profile ``name`` with what it ``extends`` filled in, and its runs' experiment folder
+    (the extended profile's: the two share runs)."""
+    raw = _expect(f"{where}: profiles.{name}", profiles[name], dict, "a mapping")
+    parent = raw.get("extends")
+    if parent is None:
+        return raw, name
+    pw = f"{where}: profiles.{name}.extends"
+    _expect(pw, parent, str, "a profile name")
+    if parent not in profiles or parent == name:
+        raise SpecError(f"{pw}: no other profile '{parent}'{closest(parent, list(profiles))}")
+    base = _expect(f"{where}: profiles.{parent}", profiles[parent], dict, "a mapping")
+    if "extends" in base:
+        raise SpecError(f"{pw}: '{parent}' extends another profile itself (one level at most)")
+    own = [k for k in SHARED_PROFILE_KEYS if k in raw]
+    if own:
+        raise SpecError(
+            f"{where}: profiles.{name}: {', '.join(own)} come from '{parent}', which it extends"
+        )
+    return {**base, **{k: v for k, v in raw.items() if k != "extends"}}, parent
+
+
+def _task_seeds(where: str, raw: Any, tasks: list[str]) -> dict[str, int]:
+    """A figure profile's ``task_seeds``: seeds of named tasks of the figure."""
+    _expect(where, raw, dict, "a mapping of task to seeds")
+    out = {}
+    for task, seeds in raw.items():
+        try:
+            name = resolve_task(str(task)).name
+        except UsageError as exc:
+            raise SpecError(f"{where}.{task}: {exc}") from None
+        if name not in tasks:
+            raise SpecError(f"{where}.{task}: not a task of the figure ({', '.join(tasks)})")
+        _expect(f"{where}.{task}", seeds, int, "an integer")
+        if not 1 <= seeds <= MAX_SEEDS:
+            raise SpecError(f"{where}.{task}: seeds from 1 to {MAX_SEEDS}, got {seeds}")
+        out[name] = seeds
+    return out
+
+
+def expand(figure: Figure, results: Path) -> list[tuple[dict[str, Any], Path]]:
     """Every run of the figure as (resolved config, run directory); a config's ``variant`` is
     its directory's name (a profile's ``defaults`` do not name it)."""
     out = []
-    for v, a in figure.runs(profile):
-        cfg = resolve_config(v.algo, a.task, a.seed, figure.steps, v.settings, experiment=profile)
+    for v, a in figure.runs():
+        cfg = resolve_config(
+            v.algo, a.task, a.seed, figure.steps, v.settings, experiment=a.experiment
+        )
         out.append(({**cfg, "variant": v.name}, a.path(results)))
     return out

@@ -15,6 +15,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -44,8 +45,14 @@ TAUS = np.linspace(0.0, 1.0, 41)
 
 def final_scores(frame: pd.DataFrame) -> dict[str, float]:
     """A finished run's final training success (mean of the last ``TRAIN_TAIL`` iterations)
-    and its last deterministic evaluation (absent when it never evaluated)."""
-    out = {"train": float(frame["success_rate"].tail(TRAIN_TAIL).mean())}
+    and its last deterministic evaluation (absent when it never evaluated). The training
+    success is its successful episodes of the episodes counted, so equal counts tie."""
+    successes, episodes = res.success_counts(frame)
+    out = {
+        "train": float(
+            Fraction(int(successes[-TRAIN_TAIL:].sum()), int(episodes[-TRAIN_TAIL:].sum()))
+        )
+    }
     evaluated = frame["eval_success_rate"].dropna()
     if len(evaluated):
         out["eval"] = float(evaluated.iloc[-1])
@@ -67,19 +74,26 @@ class ScoreSet:
     notes: list[str] = field(default_factory=list)
 
 
-def score_set(cells: dict[tuple[str, str], list[dict[str, float]]], tasks, variants) -> ScoreSet:
+def score_set(
+    cells: dict[tuple[str, str], list[dict[str, float]]],
+    tasks,
+    variants,
+    expected: dict[str, int] | None = None,
+) -> ScoreSet:
     """``cells[(task, variant)]``: the final scores of that cell's finished runs, in seed order.
 
     rliable's stratified bootstrap resamples runs per task, so every cell must give the same
-    number of runs r: the most that any cell has, where tasks with a cell short of it are left
-    out (a figure still being run), or, when no task would stay, the fewest of any cell.
+    number of runs r: tasks with a cell short of its seeds are left out (a figure still being
+    run), the seeds being ``expected[task]`` or, without it, the most that any cell has; when no
+    task would stay, every task with runs. r is the fewest of any kept cell.
     """
     notes = []
     complete = [t for t in tasks if all(cells.get((t, v)) for v in variants)]
     if not complete:
         raise UsageError("no task where every variant has a finished run; nothing to aggregate")
     most = max(len(cells[(t, v)]) for t in complete for v in variants)
-    kept = [t for t in complete if all(len(cells[(t, v)]) >= most for v in variants)]
+    wanted = {t: (expected or {}).get(t, most) for t in complete}
+    kept = [t for t in complete if all(len(cells[(t, v)]) >= wanted[t] for v in variants)]
     if not kept:
         kept = complete
     for t in tasks:

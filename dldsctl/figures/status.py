@@ -29,8 +29,8 @@ def status_lines(figures: dict[str, Any], results: Path) -> tuple[list[RunLine],
     seen: set[Path] = set()
     lines, warnings = [], []
     for figure in figures.values():
-        expected = {d: cfg for cfg, d in expand(figure, figure.profile, results)}
-        for r in runs_of(figure, figure.profile, results):
+        expected = {d: cfg for cfg, d in expand(figure, results)}
+        for r in runs_of(figure, results):
             if r.directory in seen:
                 continue
             seen.add(r.directory)
