@@ -221,3 +221,26 @@ def test_a_run_made_before_a_default_changed_is_stale_not_done(tmp_path):
     res = dldsctl(*dry, "--results", str(tmp_path))
     assert res.returncode == 0, res.stderr
     assert "│ stale" in res.stdout and "1 of them are stale" in res.stdout, res.stdout
+
+
+def test_every_variant_of_the_ablations_makes_the_same_adam_steps(tmp_path):
+    """Under `ablations` (and so headline-standard, whose runs it shares) every variant of
+    every figure a claim reads, O-LDS, n and k included, makes the same Adam steps an
+    iteration over minibatches of the same env steps, and all runs have the same budget."""
+    from dldsctl.figures.claim_spec import load_claims
+    from dldsctl.training.settings import PPOSettings
+
+    doc = load()
+    figures = {c.figure for c in load_claims(doc, DEFAULT_FILE)} | {"rollout-vs-ppo"}
+    steps, budgets = {}, set()
+    for name in sorted(figures):
+        figure = resolve_figure(doc, name, "ablations")
+        for cfg, _ in expand(figure, tmp_path):
+            k = cfg.get("rollout", 1)
+            count, _ = PPOSettings.of(cfg).minibatch_shape(
+                cfg["batch_size"] // k, cfg["batch_size"]
+            )
+            steps[(name, cfg["variant"])] = cfg["epochs"] * count
+            budgets.add(cfg["total_steps"])
+    assert len(set(steps.values())) == 1, steps
+    assert budgets == {300_000}
