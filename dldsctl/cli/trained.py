@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from dldsctl.cli.app import app, console, err_console
+from dldsctl.cli.app import app, console, err_console, warn
 from dldsctl.cli.options import Listing, ResultsOpt, SpecOpt
 from dldsctl.errors import UsageError
 from dldsctl.files import ensure_writable_dir
@@ -53,7 +53,10 @@ def evaluate(
     from dldsctl.runs.store import read_config, require_checkpoint
 
     require_checkpoint(run_dir)  # before torch and MuJoCo load
+    from dldsctl.runs.provenance import note
     from dldsctl.runs.trained import evaluate_fixed_goal, evaluate_run
+
+    warn([n for n in [note(run_dir, "evaluating it with today's")] if n])
 
     if read_config(run_dir).get("goals") == "fixed":
         fixed = evaluate_fixed_goal(run_dir)
@@ -68,6 +71,37 @@ def evaluate(
         f"{run_dir}: success {result.success_rate:.2f} over {result.episodes} deterministic "
         f"episodes, mean return {result.mean_return:.1f}"
     )
+
+
+@app.command()
+def show(
+    run_dir: Annotated[Path, typer.Argument(help="A run directory.")],
+) -> None:
+    """A run's state, config and provenance: the dldsctl version and commit, the versions of
+    Python, torch, NumPy, MuJoCo, Metaworld and Gymnasium, the CPU and torch's threads that
+    made it ("unknown" for a run made before they were recorded)."""
+    from dldsctl.runs import provenance, store
+    from dldsctl.runs.run_directory import RunDirectory
+
+    if not RunDirectory(run_dir).config.is_file():
+        raise UsageError(f"{run_dir}: no config.yaml (not a run directory?)")
+    cfg = store.read_config(run_dir)
+    state = store.run_state(run_dir)
+    rows = store.read_metrics_rows(run_dir)
+    table = Table(title=f"{run_dir}", show_header=False)
+    table.add_column("entry")
+    table.add_column("value")
+    table.add_row("state", state + (f" ({store.damage(run_dir)})" if state == "damaged" else ""))
+    for key in ("algo", "task", "seed", "variant", "total_steps"):
+        table.add_row(key, str(cfg.get(key)))
+    if rows:
+        last = rows[-1]
+        table.add_row("iterations", f"{last['iteration']} ({last['env_steps']} env steps)")
+        table.add_row("last success rate", last["success_rate"])
+    for entry, value in provenance.describe(run_dir):
+        table.add_row(entry, value)
+    console.print(table)
+    warn([n for n in [provenance.note(run_dir, "today's differs")] if n])
 
 
 @app.command()

@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from dldsctl.cli.app import app, console, execution_of, finish, note_alias
+from dldsctl.cli.app import app, console, execution_of, finish, note_alias, warn
 from dldsctl.cli.options import (
     Backend,
     BackendOpt,
@@ -79,6 +79,11 @@ def run(
         note_alias(task)
     execution = execution_of(jobs, backend, scheduler, shared_results, tensorboard)
     job_list = jobs_of(cfgs, results, execution, demo_file)
+    from dldsctl.runs.provenance import note
+
+    notes = [note(from_, "re-running its config with today's")] if from_ is not None else []
+    notes += [note(j.directory, "resuming it with today's") for j in job_list if j.resumes]
+    warn([n for n in notes if n])
     finish(make(job_list, execution, console))
 
 

@@ -14,7 +14,7 @@ import numpy as np
 from dldsctl.errors import UsageError
 from dldsctl.figures import aggregate as res
 from dldsctl.figures.plots import plot_figure
-from dldsctl.figures.spec import Figure, Variant
+from dldsctl.figures.spec import Figure, Variant, expand
 from dldsctl.files import ensure_writable_dir, write_atomic
 from dldsctl.runs import store
 from dldsctl.runs.address import RunAddress
@@ -23,11 +23,25 @@ from dldsctl.runs.run_directory import RunDirectory
 
 @dataclass(frozen=True)
 class FigureRun:
-    """One run of a figure: its variant (with the label the figure gives it) and address."""
+    """One run of a figure: its variant (with the label the figure gives it), address and the
+    config it should have been made with."""
 
     variant: Variant
     address: RunAddress
     directory: Path
+    cfg: dict
+
+    def unusable(self) -> str:
+        """Why the stored run is left out of plots and tables ("" if it is not): damaged
+        (marked done, its files disagree) or stale (made with other keys than the figure's)."""
+        if RunDirectory(self.directory).done.exists():
+            damaged = store.damage(self.directory)
+            if damaged:
+                return f"{damaged}; the run is left out"
+        stale = store.stale_keys(self.directory, self.cfg)
+        if stale:
+            return f"{store.stale_message(self.directory, stale)}; the run is left out"
+        return ""
 
 
 @contextmanager
@@ -41,7 +55,8 @@ def _atomic_csv(path: Path) -> Iterator[io.StringIO]:
 
 def runs_of(figure: Figure, results: Path) -> list[FigureRun]:
     """Every run of the figure in the store under ``results`` (from ``Figure.runs``)."""
-    return [FigureRun(v, a, a.path(results)) for v, a in figure.runs()]
+    configs = {d: cfg for cfg, d in expand(figure, results)}
+    return [FigureRun(v, a, a.path(results), configs[a.path(results)]) for v, a in figure.runs()]
 
 
 def _by_panel(runs: list[FigureRun]) -> list[tuple[str, Variant, list[FigureRun]]]:
@@ -80,9 +95,9 @@ def draw(figure: Figure, profile: str, results: Path, out: Path) -> Drawing:
     for task, v, group in _by_panel(runs):
         frames = []
         for r in group:
-            damaged = store.damage(r.directory) if RunDirectory(r.directory).done.exists() else ""
-            if damaged:
-                warnings.append(f"{damaged}; the run is left out")
+            reason = r.unusable()
+            if reason:
+                warnings.append(reason)
                 continue
             frame = res.load_metrics(r.directory, figure.metric)
             if frame is None:
@@ -154,10 +169,10 @@ def final_table(
     for task, v, group in _by_panel(runs_of(figure, results)):
         values = []
         for r in group:
-            state = store.run_state(r.directory)
-            if state == "damaged" and warnings is not None:
-                warnings.append(f"{store.damage(r.directory)}; the run is left out")
-            if state != "done":
+            reason = r.unusable()
+            if reason and warnings is not None:
+                warnings.append(reason)
+            if reason or store.run_state(r.directory) != "done":
                 continue
             frame = res.load_metrics(r.directory, figure.metric)
             if frame is None:
@@ -303,14 +318,12 @@ def tabulate_aggregate(figure: Figure, profile: str, results: Path, out: Path) -
     (``<fig>-<profile>-profile.png/.pdf/.csv``). UsageError without finished runs."""
     from dldsctl.figures import statistics as st
 
-    runs = runs_of(figure, results)
+    everything = runs_of(figure, results)
     labels = [v.label for v in figure.variants]
+    reasons = {r.directory: r.unusable() for r in everything}
+    runs = [r for r in everything if not reasons[r.directory]]
     cells = st.load_cells(runs, lambda r: r.variant.label)
-    left_out = [
-        f"{store.damage(r.directory)}; the run is left out"
-        for r in runs
-        if store.run_state(r.directory) == "damaged"
-    ]
+    left_out = [reason for reason in reasons.values() if reason]
     if not cells:
         why = f" ({left_out[0]})" if left_out else ""
         raise UsageError(

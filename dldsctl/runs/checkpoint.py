@@ -69,9 +69,13 @@ def load(directory: Path, cfg: dict[str, Any] | None = None) -> dict[str, Any] |
 
     Refused (CheckpointError, one line): a file whose zip records fail their CRC (flipped
     bytes), a negative iteration or episode count, and, given the run's config ``cfg``, a
-    checkpoint of another run (another task, algorithm or training key)."""
+    checkpoint of another run (another task, algorithm or training key); anything but a plain
+    file at its path (a directory, a FIFO, a device: a run whose checkpoint is not one is not
+    a run without one); weights or a normaliser that are not finite."""
     path = directory / FILE
     if not path.is_file():
+        if path.is_symlink() or path.exists():
+            raise CheckpointError(f"{path}: not a plain file; move it away to start the run over")
         return None
     _check_integrity(path)
     try:
@@ -97,9 +101,25 @@ def load(directory: Path, cfg: dict[str, Any] | None = None) -> dict[str, Any] |
     for key in ("iteration", "episodes"):
         if state[key] < 0:
             raise CheckpointError(f"{path}: '{key}' is negative ({state[key]}); damaged")
+    for key in ("policy", "norm"):
+        if not all_finite(state[key]):
+            raise CheckpointError(f"{path}: its {key} holds NaN or infinite values; refused")
     if cfg is not None:
         _check_same_run(path, state["config"], cfg)
     return state
+
+
+def all_finite(value: Any) -> bool:
+    """Whether every tensor and float inside ``value`` (dicts, lists) is finite."""
+    if isinstance(value, torch.Tensor):
+        return not value.is_floating_point() or bool(torch.isfinite(value).all())
+    if isinstance(value, float):
+        return bool(np.isfinite(value))
+    if isinstance(value, dict):
+        return all(all_finite(v) for v in value.values())
+    if isinstance(value, list | tuple):
+        return all(all_finite(v) for v in value)
+    return True
 
 
 #: Config keys that name a run's folder rather than what it computes.

@@ -1,14 +1,15 @@
 """What a finished run's files must agree on, checked by every reader of the store.
 
 A run's ``done`` records what finished: its iterations, its env steps and the SHA-256 of
-metrics.csv and of checkpoint.pt, as JSON. ``problem`` reads a run directory and names, in one
-line, the first thing that does not hold: metrics.csv's iterations 1…N consecutive, env steps
-increasing, every training cell a finite number (evaluation cells empty or finite, the newer
-columns empty only in a file of the older 18), N equal to ``done``'s iterations and its digests
-equal to the files'. Runs whose ``done`` predates these records ("N iterations", or anything
-else) are checked with what their files allow: the CSV, its row count where ``done`` names
-one, and the checkpoint where it has one (readable, the run's own by config.yaml, at the CSV's
-last iteration).
+metrics.csv, of checkpoint.pt and of config.yaml (what decides its budget and variant; runs
+finished before it was recorded lack it), as JSON. ``problem`` reads a run directory and names,
+in one line, the first thing that does not hold: metrics.csv's iterations 1…N consecutive, env
+steps increasing, every training cell a finite number (evaluation cells empty or finite, the
+newer columns empty only in a file of the older 18), N equal to ``done``'s iterations and its
+digests equal to the files'. Runs whose ``done`` predates these records ("N iterations", or
+anything else) are checked with what their files allow: the CSV, its row count where ``done``
+names one, and the checkpoint where it has one (readable, the run's own by config.yaml, at the
+CSV's last iteration).
 """
 
 from __future__ import annotations
@@ -51,7 +52,10 @@ def done_record(directory: Path, iterations: int, env_steps: int) -> bytes:
         "env_steps": env_steps,
         "metrics_sha256": digest(RunDirectory(directory).metrics),
         "checkpoint_sha256": digest(RunDirectory(directory).checkpoint),
+        "config_sha256": digest(RunDirectory(directory).config),
     }
+    if RunDirectory(directory).provenance.is_file():
+        record["provenance_sha256"] = digest(RunDirectory(directory).provenance)
     return (json.dumps(record) + "\n").encode()
 
 
@@ -140,6 +144,8 @@ def problem(directory: Path, columns: list[str], legacy: list[str]) -> str:
     for key, name in (
         ("metrics_sha256", RunDirectory.METRICS),
         ("checkpoint_sha256", RunDirectory.CHECKPOINT),
+        ("config_sha256", RunDirectory.CONFIG),
+        ("provenance_sha256", RunDirectory.PROVENANCE),
     ):
         if key not in record:
             continue

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from dldsctl.runs.address import RunAddress
+from dldsctl.runs.run_directory import RunDirectory
 
 #: What an interrupted run's outcome says, on every backend.
 STOPPED = "stopped by Ctrl-C; resumes"
@@ -33,6 +34,12 @@ class Job:
     @property
     def name(self) -> str:
         return RunAddress.of(self.cfg).name
+
+    @property
+    def resumes(self) -> bool:
+        """Whether the job continues a partial run (a checkpoint, no ``done``)."""
+        files = RunDirectory(self.directory)
+        return files.checkpoint.is_file() and not files.done.exists()
 
 
 @dataclass

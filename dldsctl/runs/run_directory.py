@@ -1,5 +1,5 @@
 """The files of one run directory, named in one place: results/<experiment>/<task>/<variant>/
-seed-<n>/ holds config.yaml, metrics.csv, checkpoint.pt, done, error.log and, for a
+seed-<n>/ holds config.yaml, provenance.json, metrics.csv, checkpoint.pt, done, error.log and, for a
 demo-seeded run, demos.npz and demos.json; its lock is .seed-<n>.lock beside it."""
 
 from __future__ import annotations
@@ -28,6 +28,7 @@ class RunDirectory:
     DEMOS: ClassVar[str] = "demos.npz"
     DEMO_REPORT: ClassVar[str] = "demos.json"
     TENSORBOARD: ClassVar[str] = "tensorboard"
+    PROVENANCE: ClassVar[str] = "provenance.json"
     #: Every file dldsctl writes into a run directory (none is written through a link).
     WRITTEN: ClassVar[tuple[str, ...]] = (
         CONFIG,
@@ -37,9 +38,10 @@ class RunDirectory:
         ERROR_LOG,
         DEMOS,
         DEMO_REPORT,
+        PROVENANCE,
     )
     #: The files a dask worker returns to the client, ``done`` last so that it is written last.
-    RETURNED: ClassVar[tuple[str, ...]] = (CONFIG, METRICS, CHECKPOINT, ERROR_LOG, DONE)
+    RETURNED: ClassVar[tuple[str, ...]] = (CONFIG, PROVENANCE, METRICS, CHECKPOINT, ERROR_LOG, DONE)
 
     config = _file(CONFIG)
     metrics = _file(METRICS)
@@ -49,6 +51,7 @@ class RunDirectory:
     demos = _file(DEMOS)
     demo_report = _file(DEMO_REPORT)
     tensorboard = _file(TENSORBOARD)
+    provenance = _file(PROVENANCE)
 
     @property
     def lock(self) -> Path:

@@ -4,7 +4,6 @@ the chosen backend."""
 
 from __future__ import annotations
 
-import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -12,7 +11,7 @@ from typing import Any
 from rich.console import Console
 
 from dldsctl.errors import UsageError
-from dldsctl.files import ensure_writable_dir
+from dldsctl.files import ensure_writable_dir, refuse_link, write_atomic
 from dldsctl.lfd.demos import check_demo_steps, file_digest, load_demo_set
 from dldsctl.runs import config, store
 from dldsctl.runs.address import RunAddress
@@ -115,14 +114,16 @@ def place_demos(source: Path, cfg: dict[str, Any], directories: list[Path], back
         raise UsageError("runs from a demo file (--demos) work with the local backend only")
     if file_digest(source) != cfg["demo_file"]:
         raise UsageError(f"{source}: not the demos this run names (digest {cfg['demo_file']})")
+    for directory in directories:  # every target checked before the first is written
+        store.refuse_linked_run(directory)
+        refuse_link(RunDirectory(directory).demos)
+    data = source.read_bytes()
     for directory in directories:
         target = RunDirectory(directory).demos
-        if target.resolve() == source.resolve():
-            continue
         if target.is_file() and file_digest(target) == cfg["demo_file"]:
             continue
         directory.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(source, target)
+        write_atomic(target, data)
 
 
 def make(jobs: list[Job], execution: Execution, console: Console) -> list[Outcome]:

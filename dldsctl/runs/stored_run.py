@@ -21,7 +21,7 @@ import torch
 from dldsctl.errors import UsageError
 from dldsctl.files import write_atomic
 from dldsctl.lfd.demos import DemoSet, file_digest, load_demo_set, record_demos
-from dldsctl.runs import checkpoint, store
+from dldsctl.runs import checkpoint, provenance, store
 from dldsctl.runs.integrity import done_record
 from dldsctl.runs.run_directory import RunDirectory
 from dldsctl.training.trainer import Trainer
@@ -37,7 +37,13 @@ def load_resumable(
     """
     state = checkpoint.load(directory, cfg)
     done = state["iteration"] if state is not None else 0
-    return state, store.rows_to_resume(directory, done)
+    rows = store.rows_to_resume(directory, done)
+    if rows and state is not None and int(float(rows[-1]["episodes"])) != state["episodes"]:
+        raise checkpoint.CheckpointError(
+            f"{directory / checkpoint.FILE}: counts {state['episodes']} episodes at iteration "
+            f"{done}, metrics.csv {rows[-1]['episodes']}; damaged"
+        )
+    return state, rows
 
 
 @contextmanager
@@ -80,7 +86,10 @@ def train_stored(
                 f"{directory / checkpoint.FILE}: does not fit the run's config "
                 f"({type(exc).__name__}: {first}); move it away to start the run over"
             ) from None
+    # `done` goes first: a run killed at any later write is partial, never done early
+    RunDirectory(directory).done.unlink(missing_ok=True)
     store.write_config(directory, cfg)
+    provenance.record(directory, trainer.done_iterations)
     if trainer.demo_report is not None:
         report = json.dumps(trainer.demo_report, indent=2, allow_nan=False).encode()
         write_atomic(RunDirectory(directory).demo_report, report)
@@ -89,7 +98,6 @@ def train_stored(
     stale_eval = 0 < done < trainer.schedule.iterations and not trainer.evaluates_at(done)
     store.rewrite_metrics(directory, kept, blank_last_eval=stale_eval)
     RunDirectory(directory).error_log.unlink(missing_ok=True)
-    RunDirectory(directory).done.unlink(missing_ok=True)
     row: dict[str, Any] = {}
     try:
         while trainer.done_iterations < trainer.schedule.iterations:

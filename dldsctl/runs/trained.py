@@ -13,16 +13,27 @@ import torch
 from dldsctl.env.metaworld import OBS_DIM, VARIATIONS, EnvBatch, Stream, fixed_goal
 from dldsctl.runs import checkpoint
 from dldsctl.runs.config import check_config, with_added_keys
-from dldsctl.runs.store import require_checkpoint
+from dldsctl.runs.run_directory import RunDirectory
+from dldsctl.runs.store import damage, read_config, require_checkpoint
 from dldsctl.training.policies.base import KStepPolicy
 from dldsctl.training.policies.build import build_policy
 from dldsctl.training.sampler import RunningNorm, deterministic_round, scored_episodes
 
 
 def load_trained(run_dir: Path) -> tuple[dict[str, Any], KStepPolicy, RunningNorm | None]:
-    """The config, policy and observation normaliser of a run's latest checkpoint."""
+    """The config, policy and observation normaliser of a run's latest checkpoint.
+
+    Refused in one line, as resume refuses them: a finished run whose files disagree with its
+    ``done`` (a checkpoint copied in from another run, an edited config), a checkpoint of
+    another run than config.yaml's, non-finite weights, a damaged or crafted file."""
     path = require_checkpoint(run_dir)
-    state = checkpoint.load(run_dir)
+    directory = RunDirectory(run_dir)
+    if directory.done.exists():
+        damaged = damage(run_dir)
+        if damaged:
+            raise checkpoint.CheckpointError(damaged)
+    stored = read_config(run_dir) if directory.config.exists() else None
+    state = checkpoint.load(run_dir, stored)
     assert state is not None  # the file exists
     cfg = check_config(with_added_keys(state["config"]), f"{path}: its config: ")
     torch.set_num_threads(1)

@@ -1,0 +1,220 @@
+"""The store's second probe: no write before the check that guards it, `done` covers what
+decides a run (its config too), and every reader of a finished run checks it is this run's."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+from helpers import TINY, dldsctl, metrics_without_clock
+
+from dldsctl.runs import store
+
+pytestmark = pytest.mark.slow
+TINY_STEPS = ["--steps", "1000", *TINY]  # two iterations of 500 env steps
+
+
+@pytest.fixture(scope="module")
+def made(tmp_path_factory) -> Path:
+    """Finished two-iteration PPO runs of reach and push, and reach run straight to three."""
+    root = tmp_path_factory.mktemp("store")
+    for task in ("reach", "push"):
+        res = dldsctl("run", "--algo", "ppo", "--task", task, *TINY_STEPS, "--results", str(root))
+        assert res.returncode == 0, res.stderr
+    three = root / "three"
+    args = ["run", "--algo", "ppo", "--task", "reach", "--steps", "1500", *TINY]
+    assert dldsctl(*args, "--results", str(three)).returncode == 0
+    return root
+
+
+def run_of(root: Path, task: str = "reach-v3") -> Path:
+    return next((root / "default" / task).glob("*/seed-0"))
+
+
+def copy_of(made: Path, tmp_path: Path, task: str = "reach-v3") -> Path:
+    source = run_of(made, task)
+    target = tmp_path / source.relative_to(made)
+    shutil.copytree(source, target)
+    return target
+
+
+def one_line(res, *needles: str) -> None:
+    out = res.stdout + res.stderr
+    assert res.returncode == 2, out
+    assert "Traceback" not in out, out
+    for needle in needles:
+        assert needle in out, out
+
+
+def test_a_directory_in_place_of_the_checkpoint_loses_no_row(made, tmp_path):
+    """A partial run whose checkpoint.pt is a directory is not a run without a checkpoint:
+    resuming it is refused in one line and metrics.csv keeps its rows."""
+    run = copy_of(made, tmp_path)
+    (run / "done").unlink()
+    (run / "checkpoint.pt").unlink()
+    (run / "checkpoint.pt").mkdir()
+    before = (run / "metrics.csv").read_bytes()
+    res = dldsctl("run", "--algo", "ppo", "--task", "reach", "--steps", "1500", *TINY,
+                  "--results", str(tmp_path))  # fmt: skip
+    one_line(res, "not a plain file")
+    assert (run / "metrics.csv").read_bytes() == before
+
+
+def test_a_linked_experiment_folder_gets_no_demos_and_no_folders(made, tmp_path):
+    """--demos into a store whose experiment folder is a link to elsewhere: refused before a
+    folder or demos.npz is made there."""
+    demos = tmp_path / "d.npz"
+    res = dldsctl("demo", "--task", "reach-v2", "--episodes", "1", "--out", str(demos))
+    assert res.returncode == 0, res.stderr
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    results = tmp_path / "results"
+    results.mkdir()
+    (results / "default").symlink_to(outside, target_is_directory=True)
+    res = dldsctl("run", "--algo", "ppo", "--task", "reach", "--demos", str(demos), *TINY_STEPS,
+                  "--results", str(results))  # fmt: skip
+    one_line(res, "symbolic link")
+    assert list(outside.iterdir()) == []
+
+
+def test_an_edited_config_of_a_finished_run_is_damaged_not_done(made, tmp_path):
+    """`done` covers config.yaml: a finished run whose total_steps was edited (or replaced by
+    an extension killed at that moment) is damaged, never 'already done'."""
+    run = copy_of(made, tmp_path)
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    cfg["total_steps"] = 1500
+    (run / "config.yaml").write_text(yaml.safe_dump(cfg, sort_keys=False))
+    assert store.run_state(run) == "damaged"
+    res = dldsctl("run", "--algo", "ppo", "--task", "reach", "--steps", "1500", *TINY,
+                  "--results", str(tmp_path))  # fmt: skip
+    one_line(res, "config.yaml: changed since the run finished")
+    assert "already done" not in res.stdout
+
+
+class Killed(BaseException):
+    """The process killed right after a write (nothing after it runs)."""
+
+
+@pytest.mark.parametrize(
+    "write",
+    [
+        "dldsctl.runs.store.write_config",
+        "dldsctl.runs.store.rewrite_metrics",
+        "dldsctl.runs.store.append_metrics",
+        "dldsctl.runs.checkpoint.save",
+    ],
+)
+def test_an_extension_killed_at_any_write_resumes_to_the_uninterrupted_run(
+    made, tmp_path, monkeypatch, write
+):
+    """A finished two-iteration run extended to three, killed right after each write of the
+    extension: never done early, and the next `run` ends at the metrics.csv of a run made
+    straight to three iterations (clock columns aside)."""
+    import importlib
+
+    from dldsctl.runs.stored_run import train_stored
+
+    run = copy_of(made, tmp_path)
+    cfg = {**store.read_config(run), "total_steps": 1500}
+    module_name, name = write.rsplit(".", 1)
+    module = importlib.import_module(module_name)
+    real = getattr(module, name)
+
+    def write_then_die(*args, **kwargs):
+        real(*args, **kwargs)
+        raise Killed
+
+    monkeypatch.setattr(module, name, write_then_die)
+    with pytest.raises(Killed):
+        train_stored(cfg, run)
+    monkeypatch.undo()
+    assert store.run_state(run) != "done"
+    res = dldsctl("run", "--algo", "ppo", "--task", "reach", "--steps", "1500", *TINY,
+                  "--results", str(tmp_path))  # fmt: skip
+    assert res.returncode == 0, res.stdout + res.stderr
+    straight = run_of(made / "three") / "metrics.csv"
+    assert metrics_without_clock(run / "metrics.csv") == metrics_without_clock(straight)
+
+
+@pytest.mark.parametrize("command", ["evaluate", "export"])
+def test_a_finished_runs_readers_refuse_another_runs_checkpoint(made, tmp_path, command):
+    """push's checkpoint copied into a finished reach run: evaluate and export refuse it in one
+    line (its digest is not the one `done` records) and write nothing."""
+    run = copy_of(made, tmp_path)
+    shutil.copy(run_of(made, "push-v3") / "checkpoint.pt", run / "checkpoint.pt")
+    out = tmp_path / "policy.pt"
+    extra = ["--out", str(out)] if command == "export" else ["--episodes", "1"]
+    one_line(dldsctl(command, str(run), *extra), "checkpoint.pt: changed since the run finished")
+    assert not out.exists()
+
+
+def _edit_checkpoint(run: Path, change) -> None:
+    state = torch.load(run / "checkpoint.pt", weights_only=True)
+    change(state)
+    torch.save(state, run / "checkpoint.pt")
+
+
+def _nan_weights(state) -> None:
+    first = next(iter(state["policy"]))
+    state["policy"][first] = torch.full_like(state["policy"][first], float("nan"))
+
+
+def _more_episodes(state) -> None:
+    state["episodes"] = 999
+
+
+@pytest.mark.parametrize(
+    ("change", "words"),
+    [(_nan_weights, "NaN or infinite"), (_more_episodes, "counts 999 episodes")],
+    ids=["nan-weights", "crafted-episodes"],
+)
+def test_a_crafted_checkpoint_is_refused_by_resume_and_export(made, tmp_path, change, words):
+    """A partial run's checkpoint with NaN weights, or an episode counter its metrics.csv does
+    not show: resume refuses it (nothing marked done, no row written); export refuses NaN."""
+    run = copy_of(made, tmp_path)
+    (run / "done").unlink()
+    _edit_checkpoint(run, change)
+    before = (run / "metrics.csv").read_bytes()
+    res = dldsctl("run", "--algo", "ppo", "--task", "reach", *TINY_STEPS,
+                  "--results", str(tmp_path))  # fmt: skip
+    one_line(res, words)
+    assert not (run / "done").exists()
+    assert (run / "metrics.csv").read_bytes() == before
+    if change is _nan_weights:
+        one_line(dldsctl("export", str(run), "--out", str(tmp_path / "p.pt")), words)
+
+
+def test_plot_and_tables_name_and_leave_out_a_stale_run(made, tmp_path):
+    """A finished run made with other keys than the figure's, in the figure's folder: status
+    calls it stale, and plot, table and table --aggregate name it and leave it out."""
+    from dldsctl.figures import spec as experiments
+
+    overrides = {"batch_size": 500, "num_envs": 5, "eval_episodes": 2, "eval_every": 1}
+    spec = {
+        "profiles": {"p": {"seeds": 1, "steps": 1000, "overrides": {**overrides, "clip": 0.3}}},
+        "figures": {
+            "one": {
+                "title": "one",
+                "metric": "success_rate",
+                "profile": "p",
+                "tasks": ["reach-v2"],
+                "variants": [{"algo": "ppo", "label": "PPO"}],
+            }
+        },
+    }
+    path = tmp_path / "experiments.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    figure = experiments.resolve_figure(experiments.load(path), "one", "p", path)
+    (_, directory), *_ = experiments.expand(figure, tmp_path / "results")
+    shutil.copytree(run_of(made), directory)  # clip 0.1, not the figure's 0.3
+    where = ["--results", str(tmp_path / "results"), "--spec", str(path)]
+    status = dldsctl("status", "one", *where)
+    assert "stale" in status.stdout, status.stdout
+    for args in (["plot", "one"], ["table", "one"], ["table", "one", "--aggregate"]):
+        res = dldsctl(*args, *where)
+        out = res.stdout + res.stderr
+        assert "holds a run with other" in out and "left out" in out, (args, out)
+        assert "Traceback" not in out
