@@ -279,3 +279,48 @@ def claims(
         )
     for p in made.paths:
         console.print(f"wrote {p}")
+
+
+@app.command()
+def compare(
+    selection: Annotated[
+        list[str],
+        typer.Argument(
+            help="Runs as <experiment>/<task>/<variant>, globs allowed (quote them), e.g. "
+            "'headline-standard/push-v3/dlds*'; each experiment and variant is one group."
+        ),
+    ],
+    reference: Annotated[
+        str | None,
+        typer.Option(
+            help="The group P(improvement) is measured from, as <experiment>/<variant> "
+            "\\[default: the first group]."
+        ),
+    ] = None,
+    metric: Annotated[str, typer.Option(help="The metric of the curves.")] = "success_rate",
+    name: Annotated[str, typer.Option(help="The output files' name.")] = "compare",
+    results: ResultsOpt = Path("results"),
+    out: FigureOutOpt = None,
+) -> None:
+    """Compare stored runs that no figure declares (a sweep's cells, a plugin's runs beside a
+    profile's): per task the final training success and the sample efficiency with 95% CIs,
+    P(reference improves on each group) over the tasks both ran, and the curves (PNG, PDF; the
+    numbers as Markdown and CSV in <results>/figures)."""
+    from dldsctl.figures.spec import METRICS
+
+    if metric not in METRICS:
+        raise UsageError(f"--metric {metric}: one of {', '.join(METRICS)}")
+    from dldsctl.runs.address import check_name
+
+    check_name(name, "--name")
+    from dldsctl.figures.compare import compare as compare_runs
+    from dldsctl.figures.compare import select
+
+    groups, warnings = select(results, selection)
+    made = compare_runs(
+        groups, reference or groups[0].label, metric, out or results / "figures", name
+    )
+    console.print(made.text, markup=False, highlight=False)
+    warn(warnings)
+    for path in made.paths:
+        console.print(f"wrote {path}")

@@ -67,6 +67,10 @@ JobsOpt = Annotated[
     typer.Option(help="Parallel processes (default: one per run, at most the CPU count)."),
 ]
 ResultsOpt = Annotated[Path, typer.Option(help="Root of the run store.")]
+SeedsOpt = Annotated[int | None, typer.Option(help="Run seeds 0..N-1.")]
+SeedOpt = Annotated[list[int] | None, typer.Option(help="Run this seed (repeatable).")]
+StepsOpt = Annotated[int | None, typer.Option(help="Env-step budget per run \\[default: 50000].")]
+ExperimentOpt = Annotated[str, typer.Option(help="Experiment folder under the results root.")]
 
 
 # -- figures ----------------------------------------------------------------------------------

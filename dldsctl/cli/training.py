@@ -13,10 +13,14 @@ from dldsctl.cli.app import app, console, execution_of, finish, note_alias, warn
 from dldsctl.cli.options import (
     Backend,
     BackendOpt,
+    ExperimentOpt,
     JobsOpt,
     ResultsOpt,
     SchedulerOpt,
+    SeedOpt,
+    SeedsOpt,
     SharedOpt,
+    StepsOpt,
     TensorboardOpt,
 )
 from dldsctl.errors import UsageError
@@ -26,16 +30,12 @@ from dldsctl.errors import UsageError
 def run(
     algo: Annotated[str | None, typer.Option(help="Algorithm (see `dldsctl list algos`).")] = None,
     task: Annotated[str | None, typer.Option(help="Metaworld task, e.g. reach-v2.")] = None,
-    seeds: Annotated[int | None, typer.Option(help="Run seeds 0..N-1.")] = None,
-    seed: Annotated[list[int] | None, typer.Option(help="Run this seed (repeatable).")] = None,
-    steps: Annotated[
-        int | None, typer.Option(help="Env-step budget per run \\[default: 50000].")
-    ] = None,
+    seeds: SeedsOpt = None,
+    seed: SeedOpt = None,
+    steps: StepsOpt = None,
     jobs: JobsOpt = None,
     results: ResultsOpt = Path("results"),
-    experiment: Annotated[
-        str, typer.Option(help="Experiment folder under the results root.")
-    ] = "default",
+    experiment: ExperimentOpt = "default",
     set_: Annotated[
         list[str] | None,
         typer.Option("--set", help="Override a config key: key=value (repeatable)."),
@@ -68,11 +68,7 @@ def run(
     """
     from dldsctl.runs.service import RunRequest, jobs_of, make
 
-    if seeds is not None and seed:
-        raise UsageError("give either --seeds N or --seed S ..., not both")
-    if seeds is not None and seeds < 1:
-        raise UsageError(f"--seeds must be at least 1, got {seeds}")
-    seed_list = list(range(seeds)) if seeds is not None else (seed or [0])
+    seed_list = _seed_list(seeds, seed)
     request = RunRequest(algo, task, seed_list, steps, set_ or [], experiment, from_, demos)
     cfgs, demo_file = request.configs()
     if from_ is None and task is not None:
@@ -85,6 +81,79 @@ def run(
     notes += [note(j.directory, "resuming it with today's") for j in job_list if j.resumes]
     warn([n for n in notes if n])
     finish(make(job_list, execution, console))
+
+
+def _seed_list(seeds: int | None, seed: list[int] | None) -> list[int]:
+    if seeds is not None and seed:
+        raise UsageError("give either --seeds N or --seed S ..., not both")
+    if seeds is not None and seeds < 1:
+        raise UsageError(f"--seeds must be at least 1, got {seeds}")
+    return list(range(seeds)) if seeds is not None else (seed or [0])
+
+
+@app.command()
+def sweep(
+    algo: Annotated[str, typer.Option(help="Algorithm (see `dldsctl list algos`).")],
+    task: Annotated[str, typer.Option(help="Metaworld task, e.g. reach-v2.")],
+    grid: Annotated[
+        list[str],
+        typer.Option(
+            help="An axis of the grid: key=v1,v2,… (repeatable; a list value in brackets, "
+            "hidden_sizes=[64,64],[32,32])."
+        ),
+    ],
+    seeds: SeedsOpt = None,
+    seed: SeedOpt = None,
+    steps: StepsOpt = None,
+    jobs: JobsOpt = None,
+    results: ResultsOpt = Path("results"),
+    experiment: ExperimentOpt = "default",
+    set_: Annotated[
+        list[str] | None,
+        typer.Option("--set", help="A key every cell shares: key=value (repeatable)."),
+    ] = None,
+    dry_run: Annotated[
+        bool, typer.Option(help="List every run with its state and the cost; run nothing.")
+    ] = False,
+    backend: BackendOpt = Backend.LOCAL,
+    scheduler: SchedulerOpt = None,
+    shared_results: SharedOpt = False,
+    tensorboard: TensorboardOpt = False,
+) -> None:
+    """Run every combination of the --grid values, each an ordinary variant.
+
+    `dldsctl sweep --algo dlds --task push --grid units=1,3,5 --grid rollout=1,5 --seeds 3`
+    makes 18 runs into results/<experiment>/push-v3/dlds_rollout=…_units=…/seed-<n>/: finished
+    cells are skipped, partial ones resume, and `dldsctl compare` puts them side by side.
+    """
+    from dldsctl.runs.service import RunRequest, jobs_of, make
+    from dldsctl.runs.sweep import grid_pairs
+
+    seed_list = _seed_list(seeds, seed)
+    cfgs = []
+    for pairs in grid_pairs(grid, set_ or []):
+        request = RunRequest(algo, task, seed_list, steps, [*(set_ or []), *pairs], experiment)
+        cfgs += request.configs()[0]
+    note_alias(task)
+    if dry_run:
+        from dldsctl.runs import store
+        from dldsctl.runs.address import RunAddress
+        from dldsctl.runs.estimate import cost, describe
+        from dldsctl.runs.planning import parallel_runs
+
+        runs = [(c, RunAddress.of(c).path(results)) for c in cfgs]
+        table = Table(title=f"sweep: {len(runs)} runs")
+        for col in ("variant", "seed", "state", "run directory"):
+            table.add_column(col)
+        states = [store.planned_state(d, c) for c, d in runs]
+        for (c, d), state in zip(runs, states, strict=True):
+            table.add_row(c["variant"], str(c["seed"]), state, str(d))
+        console.print(table)
+        left = sum(state not in ("done", "running") for state in states)
+        console.print(describe(cost(runs, results, parallel_runs(jobs, left))))
+        return
+    execution = execution_of(jobs, backend, scheduler, shared_results, tensorboard)
+    finish(make(jobs_of(cfgs, results, execution, None), execution, console))
 
 
 @app.command()
