@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import stat
 import tempfile
 from pathlib import Path
 
@@ -11,6 +12,32 @@ from dldsctl.errors import UsageError
 
 class LinkError(UsageError):
     """A file dldsctl would write is a symbolic link: refused, nothing written through it."""
+
+
+class NotPlainFileError(UsageError):
+    """A file dldsctl would read is a FIFO, a device or a folder, or larger than it can be."""
+
+
+#: The most bytes a file of the store may hold (a metrics.csv of a billion env steps holds
+#: about 60 MB).
+MAX_READ_BYTES = 256 * 2**20
+
+
+def read_plain(path: Path, limit: int = MAX_READ_BYTES) -> bytes:
+    """The bytes of the plain file ``path`` (a link to one is followed); NotPlainFileError,
+    without waiting or reading, for a FIFO, a device or a folder in its place, or a file over
+    ``limit`` bytes; FileNotFoundError where nothing is there."""
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise NotPlainFileError(f"{path}: not a plain file")
+        if info.st_size > limit:
+            raise NotPlainFileError(f"{path}: {info.st_size} bytes, more than a run's file holds")
+        with os.fdopen(fd, "rb", closefd=False) as f:
+            return f.read(limit + 1)
+    finally:
+        os.close(fd)
 
 
 def refuse_link(path: Path) -> Path:

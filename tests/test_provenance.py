@@ -62,7 +62,8 @@ def test_other_software_is_one_line_on_resume_run_from_and_evaluate(made, tmp_pa
     assert resumed["made_with"]["torch"] == "1.0"
     assert resumed["resumed_with"][0]["from_iteration"] == 2
     evaluated = dldsctl("evaluate", str(run), "--episodes", "1")
-    assert evaluated.returncode == 0 and "made with other software" in evaluated.stdout
+    assert evaluated.returncode == 0
+    assert "made with other software" in evaluated.stdout + evaluated.stderr
     again = dldsctl("run", "--from", str(run), "--results", str(tmp_path / "again"))
     assert again.returncode == 0, again.stderr
     assert "made with other software (torch 1.0 →" in again.stdout + again.stderr

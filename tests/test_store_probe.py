@@ -218,3 +218,49 @@ def test_plot_and_tables_name_and_leave_out_a_stale_run(made, tmp_path):
         out = res.stdout + res.stderr
         assert "holds a run with other" in out and "left out" in out, (args, out)
         assert "Traceback" not in out
+
+
+def _fifo(path: Path) -> None:
+    import os
+
+    path.unlink()
+    os.mkfifo(path)
+
+
+def _dev_zero(path: Path) -> None:
+    path.unlink()
+    path.symlink_to("/dev/zero")
+
+
+@pytest.mark.parametrize(
+    ("name", "replace", "words"),
+    [
+        ("metrics.csv", _fifo, "not a plain file"),
+        ("done", _fifo, "not a plain file"),
+        ("config.yaml", _fifo, "not a plain file"),
+        ("metrics.csv", _dev_zero, "symbolic link"),
+    ],
+    ids=["fifo-metrics", "fifo-done", "fifo-config", "dev-zero-metrics"],
+)
+def test_a_fifo_or_a_device_in_the_store_is_one_line_not_a_hang(
+    made, tmp_path, name, replace, words
+):
+    """A FIFO or /dev/zero where a file of a finished run should be: `run` and `show` end
+    within seconds with one line, and read nothing from it."""
+    run = copy_of(made, tmp_path)
+    replace(run / name)
+    res = dldsctl("run", "--algo", "ppo", "--task", "reach", *TINY_STEPS,
+                  "--results", str(tmp_path), timeout=120)  # fmt: skip
+    one_line(res, words)
+    shown = dldsctl("show", str(run), timeout=120)
+    assert "Traceback" not in shown.stdout + shown.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "words"),
+    [(["--seeds", "100000"], "at most 1000 seeds"), (["--steps", str(10**20)], "at most")],
+)
+def test_absurd_seeds_and_steps_are_one_line(tmp_path, args, words):
+    res = dldsctl("run", "--algo", "ppo", "--task", "reach", *args, "--results", str(tmp_path))
+    one_line(res, words)
+    assert not (tmp_path / "default").exists()

@@ -34,8 +34,11 @@ def test_list_values_stay_whole_in_brackets():
         (["units=1,1"], [], "given twice"),
         (["units=1,3", "units=5"], [], "given twice"),
         (["units=1,3"], ["units=5"], "given twice"),
-        (["units=" + ",".join(map(str, range(40))), "rollout=" + ",".join(map(str, range(40)))],
-         [], "at most"),  # fmt: skip
+        (
+            ["units=" + ",".join(map(str, range(40))), "rollout=" + ",".join(map(str, range(40)))],
+            [],
+            "at most",
+        ),  # fmt: skip
     ],
 )
 def test_a_malformed_grid_is_one_line(grid, fixed, words):

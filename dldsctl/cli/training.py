@@ -88,6 +88,10 @@ def _seed_list(seeds: int | None, seed: list[int] | None) -> list[int]:
         raise UsageError("give either --seeds N or --seed S ..., not both")
     if seeds is not None and seeds < 1:
         raise UsageError(f"--seeds must be at least 1, got {seeds}")
+    from dldsctl.runs.address import MAX_SEEDS
+
+    if seeds is not None and seeds > MAX_SEEDS or len(seed or []) > MAX_SEEDS:
+        raise UsageError(f"at most {MAX_SEEDS} seeds a command, got {seeds or len(seed or [])}")
     return list(range(seeds)) if seeds is not None else (seed or [0])
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -10,6 +11,7 @@ import pandas as pd
 from scipy import stats
 
 from dldsctl.errors import UsageError
+from dldsctl.files import read_plain
 from dldsctl.runs import store
 from dldsctl.runs.run_directory import RunDirectory
 from dldsctl.training.settings import Schedule
@@ -25,8 +27,14 @@ def load_metrics(directory: Path, metric: str | None = None) -> pd.DataFrame | N
     if not path.is_file():
         return None
     try:
-        frame = pd.read_csv(path)
-    except (UnicodeDecodeError, pd.errors.ParserError, pd.errors.EmptyDataError, OSError):
+        frame = pd.read_csv(io.BytesIO(read_plain(path)))
+    except (
+        UnicodeDecodeError,
+        pd.errors.ParserError,
+        pd.errors.EmptyDataError,
+        OSError,
+        UsageError,  # a FIFO or a device in its place
+    ):
         return None  # a damaged file: ``store.damage`` names it for a finished run
     if not len(frame):
         return None

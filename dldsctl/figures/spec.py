@@ -11,7 +11,7 @@ import yaml
 from dldsctl.env.metaworld import resolve_task
 from dldsctl.errors import UsageError, closest
 from dldsctl.figures import DEFAULT_FILE, DEFAULT_PROFILE
-from dldsctl.runs.address import RunAddress, check_name
+from dldsctl.runs.address import MAX_SEEDS, RunAddress, check_name
 from dldsctl.runs.config import defaults_for, parse_value, resolve_config, variant_name
 from dldsctl.training.algos import get_algorithm, is_algorithm
 
@@ -124,9 +124,6 @@ class _UniqueKeyLoader(yaml.SafeLoader):
         return super().construct_mapping(node, deep=deep)
 
 
-#: At most this many seeds a figure's profile (a larger count is a typo, and `status` would
-#: list every one).
-MAX_SEEDS = 1000
 
 
 def find(spec: Path | None, results: Path) -> Path:

@@ -37,6 +37,9 @@ def check_name(value: Any, what: str) -> str:
 MAX_NAME_BYTES = 255
 #: Seeds are NumPy's and MuJoCo's: 0 ≤ seed < 2³².
 SEED_LIMIT = 2**32
+#: At most this many seeds a command or a figure's profile (a larger count is a typo, and
+#: `status` would list every one).
+MAX_SEEDS = 1000
 
 
 @dataclass(frozen=True)

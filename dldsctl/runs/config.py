@@ -60,6 +60,11 @@ def with_added_keys(stored: dict[str, Any]) -> dict[str, Any]:
     return {**kept, **added}
 
 
+#: The largest env-step budget of one run (10,000 times the paper's; at today's rates a year of
+#: one core): a larger one is a typo.
+MAX_STEPS = 10**10
+
+
 def parse_value(key: str, text: str, default: Any) -> Any:
     """Parse ``text`` as the type of ``default``; UsageError naming the key otherwise."""
     try:
@@ -216,6 +221,8 @@ def check_config(cfg: Any, where: str = "", rebuild_variant: bool = False) -> di
                 raise fail(f"{key} must be at least {low}, got {cfg[key]}")
         if cfg["seed"] >= SEED_LIMIT:
             raise fail(f"seed must be below 2³² = {SEED_LIMIT}, got {cfg['seed']}")
+        if cfg["total_steps"] > MAX_STEPS:
+            raise fail(f"total_steps must be at most {MAX_STEPS:,} a run, got {cfg['total_steps']}")
         _check_ranges(cfg)
         validate_options(cfg)
     except UsageError as exc:

@@ -23,6 +23,7 @@ import re
 from pathlib import Path
 
 from dldsctl.errors import UsageError
+from dldsctl.files import NotPlainFileError, read_plain
 from dldsctl.runs import checkpoint
 from dldsctl.runs.run_directory import RunDirectory
 from dldsctl.runs.store import read_config
@@ -42,7 +43,7 @@ INTEGER_COLUMNS = {"iteration", "env_steps", "episodes", "optimizer_steps"}
 
 
 def digest(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+    return hashlib.sha256(read_plain(path)).hexdigest()
 
 
 def done_record(directory: Path, iterations: int, env_steps: int) -> bytes:
@@ -63,8 +64,8 @@ def read_done(directory: Path) -> dict:
     """``done``'s record: the JSON of today, ``{"iterations": N}`` from "N iterations" (older
     runs), or ``{}`` for anything else."""
     try:
-        text = RunDirectory(directory).done.read_text(errors="replace")
-    except OSError:
+        text = read_plain(RunDirectory(directory).done, 2**16).decode(errors="replace")
+    except (OSError, UsageError):
         return {}
     try:
         record = json.loads(text)
@@ -77,7 +78,9 @@ def read_done(directory: Path) -> dict:
 def metrics_problem(path: Path, columns: list[str], legacy: list[str]) -> tuple[int, str]:
     """(rows, "") for a sound metrics.csv, else (rows read, the first problem in one line)."""
     try:
-        text = path.read_bytes().decode("utf-8")
+        text = read_plain(path).decode("utf-8")
+    except NotPlainFileError as exc:
+        return 0, str(exc)
     except FileNotFoundError:
         return 0, f"{path}: missing"
     except IsADirectoryError:
@@ -133,6 +136,8 @@ def row_problem(cells: dict[str, str], number: int, newer: set[str]) -> str:
 def problem(directory: Path, columns: list[str], legacy: list[str]) -> str:
     """The first reason the finished run in ``directory`` cannot be used, or ""."""
     path = RunDirectory(directory).metrics
+    if not RunDirectory(directory).done.is_file():
+        return f"{RunDirectory(directory).done}: not a plain file"
     rows, reason = metrics_problem(path, columns, legacy)
     if reason:
         return reason
@@ -151,6 +156,8 @@ def problem(directory: Path, columns: list[str], legacy: list[str]) -> str:
             continue
         try:
             found = digest(directory / name)
+        except NotPlainFileError as exc:
+            return str(exc)
         except OSError:
             return f"{directory / name}: missing, but done records it"
         if found != record[key]:

@@ -18,7 +18,8 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from dldsctl.files import write_atomic
+from dldsctl.errors import UsageError
+from dldsctl.files import read_plain, write_atomic
 from dldsctl.runs.run_directory import RunDirectory
 
 #: The distributions whose versions a run records, as its provenance names them.
@@ -90,8 +91,8 @@ def read(directory: Path) -> dict[str, Any] | None:
     if not path.is_file() or path.is_symlink():
         return None
     try:
-        record = json.loads(path.read_text())
-    except (OSError, ValueError, UnicodeDecodeError):
+        record = json.loads(read_plain(path, 2**20).decode("utf-8"))
+    except (OSError, ValueError, UnicodeDecodeError, UsageError):
         return None
     return (
         record if isinstance(record, dict) and isinstance(record.get("made_with"), dict) else None

@@ -17,7 +17,14 @@ from typing import Any
 import yaml
 
 from dldsctl.errors import UsageError
-from dldsctl.files import LinkError, append_synced, refuse_link, write_atomic
+from dldsctl.files import (
+    LinkError,
+    NotPlainFileError,
+    append_synced,
+    read_plain,
+    refuse_link,
+    write_atomic,
+)
 from dldsctl.runs.config import inert_keys, with_added_keys
 from dldsctl.runs.run_directory import RunDirectory
 
@@ -70,6 +77,10 @@ WALL_CLOCK_COLUMNS = [
 ]
 
 
+#: The most bytes a config.yaml may hold.
+CONFIG_BYTES = 2**20
+
+
 class StoreError(UsageError):
     """A run directory whose files cannot be used as they are: one line naming the file."""
 
@@ -86,7 +97,9 @@ def read_config(directory: Path) -> dict[str, Any]:
     """
     path = RunDirectory(directory).config
     try:
-        stored = yaml.safe_load(path.read_text())
+        stored = yaml.safe_load(read_plain(path, CONFIG_BYTES).decode("utf-8"))
+    except NotPlainFileError as exc:
+        raise StoreError(str(exc)) from None
     except (OSError, UnicodeDecodeError) as exc:
         raise StoreError(f"{path}: cannot be read ({exc})") from None
     except yaml.YAMLError as exc:
@@ -119,8 +132,9 @@ def read_metrics_rows(directory: Path) -> list[dict[str, str]]:
     path = RunDirectory(directory).metrics
     if not path.exists():
         return []
-    with open(path, newline="") as f:
-        return [row for row in csv.DictReader(f) if None not in row.values() and None not in row]
+    text = read_plain(path).decode("utf-8", errors="replace")
+    rows = csv.DictReader(io.StringIO(text, newline=""))
+    return [row for row in rows if None not in row.values() and None not in row]
 
 
 #: Columns of the periodic deterministic evaluation.
@@ -143,7 +157,9 @@ def rows_to_resume(directory: Path, iteration: int) -> list[dict[str, str]]:
     from dldsctl.runs.integrity import row_problem
 
     try:
-        text = path.read_bytes().decode("utf-8")
+        text = read_plain(path).decode("utf-8")
+    except NotPlainFileError as exc:
+        raise StoreError(f"{exc}; {fix}") from None
     except UnicodeDecodeError as exc:
         raise StoreError(f"{path}: not UTF-8 text (byte {exc.start}); {fix}") from None
     lines = text.split("\n")
