@@ -264,3 +264,53 @@ def test_absurd_seeds_and_steps_are_one_line(tmp_path, args, words):
     res = dldsctl("run", "--algo", "ppo", "--task", "reach", *args, "--results", str(tmp_path))
     one_line(res, words)
     assert not (tmp_path / "default").exists()
+
+
+def test_nothing_is_written_through_a_linked_figures_folder_or_tensorboard(made, tmp_path):
+    """A store whose figures/ folder links elsewhere: compare writes nothing there (one line);
+    a run whose tensorboard/ links elsewhere: `run --tensorboard` refuses it and logs nothing."""
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    run = copy_of(made, tmp_path)
+    (tmp_path / "figures").symlink_to(outside, target_is_directory=True)
+    res = dldsctl("compare", "default/reach-v3/*", "--results", str(tmp_path))
+    one_line(res, "symbolic link")
+    (run / "done").unlink()
+    (run / "tensorboard").symlink_to(outside, target_is_directory=True)
+    res = dldsctl("run", "--algo", "ppo", "--task", "reach", "--steps", "1500", *TINY,
+                  "--tensorboard", "--results", str(tmp_path))  # fmt: skip
+    assert res.returncode == 2 and "symbolic link" in res.stdout + res.stderr
+    assert list(outside.iterdir()) == []
+
+
+def test_status_writes_no_lock_through_a_linked_variant_folder(made, tmp_path):
+    """`status` probes each run's lock: through a variant folder that links to another store it
+    leaves that store's lock file as it was (a reader writes nothing)."""
+    from dldsctl.figures import spec as experiments
+
+    overrides = {"batch_size": 500, "num_envs": 5, "eval_episodes": 2, "eval_every": 1}
+    spec = {
+        "profiles": {"p": {"seeds": 1, "steps": 1000, "overrides": overrides}},
+        "figures": {
+            "one": {
+                "title": "one",
+                "metric": "success_rate",
+                "profile": "p",
+                "tasks": ["reach-v2"],
+                "variants": [{"algo": "ppo", "label": "PPO"}],
+            }
+        },
+    }
+    path = tmp_path / "experiments.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    figure = experiments.resolve_figure(experiments.load(path), "one", "p", path)
+    (_, directory), *_ = experiments.expand(figure, tmp_path / "results")
+    other = tmp_path / "other"
+    shutil.copytree(run_of(made).parent, other)
+    (other / ".seed-0.lock").write_text("12345\n")
+    directory.parent.parent.mkdir(parents=True)
+    directory.parent.symlink_to(other, target_is_directory=True)
+    where = ["--results", str(tmp_path / "results"), "--spec", str(path)]
+    res = dldsctl("status", "one", *where)
+    assert "Traceback" not in res.stdout + res.stderr
+    assert (other / ".seed-0.lock").read_text() == "12345\n"

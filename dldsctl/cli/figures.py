@@ -24,6 +24,16 @@ from dldsctl.cli.options import (
 from dldsctl.errors import UsageError
 
 
+def figures_folder(results: Path, out: Path | None) -> Path:
+    """Where a figure command writes: ``--out``, or the store's figures/ folder, which may not
+    be a link (nothing is written outside the store through one)."""
+    if out is not None:
+        return out
+    from dldsctl.files import refuse_link
+
+    return refuse_link(results / "figures")
+
+
 def _figure(fig: str, profile: str | None, spec: Path | None, results: Path) -> Any:
     from dldsctl.figures import spec as experiments
 
@@ -105,7 +115,7 @@ def reproduce(
             f"({store.RunLock(first.directory).holder()}); run `dldsctl reproduce {fig} "
             f"--profile {profile}` again once it has finished, to draw the figure"
         )
-    _print_drawing(draw(figure, profile, results, results / "figures"))
+    _print_drawing(draw(figure, profile, results, figures_folder(results, None)))
     finish(outcomes)
 
 
@@ -133,7 +143,7 @@ def plot(
     profile = figure.profile
     from dldsctl.figures.recipes import draw, runs_of
 
-    drawing = draw(figure, profile, results, out or results / "figures")
+    drawing = draw(figure, profile, results, figures_folder(results, out))
     total = len(runs_of(figure, results))
     if not drawing.paths:
         warn(drawing.warnings)
@@ -218,7 +228,7 @@ def table_(
     from dldsctl.figures.recipes import tabulate, tabulate_aggregate
 
     made = (tabulate_aggregate if aggregate else tabulate)(
-        figure, figure.profile, results, out or results / "figures"
+        figure, figure.profile, results, figures_folder(results, out)
     )
     console.print(made.text, markup=False, highlight=False)
     warn(made.warnings)
@@ -262,7 +272,7 @@ def claims(
             raise UsageError(f"{path}: no profile '{p}'{closest(p, known)}")
     from dldsctl.figures.claims import cell, report
 
-    made = report(claim_list, profiles, doc, path, results, out or results / "figures")
+    made = report(claim_list, profiles, doc, path, results, figures_folder(results, out))
     table = Table(title=f"the paper's claims under {', '.join(profiles)}", show_lines=True)
     table.add_column("claim")
     for p in profiles:
@@ -318,7 +328,7 @@ def compare(
 
     groups, warnings = select(results, selection)
     made = compare_runs(
-        groups, reference or groups[0].label, metric, out or results / "figures", name
+        groups, reference or groups[0].label, metric, figures_folder(results, out), name
     )
     console.print(made.text, markup=False, highlight=False)
     warn(warnings)

@@ -124,8 +124,6 @@ class _UniqueKeyLoader(yaml.SafeLoader):
         return super().construct_mapping(node, deep=deep)
 
 
-
-
 def find(spec: Path | None, results: Path) -> Path:
     """The experiments file a command reads: ``spec`` when named, else experiments.yaml beside
     the store ``results``, else in the working directory; UsageError when there is none."""

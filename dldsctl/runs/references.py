@@ -14,7 +14,8 @@ from pathlib import Path
 from typing import Any
 
 from dldsctl.env.metaworld import VARIATIONS, fixed_goal
-from dldsctl.files import write_atomic
+from dldsctl.errors import UsageError
+from dldsctl.files import read_plain, refuse_link, write_atomic
 
 #: The folder of the store that holds reference returns.
 REFERENCES = "references"
@@ -38,12 +39,14 @@ def reference_return(results: Path, cfg: dict[str, Any]) -> float:
     and a finite return is computed again."""
     path = reference_path(results, cfg)
     variations = protocol_variations(cfg)
+    for folder in [path, *list(path.parents)[:3]]:  # the file and its folders in the store
+        refuse_link(folder)
     try:
-        cached = json.loads(path.read_text())
+        cached = json.loads(read_plain(path, 2**16).decode("utf-8"))
         value = float(cached["discounted_return"])
         if cached["variations"] == variations and math.isfinite(value) and value > 0:
             return value
-    except (OSError, ValueError, KeyError, TypeError):
+    except (OSError, ValueError, KeyError, TypeError, UsageError):
         pass
     from dldsctl.lfd.expert_return import expert_return
 

@@ -255,19 +255,25 @@ class RunLock:
     def holder(self) -> str:
         """Who holds the lock, for a refusal line: "pid N" from the lock file, or "a process"."""
         try:
-            pid = self.path.read_text().strip()
-        except OSError:
+            pid = read_plain(self.path, 64).decode("ascii", errors="replace").strip()
+        except (OSError, UsageError):
             pid = ""
         return f"pid {pid}" if pid.isdigit() else "a process"
 
     def is_held_elsewhere(self) -> bool:
-        """Whether another process holds the lock now (probes and releases at once)."""
-        if not self.path.exists():
-            return False
-        if self.acquire():
-            self.release()
-            return False
-        return True
+        """Whether another process holds the lock now: a shared probe, released at once, that
+        creates and writes nothing (a reader never writes, even through a linked folder)."""
+        try:
+            fd = os.open(self.path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+        except OSError:
+            return False  # none there (or a link: no process of ours holds that)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return True
+        finally:
+            os.close(fd)  # closing releases a probe that succeeded
+        return False
 
 
 #: How deep a run directory sits below the store's root (experiment/task/variant/seed-n).

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from dldsctl.errors import UsageError
+from dldsctl.files import refuse_link
 from dldsctl.runs.run_directory import RunDirectory
 
 
@@ -31,7 +32,10 @@ class ScalarLog:
     def __init__(self, directory: Path) -> None:
         from torch.utils.tensorboard import SummaryWriter
 
-        self.writer = SummaryWriter(log_dir=str(RunDirectory(directory).tensorboard))
+        folder = refuse_link(RunDirectory(directory).tensorboard)
+        if folder.exists() and not folder.is_dir():
+            raise UsageError(f"{folder}: not a folder; move it away to log the run")
+        self.writer = SummaryWriter(log_dir=str(folder))
 
     def write(self, row: dict[str, Any]) -> None:
         step = int(row["env_steps"])
