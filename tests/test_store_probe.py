@@ -314,3 +314,35 @@ def test_status_writes_no_lock_through_a_linked_variant_folder(made, tmp_path):
     res = dldsctl("status", "one", *where)
     assert "Traceback" not in res.stdout + res.stderr
     assert (other / ".seed-0.lock").read_text() == "12345\n"
+
+
+def test_demo_into_a_folder_and_a_figure_of_damaged_runs_say_what_happened(made, tmp_path):
+    """`demo --out DIR` is refused (it wrote DIR.npz beside the folder); `plot` of a figure
+    whose only run is damaged names it and says none can be drawn."""
+    folder = tmp_path / "demos"
+    folder.mkdir()
+    one_line(dldsctl("demo", "--task", "reach", "--out", str(folder)), "a folder")
+    assert not (tmp_path / "demos.npz").exists()
+    from dldsctl.figures import spec as experiments
+
+    overrides = {"batch_size": 500, "num_envs": 5, "eval_episodes": 2, "eval_every": 1}
+    spec = {
+        "profiles": {"p": {"seeds": 1, "steps": 1000, "overrides": overrides}},
+        "figures": {
+            "one": {
+                "title": "one",
+                "metric": "success_rate",
+                "profile": "p",
+                "tasks": ["reach-v2"],
+                "variants": [{"algo": "ppo", "label": "PPO"}],
+            }
+        },
+    }
+    path = tmp_path / "experiments.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    figure = experiments.resolve_figure(experiments.load(path), "one", "p", path)
+    (cfg, directory), *_ = experiments.expand(figure, tmp_path / "results")
+    shutil.copytree(run_of(made), directory)
+    store.write_config(directory, cfg)  # the figure's config: the digest in done now differs
+    res = dldsctl("plot", "one", "--results", str(tmp_path / "results"), "--spec", str(path))
+    one_line(res, "none of the 1 runs of one (p) can be drawn", "changed since the run finished")

@@ -11,6 +11,7 @@ from rich.table import Table
 
 from dldsctl.cli.app import app, console, note_alias
 from dldsctl.cli.options import DemoGoals, Loss, Segment
+from dldsctl.errors import UsageError
 from dldsctl.files import ensure_writable_dir, write_atomic
 
 
@@ -57,6 +58,8 @@ def demo(
     from dldsctl.lfd.demos import record_demos, record_expert
 
     name = note_alias(task)
+    if out.is_dir():
+        raise UsageError(f"--out {out}: a folder; name the .npz or .npy file to write")
     ensure_writable_dir(out.parent, "output directory ")
     if out.suffix == ".npy" and episodes == 1:
         (one,) = record_expert(name, seed, 1, max_steps, stop_at_success)

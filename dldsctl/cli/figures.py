@@ -42,6 +42,11 @@ def _figure(fig: str, profile: str | None, spec: Path | None, results: Path) -> 
 
 
 def _missing_message(missing: list, fig: str, profile: str, total: int) -> str:
+    if not missing:
+        return (
+            f"none of the {total} runs of {fig} ({profile}) can be drawn (each is named above: "
+            "damaged, stale or without the metric)"
+        )
     names = ", ".join(m.address.name for m in missing)
     return (
         f"{len(missing)} of {total} runs of {fig} ({profile}) are missing: {names}; "

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import io
 import pickle
+import warnings
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -79,7 +80,9 @@ def load(directory: Path, cfg: dict[str, Any] | None = None) -> dict[str, Any] |
         return None
     _check_integrity(path)
     try:
-        state = torch.load(path, weights_only=True, map_location="cpu")
+        with warnings.catch_warnings():  # torch's own about a raw pickle: the error says it
+            warnings.simplefilter("ignore")
+            state = torch.load(path, weights_only=True, map_location="cpu")
     except pickle.UnpicklingError as exc:
         unsafe = _unsafe_globals(path)
         if unsafe is None:
