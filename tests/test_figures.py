@@ -283,7 +283,7 @@ def test_table_aggregate_gives_rliables_numbers_computed_here_independently(tmp_
     for algo in ("ppo", "dlds"):
         for task in tasks:
             for seed in range(4):
-                s = list(np.round(rng.uniform(0, 1, 4), 2))
+                s = list(np.round(rng.uniform(0, 1, 4) * 50) / 50)  # of 50 episodes each
                 curves[(algo, task, seed)] = s
                 write_run(tmp_path, algo, task, seed, s)
     spec = yaml.safe_load(SPEC.read_text())
@@ -303,7 +303,10 @@ def test_table_aggregate_gives_rliables_numbers_computed_here_independently(tmp_
     got = {(x["kind"], x["measure"], x["task"], x["variant"], x["statistic"]): x for x in rows}
 
     def scores(algo: str, measure: str) -> np.ndarray:  # (runs, tasks)
-        pick = (lambda s: np.mean(s[-3:])) if measure == "train" else (lambda s: s[-1])
+        def train(s: list[float]) -> float:  # successes of the last 3 × 50 episodes
+            return round(sum(x * 50 for x in s[-3:])) / 150
+
+        pick = train if measure == "train" else (lambda s: s[-1])
         return np.array([[pick(curves[(algo, t, seed)]) for t in tasks] for seed in range(4)])
 
     def middle_mean(x: np.ndarray) -> float:  # IQM: drop the lowest and highest quarter

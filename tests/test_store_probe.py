@@ -147,7 +147,14 @@ def test_a_finished_runs_readers_refuse_another_runs_checkpoint(made, tmp_path, 
     shutil.copy(run_of(made, "push-v3") / "checkpoint.pt", run / "checkpoint.pt")
     out = tmp_path / "policy.pt"
     extra = ["--out", str(out)] if command == "export" else ["--episodes", "1"]
-    one_line(dldsctl(command, str(run), *extra), "checkpoint.pt: changed since the run finished")
+    one_line(dldsctl(command, str(run), *extra), "checkpoint.pt: a checkpoint of another run")
+    assert not out.exists()
+    reach = copy_of(made, tmp_path / "other-seed")  # the same run's config, other weights
+    state = torch.load(reach / "checkpoint.pt", weights_only=True)
+    first = next(iter(state["policy"]))
+    state["policy"][first] = state["policy"][first] + 1.0
+    torch.save(state, reach / "checkpoint.pt")
+    one_line(dldsctl(command, str(reach), *extra), "checkpoint.pt: changed since the run finished")
     assert not out.exists()
 
 

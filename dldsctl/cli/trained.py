@@ -141,9 +141,10 @@ def convert_checkpoint(
     is refused here too. The numbers in the file do not change.
     """
     from dldsctl.runs import checkpoint
+    from dldsctl.runs.integrity import converted_checkpoint
 
     found = checkpoint.find(paths)
-    converted = sum(checkpoint.convert(d) for d in found)
+    converted = sum(converted_checkpoint(d) for d in found)
     console.print(
         f"converted {converted} checkpoint(s); {len(found) - converted} already in the "
         "tensor-only format"

@@ -23,7 +23,7 @@ import re
 from pathlib import Path
 
 from dldsctl.errors import UsageError
-from dldsctl.files import NotPlainFileError, read_plain
+from dldsctl.files import NotPlainFileError, read_plain, write_atomic
 from dldsctl.runs import checkpoint
 from dldsctl.runs.run_directory import RunDirectory
 from dldsctl.runs.store import read_config
@@ -58,6 +58,21 @@ def done_record(directory: Path, iterations: int, env_steps: int) -> bytes:
     if RunDirectory(directory).provenance.is_file():
         record["provenance_sha256"] = digest(RunDirectory(directory).provenance)
     return (json.dumps(record) + "\n").encode()
+
+
+def converted_checkpoint(directory: Path) -> bool:
+    """``checkpoint.convert`` of a run's checkpoint (False: already tensors only); a finished
+    run's ``done`` that recorded the old file's digest records the converted file's (the same
+    numbers, rewritten by dldsctl itself), so the run stays done."""
+    path = RunDirectory(directory).checkpoint
+    before = digest(path)
+    if not checkpoint.convert(directory):
+        return False
+    record = read_done(directory)
+    if record.get("checkpoint_sha256") == before:
+        record["checkpoint_sha256"] = digest(path)
+        write_atomic(RunDirectory(directory).done, (json.dumps(record) + "\n").encode())
+    return True
 
 
 def read_done(directory: Path) -> dict:

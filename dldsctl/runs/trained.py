@@ -28,13 +28,13 @@ def load_trained(run_dir: Path) -> tuple[dict[str, Any], KStepPolicy, RunningNor
     another run than config.yaml's, non-finite weights, a damaged or crafted file."""
     path = require_checkpoint(run_dir)
     directory = RunDirectory(run_dir)
+    stored = read_config(run_dir) if directory.config.exists() else None
+    state = checkpoint.load(run_dir, stored)  # what is wrong with the file itself, first
+    assert state is not None  # the file exists
     if directory.done.exists():
         damaged = damage(run_dir)
         if damaged:
             raise checkpoint.CheckpointError(damaged)
-    stored = read_config(run_dir) if directory.config.exists() else None
-    state = checkpoint.load(run_dir, stored)
-    assert state is not None  # the file exists
     cfg = check_config(with_added_keys(state["config"]), f"{path}: its config: ")
     torch.set_num_threads(1)
     policy = build_policy(cfg)
