@@ -110,3 +110,13 @@ def metrics_row(iteration: int, success: float, **more: object) -> dict[str, obj
     )
     row.update(more)
     return row
+
+
+def finished_before_config_digests(run_dir: Path) -> None:
+    """``done`` as a run finished before it recorded config.yaml's digest writes it (a stored
+    run whose config.yaml a test edits to stand for an older one)."""
+    import json
+
+    record = json.loads((run_dir / "done").read_text())
+    record.pop("config_sha256", None)
+    (run_dir / "done").write_text(json.dumps(record) + "\n")

@@ -113,6 +113,7 @@ def test_runs_execute_on_workers_and_fill_the_store_as_a_local_run(scheduler, tm
         local, remote = tmp_path / "local" / rel, tmp_path / "dask" / rel
         assert {p.name for p in remote.iterdir()} == {
             "config.yaml",
+            "provenance.json",
             "metrics.csv",
             "checkpoint.pt",
             "done",

@@ -202,7 +202,7 @@ def test_a_run_made_before_a_default_changed_is_stale_not_done(tmp_path):
     """A finished dlds run whose config.yaml predates init_noise (it reads as per-step) is
     not the run the same command asks for now: `run` refuses it in one line and leaves it as
     it was, and `reproduce --dry-run` lists it as stale, to be moved away."""
-    from helpers import TINY, dldsctl, one_run_spec
+    from helpers import TINY, dldsctl, finished_before_config_digests, one_run_spec
 
     args = ["run", "--algo", "dlds", "--task", "reach", "--steps", "500", *TINY]
     assert dldsctl(*args, "--results", str(tmp_path)).returncode == 0
@@ -210,6 +210,7 @@ def test_a_run_made_before_a_default_changed_is_stale_not_done(tmp_path):
     config.write_text(
         "".join(ln for ln in config.read_text().splitlines(True) if "init_noise" not in ln)
     )
+    finished_before_config_digests(config.parent)
     before = (config.parent / "metrics.csv").read_text()
     res = dldsctl(*args, "--results", str(tmp_path))
     assert res.returncode != 0

@@ -8,7 +8,14 @@ import numpy as np
 import pytest
 import torch
 import yaml
-from helpers import TINY, TINY_PPO, dldsctl, metrics_without_clock, tiny_run
+from helpers import (
+    TINY,
+    TINY_PPO,
+    dldsctl,
+    finished_before_config_digests,
+    metrics_without_clock,
+    tiny_run,
+)
 
 from dldsctl.env.metaworld import HAND, POSITIONS, EnvBatch, Stream
 from dldsctl.errors import UsageError
@@ -267,6 +274,7 @@ def test_demo_keys_change_no_run_from_scratch(tmp_path):
     del stored["bc_shift"]
     stored["bc_epochs"] = 50
     (run_dir / "config.yaml").write_text(yaml.safe_dump(stored))
+    finished_before_config_digests(run_dir)
     assert read_config(run_dir)["bc_shift"] == 0.0
     again = tiny_run(tmp_path, "--algo ppo --task reach-v2 --steps 500 --set bc_epochs=7")
     assert again.returncode == 0, again.stderr

@@ -57,12 +57,15 @@ def test_a_sweep_makes_every_cell_once_and_compare_puts_them_side_by_side(tmp_pa
     done = sorted(p.parent for p in tmp_path.rglob("done"))
     assert len(done) == 8
     assert len({d.parent.name for d in done}) == 4
+    before = {d: (d / "metrics.csv").read_bytes() for d in done}
     again = dldsctl(*args, "--results", str(tmp_path))
-    assert again.returncode == 0 and again.stdout.count("already done") == 8, again.stdout
+    assert again.returncode == 0 and "already done" in again.stdout, again.stdout
+    assert {d: (d / "metrics.csv").read_bytes() for d in done} == before
+    assert sorted(p.parent for p in tmp_path.rglob("done")) == done
     out = tmp_path / "cmp"
     res = dldsctl(
         "compare", "default/reach-v3/dlds*", "--results", str(tmp_path), "--out", str(out)
     )
     assert res.returncode == 0, res.stdout + res.stderr
-    assert res.stdout.count("reach-v3") >= 4
+    assert res.stdout.count("| reach | default/dlds") == 4, res.stdout
     assert {p.suffix for p in out.iterdir()} >= {".png", ".pdf", ".csv", ".md"}
