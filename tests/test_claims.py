@@ -3,6 +3,7 @@ a claim over several tasks, missing runs, byte-identical files, and the docs' co
 
 from __future__ import annotations
 
+import csv
 from fractions import Fraction
 from pathlib import Path
 
@@ -75,8 +76,6 @@ def decide(tmp_path: Path, claims: list[dict], runs, seeds: int = 5) -> tuple[di
     path = spec(tmp_path / "experiments.yaml", claims, seeds)
     result = runner.invoke(app, ["claims", "--results", str(results), "--spec", str(path)])
     assert result.exit_code == 0, result.output
-    import csv
-
     rows = list(csv.DictReader((results / "figures" / "claims.csv").open()))
     verdicts = {r["claim"]: r["verdict"] for r in rows if r["task"] == "claim"}
     return verdicts, results
@@ -131,8 +130,6 @@ def test_equal_counts_tie_exactly_and_level_holds(tmp_path):
     claims = [claim("level", "level"), claim("ahead", "ahead")]
     verdicts, results = decide(tmp_path, claims, runs)
     assert verdicts == {"level": vd.HOLDS, "ahead": vd.NOT_SHOWN}
-    import csv
-
     rows = list(csv.DictReader((results / "figures" / "claims.csv").open()))
     overall = [r for r in rows if r["claim"] == "level" and r["task"] == "all"]
     assert [float(r["value"]) for r in overall] == [0.5]
@@ -184,8 +181,6 @@ def test_missing_runs_are_named_and_the_exit_is_zero(tmp_path):
     verdicts, results = decide(tmp_path, claims, runs)
     assert verdicts["push"] == "no runs"
     assert verdicts["reach"] in vd.VERDICTS
-    import csv
-
     states = [
         (r["claim"], r["task"], r["state"])
         for r in csv.DictReader((results / "figures" / "claims-runs.csv").open())

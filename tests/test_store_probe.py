@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 import torch
 import yaml
-from helpers import TINY, dldsctl, metrics_without_clock
+from helpers import TINY, dldsctl, metrics_without_clock, one_run_spec
 
 from dldsctl.runs import store
 
@@ -199,20 +199,9 @@ def test_plot_and_tables_name_and_leave_out_a_stale_run(made, tmp_path):
     calls it stale, and plot, table and table --aggregate name it and leave it out."""
     from dldsctl.figures import spec as experiments
 
-    overrides = {"batch_size": 500, "num_envs": 5, "eval_episodes": 2, "eval_every": 1}
-    spec = {
-        "profiles": {"p": {"seeds": 1, "steps": 1000, "overrides": {**overrides, "clip": 0.3}}},
-        "figures": {
-            "one": {
-                "title": "one",
-                "metric": "success_rate",
-                "profile": "p",
-                "tasks": ["reach-v2"],
-                "variants": [{"algo": "ppo", "label": "PPO"}],
-            }
-        },
-    }
-    path = tmp_path / "experiments.yaml"
+    path = one_run_spec(tmp_path / "experiments.yaml", "ppo", "p", 1000)
+    spec = yaml.safe_load(path.read_text())
+    spec["profiles"]["p"]["overrides"]["clip"] = 0.3
     path.write_text(yaml.safe_dump(spec))
     figure = experiments.resolve_figure(experiments.load(path), "one", "p", path)
     (_, directory), *_ = experiments.expand(figure, tmp_path / "results")
@@ -295,21 +284,7 @@ def test_status_writes_no_lock_through_a_linked_variant_folder(made, tmp_path):
     leaves that store's lock file as it was (a reader writes nothing)."""
     from dldsctl.figures import spec as experiments
 
-    overrides = {"batch_size": 500, "num_envs": 5, "eval_episodes": 2, "eval_every": 1}
-    spec = {
-        "profiles": {"p": {"seeds": 1, "steps": 1000, "overrides": overrides}},
-        "figures": {
-            "one": {
-                "title": "one",
-                "metric": "success_rate",
-                "profile": "p",
-                "tasks": ["reach-v2"],
-                "variants": [{"algo": "ppo", "label": "PPO"}],
-            }
-        },
-    }
-    path = tmp_path / "experiments.yaml"
-    path.write_text(yaml.safe_dump(spec))
+    path = one_run_spec(tmp_path / "experiments.yaml", "ppo", "p", 1000)
     figure = experiments.resolve_figure(experiments.load(path), "one", "p", path)
     (_, directory), *_ = experiments.expand(figure, tmp_path / "results")
     other = tmp_path / "other"
@@ -332,21 +307,7 @@ def test_demo_into_a_folder_and_a_figure_of_damaged_runs_say_what_happened(made,
     assert not (tmp_path / "demos.npz").exists()
     from dldsctl.figures import spec as experiments
 
-    overrides = {"batch_size": 500, "num_envs": 5, "eval_episodes": 2, "eval_every": 1}
-    spec = {
-        "profiles": {"p": {"seeds": 1, "steps": 1000, "overrides": overrides}},
-        "figures": {
-            "one": {
-                "title": "one",
-                "metric": "success_rate",
-                "profile": "p",
-                "tasks": ["reach-v2"],
-                "variants": [{"algo": "ppo", "label": "PPO"}],
-            }
-        },
-    }
-    path = tmp_path / "experiments.yaml"
-    path.write_text(yaml.safe_dump(spec))
+    path = one_run_spec(tmp_path / "experiments.yaml", "ppo", "p", 1000)
     figure = experiments.resolve_figure(experiments.load(path), "one", "p", path)
     (cfg, directory), *_ = experiments.expand(figure, tmp_path / "results")
     shutil.copytree(run_of(made), directory)

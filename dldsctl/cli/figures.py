@@ -268,13 +268,8 @@ def claims(
     path = experiments.find(spec, results)
     doc = experiments.load(path)
     claim_list = load_claims(doc, path)
-    profiles = list(profile or experiments.claim_profiles(doc, path))
-    known = list((doc.get("profiles") or {}).keys())
-    for p in profiles:
-        if p not in known:
-            from dldsctl.errors import closest
-
-            raise UsageError(f"{path}: no profile '{p}'{closest(p, known)}")
+    profiles = list(profile or experiments.claim_profiles(doc, path))  # resolve_figure
+    # names an unknown one, before anything is written
     from dldsctl.figures.claims import cell, report
 
     made = report(claim_list, profiles, doc, path, results, figures_folder(results, out))

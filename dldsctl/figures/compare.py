@@ -8,7 +8,6 @@ from __future__ import annotations
 import csv
 import io
 from dataclasses import dataclass, field
-from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -132,8 +131,8 @@ def compare(groups: list[Group], reference: str, metric: str, out: Path, name: s
         for measure in ("final", "efficiency"):
             pairs = [
                 (
-                    [Fraction(s[measure]) for s in scores[(reference, t)]],
-                    [Fraction(s[measure]) for s in scores[(g, t)]],
+                    [s[measure] for s in scores[(reference, t)]],
+                    [s[measure] for s in scores[(g, t)]],
                 )
                 for t in shared
             ]

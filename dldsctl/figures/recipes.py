@@ -172,8 +172,8 @@ def final_table(
             reason = r.unusable()
             if reason and warnings is not None:
                 warnings.append(reason)
-            if reason or store.run_state(r.directory) != "done":
-                continue
+            if reason or not RunDirectory(r.directory).done.exists():
+                continue  # ``unusable`` has checked a finished run's files already
             frame = res.load_metrics(r.directory, figure.metric)
             if frame is None:
                 continue
