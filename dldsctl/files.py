@@ -67,6 +67,33 @@ def write_atomic(path: Path, data: bytes) -> None:
         raise
 
 
+def write_set(files: dict[Path, bytes]) -> None:
+    """Write a set of files that belong together (a fit's json, arrays and picture) all or
+    none: every path is checked first (no link, no folder in its place), every file is written
+    and synced under a temporary name, and only then are they renamed into place, so that a
+    failure leaves the old set as it was."""
+    for path in files:
+        refuse_link(path)
+        if path.is_dir():
+            raise UsageError(f"{path}: a folder stands where dldsctl writes this file")
+    written: list[Path] = []
+    try:
+        for path, data in files.items():
+            tmp = path.with_name(f".{path.name}.tmp")
+            tmp.unlink(missing_ok=True)
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o644)
+            written.append(tmp)
+            with os.fdopen(fd, "wb") as f:
+                f.write(data)
+                f.flush()
+                os.fsync(f.fileno())
+        for path in files:
+            os.replace(path.with_name(f".{path.name}.tmp"), path)
+    finally:
+        for tmp in written:
+            tmp.unlink(missing_ok=True)
+
+
 def append_synced(path: Path, text: str) -> None:
     """Append ``text`` to ``path`` (created if new, never through a link) and fsync it."""
     refuse_link(path)
@@ -77,12 +104,44 @@ def append_synced(path: Path, text: str) -> None:
         os.fsync(f.fileno())
 
 
+#: The longest file name, and path, in bytes, that the file systems dldsctl runs on take.
+NAME_MAX = 255
+PATH_MAX = 4096
+
+
+def check_out_file(path: Path, suffixes: tuple[str, ...] = (), what: str = "--out") -> Path:
+    """``path`` where a command will write one file: of one of ``suffixes`` (lower case; any
+    where none are given), not a folder or a link, its name and path short enough for the file
+    system, and its folder created and writable; UsageError otherwise, before any work."""
+    kind = f"{' or '.join(suffixes)} file" if suffixes else "file"
+    check_name_fits(path, what)
+    if path.is_dir():
+        raise UsageError(f"{what} {path}: a folder; name the {kind} to write")
+    if suffixes and path.suffix.lower() not in suffixes:
+        raise UsageError(f"{what} {path}: name a {kind} to write")
+    refuse_link(path)
+    ensure_writable_dir(path.parent if str(path.parent) else Path("."), "output directory ")
+    return path
+
+
+def check_name_fits(path: Path, what: str = "") -> Path:
+    """``path``, or UsageError where one of its names is over NAME_MAX bytes or the whole over
+    PATH_MAX (the file system would refuse it with "File name too long")."""
+    label = f"{what} " if what else ""
+    if any(len(os.fsencode(part)) > NAME_MAX for part in path.parts):
+        raise UsageError(f"{label}{path}: a name over {NAME_MAX} bytes; the file system refuses it")
+    if len(os.fsencode(str(path.absolute()))) >= PATH_MAX:
+        raise UsageError(f"{label}{path}: a path over {PATH_MAX} bytes; the file system refuses it")
+    return path
+
+
 def ensure_writable_dir(directory: Path, what: str = "") -> Path:
     """Create ``directory`` if needed and prove it writable; UsageError otherwise.
 
     The probe is a temporary file of a name no other process shares, so two commands writing
     into one directory at once do not trip over each other's probe.
     """
+    check_name_fits(directory, what.strip())
     try:
         directory.mkdir(parents=True, exist_ok=True)
         with tempfile.NamedTemporaryFile(dir=directory, prefix=".write-test-"):

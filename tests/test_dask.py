@@ -37,47 +37,37 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.fixture(scope="module")
-def scheduler():
+@contextlib.contextmanager
+def local_cluster(workers: int = 2):
+    """A dask scheduler and ``workers`` worker processes (one thread each) on 127.0.0.1; yields
+    the address and the scheduler's process."""
     port = free_port()
     address = f"tcp://127.0.0.1:{port}"
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL, "start_new_session": True}
     procs = [
         subprocess.Popen(
             [DASK, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-            start_new_session=True,
+            **quiet,
         )
     ]
-    procs.append(
-        subprocess.Popen(
-            [
-                DASK,
-                "worker",
-                address,
-                "--nworkers",
-                "2",
-                "--nthreads",
-                "1",
-                "--no-dashboard",
-                "--host",
-                "127.0.0.1",
-            ],
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-            start_new_session=True,
-        )
-    )
+    worker = [DASK, "worker", address, "--nworkers", str(workers), "--nthreads", "1"]
+    procs.append(subprocess.Popen([*worker, "--no-dashboard", "--host", "127.0.0.1"], **quiet))
     try:
         client = cluster.connect(address, timeout=30)
-        client.wait_for_workers(2, timeout=60)
+        client.wait_for_workers(workers, timeout=60)
         client.close()
-        yield address
+        yield address, procs[0]
     finally:
         for p in procs[::-1]:
             with contextlib.suppress(ProcessLookupError):
                 os.killpg(p.pid, signal.SIGKILL)
             p.wait()
+
+
+@pytest.fixture(scope="module")
+def scheduler():
+    with local_cluster() as (address, _):
+        yield address
 
 
 def jobs_for(root: Path, seeds, steps=1000, task="reach-v3"):
@@ -287,3 +277,27 @@ def test_a_local_and_a_dask_run_of_one_config_started_together(scheduler, tmp_pa
     assert alone.returncode == 0, alone.stderr
     [made_alone] = (tmp_path / "alone").rglob("metrics.csv")
     assert rows == metrics_without_clock(made_alone)
+
+
+@pytest.mark.slow
+def test_a_scheduler_lost_mid_run_is_a_failure_not_a_ctrl_c(tmp_path):
+    """The scheduler killed while a run is on a worker: the run is reported failed (exit 1,
+    the reason in its row and its error.log), not "stopped by Ctrl-C" with exit 0."""
+    overrides = {"batch_size": 500, "num_envs": 5, "eval_episodes": 2, "eval_every": 1}
+    cfg = resolve_config("ppo", "reach-v3", 0, 50000, overrides)
+    job = Job(cfg, RunAddress.of(cfg).path(tmp_path))
+    with local_cluster(workers=1) as (address, scheduler_process):
+        started = dldsctl_started(
+            "run", "--algo", "ppo", "--task", "reach-v3", "--steps", "50000", *TINY,
+            "--results", str(tmp_path), "--backend", "dask", "--scheduler", address,
+        )  # fmt: skip
+        watcher = cluster.connect(address)
+        deadline = time.time() + 120
+        while cluster.progress_via(watcher)(job) is None and time.time() < deadline:
+            time.sleep(0.5)  # until the run has reported its first iteration
+        os.killpg(scheduler_process.pid, signal.SIGKILL)
+        out, err = started.communicate(timeout=120)
+    assert started.returncode == 1, out + err
+    assert "scheduler was lost" in out and "Ctrl-C" not in out + err
+    assert "Traceback" not in out + err
+    assert store.run_state(job.directory) == "failed"

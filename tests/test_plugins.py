@@ -31,6 +31,13 @@ def plugin_path(tmp_path_factory) -> Path:
     (broken / "METADATA").write_text("Metadata-Version: 2.1\nName: broken-plugins\nVersion: 0.1\n")
     (broken / "entry_points.txt").write_text(
         "[dldsctl.algorithms]\nbroken = no_such_module_here:ALGORITHM\nppo = os:path\n"
+        "exits = exiting_plugin:ALGORITHM\nparses = parsing_plugin:ALGORITHM\n"
+    )
+    # plugins that end the process at import: one calls sys.exit, one parses its own arguments
+    (target / "exiting_plugin.py").write_text("import sys\nsys.exit('no GPU here')\n")
+    (target / "parsing_plugin.py").write_text(
+        "import argparse\np = argparse.ArgumentParser()\np.add_argument('--gpu', required=True)\n"
+        "p.parse_args()\n"
     )
     return target
 
@@ -99,6 +106,10 @@ def test_a_broken_plugin_is_one_line_when_asked_for_and_harmless_otherwise(plugi
     assert asked.stderr.count("\n") == 1 and "broken-plugins" in asked.stderr
     assert "fails to load" in asked.stderr and "Traceback" not in asked.stderr
     assert not (Path.cwd() / "x").exists()
+    for name, words in (("exits", "SystemExit: no GPU here"), ("parses", "SystemExit: 2")):
+        exited = cli(plugin_path, "run", "--algo", name, "--task", "reach", "--results", "x")
+        assert exited.returncode == 2 and exited.stderr.count("\n") == 1, exited.stderr
+        assert words in exited.stderr and "usage:" not in exited.stderr + exited.stdout
     listed = cli(plugin_path, "list", "algos")
     assert listed.returncode == 0 and "goal-spring" in listed.stdout
     assert "clashes with the built-in algorithm 'ppo'" in listed.stderr

@@ -314,3 +314,55 @@ def test_demo_into_a_folder_and_a_figure_of_damaged_runs_say_what_happened(made,
     store.write_config(directory, cfg)  # the figure's config: the digest in done now differs
     res = dldsctl("plot", "one", "--results", str(tmp_path / "results"), "--spec", str(path))
     one_line(res, "none of the 1 runs of one (p) can be drawn", "changed since the run finished")
+
+
+def test_environments_and_long_names_are_one_line_before_any_work(made, tmp_path):
+    """A bad MUJOCO_GL, a closed stdout, ASCII-only stdio with a non-ASCII path and an --out
+    name over 255 bytes: one line (or the command's work), never a traceback."""
+    run = copy_of(made, tmp_path / "运行")  # a non-ASCII path
+    long_name = "x" * 300
+    for args in (
+        ("demo", "--task", "reach", "--out", str(tmp_path / f"{long_name}.npz")),
+        ("export", str(run), "--out", str(tmp_path / f"{long_name}.pt")),
+        ("render", str(run), "--out", str(tmp_path / long_name / "r.gif")),
+    ):
+        one_line(dldsctl(*args), "over 255 bytes")
+    assert list(tmp_path.iterdir()) == [tmp_path / "运行"]  # nothing made, nothing named so
+    bogus = dldsctl("evaluate", str(run), "--episodes", "1", env={"MUJOCO_GL": "bogus"})
+    one_line(bogus, "MUJOCO_GL=bogus", "egl")
+    ascii_only = dldsctl("evaluate", str(run), "--episodes", "1", env={"PYTHONIOENCODING": "ascii"})
+    assert ascii_only.returncode == 0, ascii_only.stderr
+    assert "\\u8fd0\\u884c" in ascii_only.stdout and "success" in ascii_only.stdout
+    import subprocess
+    import sys
+
+    closed = subprocess.run(
+        f"{sys.executable} -m dldsctl show {run} >&-", shell=True, capture_output=True, text=True
+    )
+    assert closed.returncode == 0 and "Traceback" not in closed.stderr, closed.stderr
+
+
+def test_a_figure_variants_out_of_range_key_names_the_file_and_the_figure(tmp_path):
+    path = one_run_spec(tmp_path / "mine.yaml", "dlds", "p", 1000)
+    spec = yaml.safe_load(path.read_text())
+    spec["figures"]["one"]["variants"][0]["overrides"] = {"rollout": -3}
+    path.write_text(yaml.safe_dump(spec))
+    res = dldsctl("status", "one", "--spec", str(path), "--results", str(tmp_path / "r"))
+    one_line(res, "mine.yaml: one.variants[0]: rollout must be between 1")
+
+
+def test_a_failed_extract_keeps_the_old_set_of_files(tmp_path):
+    """The third file of a fit (fit.png) cannot be written: fit.json and fit.npz stay the old
+    ones, not a new pair beside an old picture."""
+    import numpy as np
+
+    line = tmp_path / "line.npy"
+    np.save(line, np.linspace(0.0, 0.3, 40)[:, None] + 0.01 * np.sin(np.arange(40))[:, None])
+    out = tmp_path / "fit"
+    assert dldsctl("extract", str(line), "--out", str(out)).returncode == 0
+    old = {name: (out / name).read_bytes() for name in ("fit.json", "fit.npz")}
+    (out / "fit.png").unlink()
+    (out / "fit.png").mkdir()  # a folder where the picture goes
+    one_line(dldsctl("extract", str(line), "--units", "2", "--out", str(out)), "fit.png")
+    assert {name: (out / name).read_bytes() for name in old} == old
+    assert sorted(p.name for p in out.iterdir()) == ["fit.json", "fit.npz", "fit.png"]

@@ -6,6 +6,8 @@ from __future__ import annotations
 import errno
 import inspect
 import logging
+import os
+import platform
 import re
 import signal
 import sys
@@ -61,6 +63,9 @@ class _Group(typer.core.TyperGroup):
             one_line("interrupted", "stopped:")
             raise typer.Exit(130) from None
         except OSError as exc:
+            if exc.errno == errno.ENAMETOOLONG:
+                one_line(f"{exc.filename}: {exc.strerror}")
+                raise typer.Exit(2) from None
             if exc.errno not in _MACHINE_ERRNOS:
                 raise
             where = f"{exc.filename}: " if exc.filename else ""
@@ -93,9 +98,15 @@ _MACHINE_ERRNOS = {
 #: How the dynamic loader says that a library does not fit the memory (a `ulimit -v`).
 _NO_MEMORY_SIGNS = ("failed to map segment", "cannot allocate memory", "Cannot allocate memory")
 
+
+def _is_terminal(stream: Any) -> bool:
+    """Whether ``stream`` is a terminal (False for a closed one, ``>&-``, which is None)."""
+    return stream is not None and stream.isatty()
+
+
 err_console = Console(stderr=True)
 # Piped output (logs, grep, tests) gets wide tables instead of elided cells.
-console = Console(width=None if sys.stdout.isatty() else 200)
+console = Console(width=None if _is_terminal(sys.stdout) else 200)
 app = typer.Typer(
     cls=_Group,
     name="dldsctl",
@@ -153,6 +164,49 @@ def finish(outcomes: list) -> None:
         raise typer.Exit(1)
 
 
+def usable_streams() -> None:
+    """Output is never why a command fails: a closed stdout or stderr (``>&-``) becomes the
+    null device, and a character that the stream's encoding lacks (``PYTHONIOENCODING=ascii``,
+    the C locale) is written as a backslash escape instead of raising."""
+    for name in ("stdout", "stderr"):
+        stream = getattr(sys, name)
+        if stream is None:
+            setattr(sys, name, open(os.devnull, "w"))  # noqa: SIM115 (open for the process)
+        elif hasattr(stream, "reconfigure"):
+            stream.reconfigure(errors="backslashreplace")
+
+
+#: The values of MUJOCO_GL that MuJoCo accepts on this system (``mujoco/gl_context.py``
+#: raises a RuntimeError at ``import mujoco`` for any other).
+_MUJOCO_GL_VALUES = (
+    "disable",
+    "disabled",
+    "off",
+    "false",
+    "0",
+    "enable",
+    "enabled",
+    "on",
+    "true",
+    "1",
+    "glfw",
+) + {"Linux": ("glx", "egl", "osmesa"), "Windows": ("wgl",), "Darwin": ("cgl",)}.get(
+    platform.system(), ()
+)
+
+
+def check_mujoco_gl() -> None:
+    """UsageError for a MUJOCO_GL that would make ``import mujoco`` fail (in every command
+    that steps an env, not only ``render``), before any work."""
+    value = os.environ.get("MUJOCO_GL", "").lower().strip()
+    if value and value not in _MUJOCO_GL_VALUES:
+        renderers = [v for v in _MUJOCO_GL_VALUES if v in ("egl", "osmesa", "glfw", "glx")]
+        raise UsageError(
+            f"MUJOCO_GL={os.environ['MUJOCO_GL']}: MuJoCo takes {', '.join(renderers)} "
+            "(or unset it)"
+        )
+
+
 def _interrupt(signum: int, frame: object) -> None:
     """SIGTERM's handler: the Ctrl-C path (runs stopped at a clean point, left partial)."""
     raise KeyboardInterrupt
@@ -193,8 +247,14 @@ def main() -> None:
     """
     from typer.exceptions import TyperException
 
+    usable_streams()
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
     signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        check_mujoco_gl()
+    except UsageError as exc:
+        one_line(str(exc))
+        sys.exit(2)
     try:
         code = app(standalone_mode=False)
     except TyperException as exc:  # click's usage errors: unknown option, missing argument, …

@@ -12,7 +12,7 @@ from rich.table import Table
 from dldsctl.cli.app import app, console, note_alias
 from dldsctl.cli.options import DemoGoals, Loss, Segment
 from dldsctl.errors import UsageError
-from dldsctl.files import ensure_writable_dir, write_atomic
+from dldsctl.files import check_name_fits, check_out_file, ensure_writable_dir, write_atomic
 
 
 # -- learning from demonstration --------------------------------------------------------------
@@ -58,17 +58,19 @@ def demo(
     from dldsctl.lfd.demos import record_demos, record_expert
 
     name = note_alias(task)
+    check_name_fits(out, "--out")
     if out.is_dir():
         raise UsageError(f"--out {out}: a folder; name the .npz or .npy file to write")
-    ensure_writable_dir(out.parent, "output directory ")
-    if out.suffix == ".npy" and episodes == 1:
+    if not (out.suffix == ".npy" and episodes == 1):
+        out = out.with_suffix(".npz")
+    check_out_file(out, (out.suffix,))
+    if out.suffix == ".npy":
         (one,) = record_expert(name, seed, 1, max_steps, stop_at_success)
         successes, rows = [one.success_step], len(one.positions)
         buffer = io.BytesIO()
         np.save(buffer, one.positions)
         write_atomic(out, buffer.getvalue())
     else:
-        out = out.with_suffix(".npz")
         demos = record_demos(name, seed, episodes, max_steps, goals=goals.value)
         successes, rows = demos.success_steps(), max_steps + 1
         demos.save(out)

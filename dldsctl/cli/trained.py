@@ -12,7 +12,7 @@ from rich.table import Table
 from dldsctl.cli.app import app, console, err_console, warn
 from dldsctl.cli.options import Listing, ResultsOpt, SpecOpt
 from dldsctl.errors import UsageError
-from dldsctl.files import ensure_writable_dir
+from dldsctl.files import check_out_file
 
 
 # -- a trained run ----------------------------------------------------------------------------
@@ -29,9 +29,7 @@ def render(
     require_checkpoint(run_dir)  # before torch and MuJoCo load
     from dldsctl.runs.render import render_run
 
-    if out.is_dir() or out.suffix.lower() != ".gif":
-        raise UsageError(f"--out {out}: name a .gif file to write")
-    ensure_writable_dir(out.parent, "output directory ")
+    check_out_file(out, (".gif",))
     n, successes = render_run(run_dir, episodes, out, every)
     console.print(f"wrote {out}: {n} frames, success per episode: {successes}")
 
@@ -118,9 +116,7 @@ def export(
     from dldsctl.runs.store import require_checkpoint
 
     require_checkpoint(run_dir)  # before torch loads
-    ensure_writable_dir(out.parent if str(out.parent) else Path("."), "output directory ")
-    if out.is_dir():
-        raise UsageError(f"--out {out} is a directory; name the file to write")
+    check_out_file(out)
     from dldsctl.runs.export import export_run
 
     module = export_run(run_dir, out)

@@ -12,7 +12,13 @@ from dldsctl.env.metaworld import resolve_task
 from dldsctl.errors import UsageError, closest
 from dldsctl.figures import DEFAULT_FILE, DEFAULT_PROFILE
 from dldsctl.runs.address import MAX_SEEDS, RunAddress, check_name
-from dldsctl.runs.config import defaults_for, parse_value, resolve_config, variant_name
+from dldsctl.runs.config import (
+    check_keys,
+    defaults_for,
+    parse_value,
+    resolve_config,
+    variant_name,
+)
 from dldsctl.training.algos import get_algorithm, is_algorithm
 
 METRICS = (
@@ -272,6 +278,10 @@ def resolve_figure(
             algo,
             {k: v for k, v in profile_defaults.items() if k in defaults_for(algo)},
         )
+        try:
+            check_keys(algo, {**baseline, **overrides})
+        except UsageError as exc:
+            raise SpecError(f"{vw}: {exc}") from None
         variants.append(Variant(algo, overrides, label, baseline))
     title = str(fig.get("title", name))
     reference = fig.get("reference")

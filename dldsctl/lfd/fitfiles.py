@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dldsctl.files import ensure_writable_dir, write_atomic
+from dldsctl.files import ensure_writable_dir, write_set
 from dldsctl.lfd.fitting import Extraction
 from dldsctl.lfd.picture import plot_extraction
 from dldsctl.maths import lds
@@ -66,8 +66,9 @@ def to_json(ex: Extraction) -> dict:
 def write_fit(ex: Extraction, out: Path) -> list[Path]:
     """Write fit.json, fit.npz and fit.png into ``out``; returns the paths written.
 
-    Everything is computed (and checked finite) before the first file is written, so a
-    failure leaves no partial set of files behind.
+    Everything is computed (and checked finite) before the first file is written, and the
+    three are written as one set (``files.write_set``): a failure leaves the old set as it
+    was, never a mix of new and old files.
     """
     document = json.dumps(to_json(ex), indent=2, allow_nan=False).encode()
     arrays = io.BytesIO()
@@ -83,6 +84,5 @@ def write_fit(ex: Extraction, out: Path) -> list[Path]:
     plot_extraction(ex, picture)
     ensure_writable_dir(out, "output directory ")
     paths = [out / "fit.json", out / "fit.npz", out / "fit.png"]
-    for path, data in zip(paths, (document, arrays.getvalue(), picture.getvalue()), strict=True):
-        write_atomic(path, data)
+    write_set(dict(zip(paths, (document, arrays.getvalue(), picture.getvalue()), strict=True)))
     return paths

@@ -35,6 +35,11 @@ from dldsctl.runs.store import RunLock, held_message
 #: The files a run returns to the client, ``done`` last so that it is written last.
 CONNECT_TIMEOUT = 10.0
 ENV_SCHEDULER = "DLDSCTL_SCHEDULER"
+#: A run whose future the client cancelled on its own: the connection to the scheduler was lost.
+LOST_SCHEDULER = (
+    "the dask scheduler was lost before this run came back; the same command, on a running "
+    "cluster, resumes it from its last checkpoint"
+)
 
 
 def run_id(job: Job) -> str:
@@ -133,7 +138,15 @@ class DaskBackend:
         self.stopping = False
 
     def submit(self, jobs: list[Job], report: Callable[[Outcome], None]) -> None:
-        submit_dask(jobs, report, self.client, self.shared, self.remote, self.futures)
+        submit_dask(
+            jobs,
+            report,
+            self.client,
+            self.shared,
+            self.remote,
+            self.futures,
+            lambda: self.stopping,
+        )
 
     def interrupt(self, force: bool) -> None:
         self.stopping = True
@@ -147,6 +160,7 @@ def submit_dask(
     shared: bool = False,
     remote: Callable | None = None,
     submitted: list | None = None,
+    stopping: Callable[[], bool] = lambda: False,
 ) -> None:
     """Submit every job as a future and report outcomes as they complete.
 
@@ -154,7 +168,8 @@ def submit_dask(
     before its files are read until its returned files are written back, so that a local run
     or a second dask run of the same config is refused; with ``shared`` the workers take it
     where the store is mounted. ``submitted`` receives the futures as they are made (so that
-    they can be cancelled).
+    they can be cancelled). A future cancelled while ``stopping()`` is False was cancelled by
+    the client itself, which does so when it loses the scheduler: that run failed.
     """
     from distributed import Variable, as_completed
 
@@ -177,7 +192,11 @@ def submit_dask(
         for fut in as_completed(list(futures)):
             job = futures[fut]
             if fut.cancelled():
-                report(Outcome(job.name, RunStatus.INTERRUPTED, STOPPED))
+                if stopping():
+                    report(Outcome(job.name, RunStatus.INTERRUPTED, STOPPED))
+                    continue
+                record_failure(job.directory, LOST_SCHEDULER)
+                report(Outcome(job.name, RunStatus.FAILED, LOST_SCHEDULER))
                 continue
             try:
                 outcome, files = fut.result()

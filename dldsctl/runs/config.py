@@ -260,6 +260,14 @@ def _has_type(value: Any, kind: type) -> bool:
     return isinstance(value, kind)
 
 
+def check_keys(algo: str, keys: dict[str, Any]) -> None:
+    """The range checks of ``check_config`` for ``algo`` run with ``keys`` over its defaults,
+    where no run is named yet (a figure's variant); UsageError naming the key."""
+    cfg = {**defaults_for(algo), **keys}
+    _check_ranges(cfg)
+    validate_options(cfg)
+
+
 def _check_ranges(cfg: dict[str, Any]) -> None:
     """Each base key's declared range or choices, then the bounds between keys; UsageError
     naming the key."""

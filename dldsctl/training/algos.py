@@ -13,8 +13,11 @@ is a built-in's, is answered in one line when it is asked for; everything else w
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import importlib
+import io
+import sys
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
 from typing import TYPE_CHECKING, Any
@@ -171,8 +174,8 @@ def plugins() -> tuple[dict[str, Algorithm], dict[str, str]]:
             broken[point.name] = f"{where} clashes with the built-in algorithm '{point.name}'"
             continue
         try:
-            algorithm = point.load()
-        except Exception as exc:  # noqa: BLE001 - any failure of someone else's import
+            algorithm = _load_quietly(point)
+        except (Exception, SystemExit) as exc:  # noqa: BLE001 - someone else's import
             first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
             broken[point.name] = f"{where} fails to load: {type(exc).__name__}: {first}"
             continue
@@ -181,6 +184,19 @@ def plugins() -> tuple[dict[str, Algorithm], dict[str, str]]:
             continue
         found[point.name] = Algorithm(**{**algorithm.__dict__, "source": package})
     return found, broken
+
+
+def _load_quietly(point: Any) -> Any:
+    """``point.load()`` as a library import should run: with no command-line arguments to
+    parse (dldsctl's are not the plugin's) and its prints kept off dldsctl's output. A
+    ``sys.exit`` at import is a SystemExit, which the caller contains with the rest."""
+    saved = sys.argv
+    sys.argv = saved[:1]
+    try:
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+            return point.load()
+    finally:
+        sys.argv = saved
 
 
 def algorithms() -> dict[str, Algorithm]:
