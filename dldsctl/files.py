@@ -48,6 +48,16 @@ def refuse_link(path: Path) -> Path:
     return path
 
 
+def refuse_non_folder(path: Path) -> Path:
+    """``path``, a folder dldsctl writes into: LinkError where it is a link, NotPlainFileError
+    where a file, a FIFO or a device stands in its place (nothing is made yet where it is
+    absent)."""
+    refuse_link(path)
+    if os.path.lexists(path) and not path.is_dir():
+        raise NotPlainFileError(f"{path}: not a folder, where dldsctl writes one")
+    return path
+
+
 def write_atomic(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` through a temporary file in the same folder, fsync and a
     rename; the temporary file is removed when a write fails (the old file is kept). A link at

@@ -26,12 +26,13 @@ from dldsctl.errors import UsageError
 
 def figures_folder(results: Path, out: Path | None) -> Path:
     """Where a figure command writes: ``--out``, or the store's figures/ folder, which may not
-    be a link (nothing is written outside the store through one)."""
+    be a link (nothing is written outside the store through one) nor anything but a folder,
+    checked before the figure's work."""
     if out is not None:
         return out
-    from dldsctl.files import refuse_link
+    from dldsctl.files import refuse_non_folder
 
-    return refuse_link(results / "figures")
+    return refuse_non_folder(results / "figures")
 
 
 def _figure(fig: str, profile: str | None, spec: Path | None, results: Path) -> Any:

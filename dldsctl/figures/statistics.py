@@ -23,6 +23,7 @@ import pandas as pd
 
 from dldsctl.errors import UsageError
 from dldsctl.figures import aggregate as res
+from dldsctl.figures import estimators
 from dldsctl.runs import store
 
 #: Iterations whose training success rates make a run's final training success (150 episodes
@@ -146,16 +147,12 @@ def interval(score_dict: dict[str, np.ndarray], func, seed: int = 0) -> dict[str
 
 def per_task(scores: ScoreSet, measure: str) -> list[dict]:
     """Per task and variant: mean and IQM of the final scores with 95% bootstrap CIs."""
-    from rliable import metrics
-
     rows = []
     for j, task in enumerate(scores.tasks):
         single = {v: m[:, j : j + 1] for v, m in scores.scores[measure].items()}
         if not single:
             continue
-        both = interval(
-            single, lambda x: np.array([metrics.aggregate_mean(x), metrics.aggregate_iqm(x)])
-        )
+        both = interval(single, lambda x: np.array([estimators.mean(x), estimators.iqm(x)]))
         for v, (point, ci) in both.items():
             rows.append(_row("task", measure, task, v, "mean", (point[:1], ci[:, :1])))
             rows.append(_row("task", measure, task, v, "iqm", (point[1:], ci[:, 1:])))
@@ -164,14 +161,12 @@ def per_task(scores: ScoreSet, measure: str) -> list[dict]:
 
 def across_tasks(scores: ScoreSet, measure: str) -> list[dict]:
     """Per variant over all tasks: the aggregate IQM and optimality gap with 95% CIs."""
-    from rliable import metrics
-
     found = scores.scores[measure]
     if not found:
         return []
     both = interval(
         found,
-        lambda x: np.array([metrics.aggregate_iqm(x), metrics.aggregate_optimality_gap(x)]),
+        lambda x: np.array([estimators.iqm(x), estimators.optimality_gap(x)]),
     )
     rows = []
     for v, (point, ci) in both.items():
@@ -182,15 +177,13 @@ def across_tasks(scores: ScoreSet, measure: str) -> list[dict]:
 
 def improvement(scores: ScoreSet, measure: str, reference: str) -> list[dict]:
     """P(reference > baseline) over tasks with 95% CIs, for every other variant."""
-    from rliable import metrics
-
     found = scores.scores[measure]
     if reference not in found:
         return []
     pairs = {v: (found[reference], found[v]) for v in found if v != reference}
     if not pairs:
         return []
-    est = interval(pairs, metrics.probability_of_improvement)
+    est = interval(pairs, estimators.probability_of_improvement)
     return [_row("improvement", measure, "all", v, f"P({reference} > it)", est[v]) for v in pairs]
 
 
@@ -214,7 +207,12 @@ def profiles(scores: ScoreSet, measure: str) -> tuple[dict, dict]:
     from rliable import library as rly
 
     with global_numpy_seed(0):
-        return rly.create_performance_profile(scores.scores[measure], TAUS, reps=REPS)
+        return rly.create_performance_profile(
+            scores.scores[measure],
+            TAUS,
+            custom_profile_func=estimators.score_distribution,
+            reps=REPS,
+        )
 
 
 def load_cells(runs, variants_of) -> dict[tuple[str, str], list[dict[str, float]]]:

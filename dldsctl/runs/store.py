@@ -23,6 +23,7 @@ from dldsctl.files import (
     append_synced,
     read_plain,
     refuse_link,
+    refuse_non_folder,
     write_atomic,
 )
 from dldsctl.runs.config import inert_keys, with_added_keys
@@ -285,9 +286,10 @@ RUN_DEPTH = 4
 
 def refuse_linked_run(directory: Path) -> None:
     """LinkError where the run directory or a folder of the store above it (up to the root,
-    which may be a link) is a symbolic link, or where a file of the run is one."""
-    for folder in [directory, *list(directory.parents)[: RUN_DEPTH - 1]]:
-        refuse_link(folder)
+    which may be a link) is a symbolic link, or where a file of the run is one; UsageError
+    where a file, a FIFO or a device stands in one of those folders' places."""
+    for folder in [*list(directory.parents)[: RUN_DEPTH - 1][::-1], directory]:
+        refuse_non_folder(folder)
     if directory.is_dir():
         for name in RunDirectory.WRITTEN:
             refuse_link(directory / name)
