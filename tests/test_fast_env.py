@@ -145,3 +145,7 @@ def test_bench_measures_every_task_in_turns_and_shows_the_medians():
     ]
     for row in env_rows:  # stock, fast and physics rates and their ratios (no timing asserted)
         assert all(float(c) > 0 for c in row.split("│")[2:7])
+    for row in train_rows:  # the physics is faster than stock, so train / physics is smaller
+        cells = [c.strip() for c in row.split("│")]
+        stock_ratio, physics_ratio = float(cells[5]), float(cells[7])
+        assert 0 < physics_ratio < stock_ratio, row

@@ -272,6 +272,20 @@ def test_a_dry_run_says_what_the_missing_runs_cost(tmp_path):
     assert "about 0 min 24 s with --jobs 2" in r.output  # 13 + 11 on one worker, 13 on the other
 
 
+def test_a_dry_run_of_long_eager_runs_advises_the_compiled_step(tmp_path):
+    """paper (eager, 200 iterations a run) is told of compile=true; paper-setting, compiled
+    already, and lite, whose runs are too short for the compile to pay, are not."""
+    for profile, advised in (("paper", True), ("paper-setting", False), ("lite", False)):
+        args = ["reproduce", "fig5", "--profile", profile, "--dry-run", "--results", str(tmp_path)]
+        r = runner.invoke(app, args, terminal_width=250)
+        assert r.exit_code == 0, r.output
+        assert ("--set compile=true" in r.output) is advised, (profile, r.output)
+    r = runner.invoke(
+        app, ["reproduce", "fig5", "--profile", "paper", "--dry-run", "--results", str(tmp_path)]
+    )
+    assert "20 of these runs are eager and 25 iterations or longer" in " ".join(r.output.split())
+
+
 @pytest.mark.slow
 def test_table_aggregate_gives_rliables_numbers_computed_here_independently(tmp_path):
     """4 seeds × 2 tasks × 2 variants with known scores; every point estimate is recomputed

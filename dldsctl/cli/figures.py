@@ -97,11 +97,14 @@ def reproduce(
         for (cfg, d), state in zip(runs, states, strict=True):
             table.add_row(cfg["task"], cfg["variant"], str(cfg["seed"]), state, str(d))
         console.print(table)
-        from dldsctl.runs.estimate import cost, describe
+        from dldsctl.runs.estimate import compile_advice, cost, describe
         from dldsctl.runs.planning import parallel_runs
 
         left = sum(state not in ("done", "running") for state in states)
         console.print(describe(cost(runs, results, parallel_runs(jobs, left))))
+        todo = [cfg for (cfg, _), state in zip(runs, states, strict=True) if state != "done"]
+        if advice := compile_advice(todo):
+            console.print(advice)
         return
     from dldsctl.figures.recipes import draw
     from dldsctl.runs.display import summary_table

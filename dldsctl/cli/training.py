@@ -183,8 +183,9 @@ def bench(
 
     First the random-action rates of one env batch: stock Metaworld (the anchor), the fast env
     step (--set env=fast, the default; the same numbers) and MuJoCo's physics alone (the limit).
-    Then, per algorithm, training env-steps/s and its ratio to the stock rate: overall and
-    without the first iteration (which holds torch.compile's one-off compile under --set
+    Then, per algorithm, training env-steps/s and its ratio to the stock rate and to the
+    physics-only rate (1 would be training at the simulator's own speed): overall and without
+    the first iteration (which holds torch.compile's one-off compile under --set
     compile=true), and where the training time goes. With several tasks and --repeat N every
     task is measured once per round, N rounds, and each column is the median of the N (a
     single measurement moves by up to ~20% on a shared machine; the ratios move less).
@@ -222,21 +223,28 @@ def bench(
         )
     console.print(envs)
     table = Table(title=f"training (one process, 1 thread){rounds}")
-    for col in ("task", "algo", "env step", "train steps/s", "train / stock"):
+    for col in ("task", "algo", "env step", "train steps/s", "train / stock", "after 1st"):
         table.add_column(col)
-    for col in ("after 1st iteration", "env", "inference", "update", "other"):
+    for col in ("train / physics", "after 1st", "env", "inference", "update", "other"):
         table.add_column(col)
     for name, measured in found.items():
         for a, cfg in zip(names, plans[name], strict=True):
-            rate, ratio, later, shares = measured.training_row(a)
+            row = measured.training_row(a)
             table.add_row(
                 name,
                 a,
                 cfg["env"],
-                f"{rate:.0f}",
-                f"{ratio:.2f}",
-                f"{later:.2f}" if later is not None else "-",
-                *(f"{100 * x:.0f}%" for x in shares),
+                f"{row.steps_per_s:.0f}",
+                *(
+                    f"{x:.2f}" if x is not None else "-"
+                    for x in (
+                        row.stock_ratio,
+                        row.later_stock_ratio,
+                        row.physics_ratio,
+                        row.later_physics_ratio,
+                    )
+                ),
+                *(f"{100 * x:.0f}%" for x in row.shares),
             )
     console.print(table)
     if extract_demo is not None:

@@ -117,6 +117,30 @@ def cost(runs: list[tuple[dict[str, Any], Path]], results: Path, jobs: int) -> C
     )
 
 
+#: Iterations from which the compiled update pays for its one-off compile on a cold cache
+#: (docs/performance.md: ~25 iterations cold, ~5 warm).
+COMPILE_PAYS_AFTER = 25
+
+
+def compile_advice(cfgs: list[dict[str, Any]]) -> str:
+    """One line where eager runs still to do are long enough for ``compile=true`` to pay for
+    its compile (a k-step policy's update about four times as fast); "" otherwise."""
+    from dldsctl.training.settings import Schedule
+
+    long_eager = [
+        c for c in cfgs if not c["compile"] and Schedule.of(c).iterations >= COMPILE_PAYS_AFTER
+    ]
+    if not long_eager:
+        return ""
+    return (
+        f"{len(long_eager)} of these runs are eager and {COMPILE_PAYS_AFTER} iterations or "
+        "longer: --set compile=true (a C++ compiler needed) makes a k-step policy's update "
+        "about 4 times as fast once compiled, which pays for the compile after ~5 iterations "
+        "(~25 on a cold cache); a variant of its own (other float rounding), so a profile "
+        "sets it in its overrides for all its runs, as paper-setting does (docs/performance.md)"
+    )
+
+
 def describe(c: Cost) -> str:
     """One line: what is left and how long it takes."""
     if not c.runs:

@@ -42,10 +42,26 @@ class BenchResult:
     other_s: float
     later_steps_per_s: float | None  # training env-steps/s after the first iteration (which
     # holds the one-off compile when ``compile`` is on)
+    physics_steps_per_s: float | None = None  # MuJoCo's physics alone on the same batch: the
+    # limit that training approaches (``physics_ratio``)
 
     @property
     def ratio(self) -> float:
         return self.train_steps_per_s / self.raw_steps_per_s
+
+    @property
+    def physics_ratio(self) -> float | None:
+        """Training env-steps/s over the physics-only rate (1 would be training at the
+        simulator's own speed), overall and, where there is one, after the first iteration."""
+        if self.physics_steps_per_s is None:
+            return None
+        return self.train_steps_per_s / self.physics_steps_per_s
+
+    @property
+    def later_physics_ratio(self) -> float | None:
+        if self.physics_steps_per_s is None or self.later_steps_per_s is None:
+            return None
+        return self.later_steps_per_s / self.physics_steps_per_s
 
     @property
     def shares(self) -> tuple[float, float, float, float]:
@@ -114,9 +130,12 @@ def env_rates(task: str, num_envs: int, seed: int, steps: int, episode_length: i
     return EnvRates(**{name: done / s for name, s in seconds.items()})
 
 
-def bench(cfg: dict[str, Any], steps: int, stock_rate: float) -> BenchResult:
+def bench(
+    cfg: dict[str, Any], steps: int, stock_rate: float, physics_rate: float | None = None
+) -> BenchResult:
     """Measure the training throughput of ``cfg`` (evaluation off) over ``steps`` steps, overall
-    and after the first iteration, against the stock random-action rate ``stock_rate``."""
+    and after the first iteration, against the stock random-action rate ``stock_rate`` and the
+    physics-only rate ``physics_rate``."""
     torch.set_num_threads(1)
     cfg = {**cfg, "eval_every": 0, "total_steps": steps}
     sched = Schedule.of(cfg)
@@ -145,6 +164,7 @@ def bench(cfg: dict[str, Any], steps: int, stock_rate: float) -> BenchResult:
         update_s=upd_s,
         other_s=total - env_s - inf_s - upd_s,
         later_steps_per_s=later / (start + total - first) if later else None,
+        physics_steps_per_s=physics_rate,
     )
 
 
@@ -168,22 +188,40 @@ class TaskBench:
             _median(r.physics / r.fast for r in self.rates),
         )
 
-    def training_row(self, algo: str) -> tuple[float, float, float | None, tuple[float, ...]]:
-        """Medians of training steps/s, train / stock, train / stock after the first iteration
-        and the shares of env, inference, update and the rest."""
+    def training_row(self, algo: str) -> TrainingRow:
+        """The medians over the repeats of one algorithm's training measurements."""
         results = self.training[algo]
-        later = [r.later_ratio for r in results if r.later_ratio is not None]
         shares = [r.shares for r in results]
-        return (
+        return TrainingRow(
             _median(r.train_steps_per_s for r in results),
             _median(r.ratio for r in results),
-            _median(later) if later else None,
+            _median_or_none(r.later_ratio for r in results),
+            _median_or_none(r.physics_ratio for r in results),
+            _median_or_none(r.later_physics_ratio for r in results),
             tuple(_median(s[i] for s in shares) for i in range(4)),
         )
 
 
+@dataclass(frozen=True)
+class TrainingRow:
+    """Medians of training steps/s, train / stock (overall and after the first iteration),
+    train / physics (the same two) and the shares of env, inference, update and the rest."""
+
+    steps_per_s: float
+    stock_ratio: float
+    later_stock_ratio: float | None
+    physics_ratio: float | None
+    later_physics_ratio: float | None
+    shares: tuple[float, ...]
+
+
 def _median(values: Iterable[float]) -> float:
     return float(statistics.median(list(values)))
+
+
+def _median_or_none(values: Iterable[float | None]) -> float | None:
+    known = [v for v in values if v is not None]
+    return _median(known) if known else None
 
 
 def measure_tasks(
@@ -206,6 +244,6 @@ def measure_tasks(
             for cfg in cfgs:
                 step_done(f"{task}: training {cfg['algo']}")
                 found[task].training.setdefault(cfg["algo"], []).append(
-                    bench(cfg, steps, rates.stock)
+                    bench(cfg, steps, rates.stock, rates.physics)
                 )
     return found
