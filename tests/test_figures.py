@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from helpers import metrics_row
+from helpers import metrics_row, one_run_spec
 from PIL import Image
 from typer.testing import CliRunner
 
@@ -412,3 +412,18 @@ def test_plot_and_status_work_from_outside_the_checkout(tmp_path, monkeypatch):
     spec.write_text(SPEC.read_text().replace("fig2:", "myfig:", 1))
     r = runner.invoke(app, ["list", "figures", "--spec", str(spec)])
     assert r.exit_code == 0 and "myfig:" in r.output and "fig2:" not in r.output
+
+
+def test_a_users_spec_needs_no_lite_profile_when_the_profile_is_given(tmp_path):
+    """A spec of one profile `p` whose figure names none: `--profile p` is enough; without it
+    the one line says to give --profile."""
+    path = one_run_spec(tmp_path / "mine.yaml", "ppo", "p", 1000)
+    spec = yaml.safe_load(path.read_text())
+    del spec["figures"]["one"]["profile"]
+    path.write_text(yaml.safe_dump(spec))
+    where = ["--spec", str(path), "--results", str(tmp_path / "r")]
+    given = runner.invoke(app, ["status", "one", "--profile", "p", *where], terminal_width=250)
+    assert given.exit_code == 0, given.output
+    assert "missing" in given.output
+    bare = runner.invoke(app, ["status", "one", *where])
+    assert bare.exit_code == 2 and "give --profile (one of p)" in bare.output

@@ -218,13 +218,20 @@ def resolve_figure(
         raise UsageError(f"{where}: no figure '{name}'{closest(name, list(figures))}")
     fw = f"{where}: {name}"
     fig = _expect(fw, figures[name], dict, "a mapping")
-    own_profile = _expect(f"{fw}.profile", fig.get("profile", DEFAULT_PROFILE), str, "a string")
-    if own_profile not in profiles:
-        raise SpecError(
-            f"{fw}.profile: no profile '{own_profile}'{closest(own_profile, list(profiles))}"
-        )
+    declared = fig.get("profile")
+    if declared is not None:
+        _expect(f"{fw}.profile", declared, str, "a string")
+        if declared not in profiles:
+            raise SpecError(
+                f"{fw}.profile: no profile '{declared}'{closest(declared, list(profiles))}"
+            )
     if profile is None:
-        profile = own_profile
+        profile = declared if declared is not None else DEFAULT_PROFILE
+        if profile not in profiles:  # the default, lite, which this file need not have
+            raise UsageError(
+                f"{where}: {name} names no profile and there is no '{profile}' profile; give "
+                f"--profile (one of {', '.join(profiles)})"
+            )
     if profile not in profiles:
         raise UsageError(f"{where}: no profile '{profile}'{closest(profile, list(profiles))}")
     try:
