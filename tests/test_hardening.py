@@ -93,6 +93,8 @@ def test_a_malicious_checkpoint_is_refused_by_every_command_and_runs_nothing(fin
 @pytest.mark.slow
 def test_an_old_numpy_checkpoint_converts_once_to_the_same_numbers(finished, tmp_path):
     run = copy_run(finished, tmp_path)
+    before = dldsctl("evaluate", str(run), "--episodes", "1")
+    assert before.returncode == 0, before.stderr
     new = torch.load(run / "checkpoint.pt", weights_only=True)
     old = {
         **new,
@@ -107,7 +109,10 @@ def test_an_old_numpy_checkpoint_converts_once_to_the_same_numbers(finished, tmp
         assert torch.equal(again["norm"][key], new["norm"][key])
     assert again["norm"]["count"] == new["norm"]["count"]
     assert all(torch.equal(again["policy"][k], v) for k, v in new["policy"].items())
-    assert dldsctl("evaluate", str(run), "--episodes", "1").returncode == 0
+    after = dldsctl("evaluate", str(run), "--episodes", "1")
+    assert after.returncode == 0, after.stderr
+    score = [line for line in before.stdout.splitlines() if "success" in line]
+    assert score and score == [line for line in after.stdout.splitlines() if "success" in line]
 
 
 # -- 2 ---------------------------------------------------------------------------------------

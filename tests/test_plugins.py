@@ -68,6 +68,13 @@ def test_the_example_plugin_trains_resumes_and_reruns(plugin_path, tmp_path):
     assert evaluated.returncode == 0 and "success" in evaluated.stdout, evaluated.stderr
     exported = cli(plugin_path, "export", str(directory), "--out", str(tmp_path / "p.pt"))
     assert exported.returncode == 0, exported.stderr
+    import torch  # the exported policy runs without the plugin or dldsctl
+
+    module = torch.jit.load(str(tmp_path / "p.pt"))
+    obs = torch.zeros(3, 39, dtype=torch.float64)
+    obs[:, :3] = torch.tensor([0.0, 0.6, 0.2], dtype=torch.float64)
+    actions = module(obs, torch.zeros(3))
+    assert actions.shape == (3, int(module.rollout), 4) and bool(torch.isfinite(actions).all())
 
 
 @pytest.mark.slow
@@ -115,3 +122,5 @@ def test_a_broken_plugin_is_one_line_when_asked_for_and_harmless_otherwise(plugi
     assert "clashes with the built-in algorithm 'ppo'" in listed.stderr
     keys = cli(plugin_path, "list", "keys")
     assert keys.returncode == 0, keys.stderr
+    assert "gain_scale" in keys.stdout and "learning_rate" in keys.stdout  # the broken ones
+    # take nothing from the working plugin's keys or the built-in ones
