@@ -375,6 +375,16 @@ def test_table_aggregate_gives_rliables_numbers_computed_here_independently(tmp_
         row = rows[(measure, "dLDS", "P(PPO > it)")]
         expected = p_improve(scores("ppo", measure), scores("dlds", measure))
         assert float(row["value"]) == pytest.approx(expected, abs=1e-9)
+    # --reps: fewer resamples, the same point estimates, other intervals; only with --aggregate
+    full = {k: (v["value"], v["low"]) for k, v in rows.items()}
+    quick = runner.invoke(app, [*args, "--reps", "100"])
+    assert quick.exit_code == 0 and "(100 resamples)" in quick.output, quick.output
+    with open(tmp_path / "figures" / "fig2-lite-aggregate.csv") as f:
+        fewer = {(x["measure"], x["variant"], x["statistic"]): x for x in csv.DictReader(f)}
+    assert {k: v["value"] for k, v in fewer.items()} == {k: v[0] for k, v in full.items()}
+    assert {k: v["low"] for k, v in fewer.items()} != {k: v[1] for k, v in full.items()}
+    alone = runner.invoke(app, ["table", "fig2", "--reps", "100", *args[3:]])
+    assert alone.exit_code == 2 and "add --aggregate" in alone.output
 
 
 def test_a_task_still_being_run_is_left_out_of_the_aggregate_not_shrinking_the_others():

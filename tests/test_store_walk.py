@@ -142,7 +142,7 @@ def test_every_command_over_every_store_path(finished, tmp_path, where, name, fo
         ["status", "one", *where_args],
         ["show", str(run)],
         ["table", "one", *where_args],
-        ["table", "one", "--aggregate", *where_args],
+        ["table", "one", "--aggregate", "--reps", "100", *where_args],
         ["plot", "one", *where_args],
         ["compare", "p/reach-v3/*", "--results", str(store)],
         ["evaluate", str(run), "--episodes", "1"],

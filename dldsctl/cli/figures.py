@@ -227,6 +227,15 @@ def table_(
             "final training success and last evaluation both."
         ),
     ] = False,
+    reps: Annotated[
+        int | None,
+        typer.Option(
+            min=100,
+            max=100_000,
+            help="Bootstrap resamples of each --aggregate interval \\[default: 2000; rliable "
+            "suggests 50,000 for a paper's final numbers, fewer give a quick look].",
+        ),
+    ] = None,
 ) -> None:
     """Final success rate per task and variant (mean, IQM, 95% bootstrap CIs) as Markdown + CSV.
 
@@ -236,9 +245,13 @@ def table_(
     figure = _figure(fig, profile, spec, results)  # before matplotlib and pandas load
     from dldsctl.figures.recipes import tabulate, tabulate_aggregate
 
-    made = (tabulate_aggregate if aggregate else tabulate)(
-        figure, figure.profile, results, figures_folder(results, out)
-    )
+    if reps is not None and not aggregate:
+        raise UsageError("--reps sets the resamples of --aggregate's intervals; add --aggregate")
+    folder = figures_folder(results, out)
+    if aggregate:
+        made = tabulate_aggregate(figure, figure.profile, results, folder, reps)
+    else:
+        made = tabulate(figure, figure.profile, results, folder)
     console.print(made.text, markup=False, highlight=False)
     warn(made.warnings)
     for path in made.paths:

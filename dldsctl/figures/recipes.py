@@ -312,12 +312,16 @@ def _cell(row: dict | None) -> str:
     return "–" if row is None else f"{row['value']:.2f} [{row['low']:.2f}, {row['high']:.2f}]"
 
 
-def tabulate_aggregate(figure: Figure, profile: str, results: Path, out: Path) -> Tabulation:
+def tabulate_aggregate(
+    figure: Figure, profile: str, results: Path, out: Path, reps: int | None = None
+) -> Tabulation:
     """rliable's statistics of a figure (``figures/statistics.py``) as Markdown and CSV
     (``<fig>-<profile>-aggregate.md/.csv``) and its performance profiles
-    (``<fig>-<profile>-profile.png/.pdf/.csv``). UsageError without finished runs."""
+    (``<fig>-<profile>-profile.png/.pdf/.csv``), each interval of ``reps`` bootstrap
+    resamples (default ``statistics.REPS``). UsageError without finished runs."""
     from dldsctl.figures import statistics as st
 
+    reps = reps or st.REPS
     everything = runs_of(figure, results)
     labels = [v.label for v in figure.variants]
     reasons = {r.directory: r.unusable() for r in everything}
@@ -335,14 +339,14 @@ def tabulate_aggregate(figure: Figure, profile: str, results: Path, out: Path) -
     reference = _reference(figure)
     rows: list[dict] = []
     for measure in st.MEASURES:
-        rows += st.per_task(scores, measure) + st.across_tasks(scores, measure)
+        rows += st.per_task(scores, measure, reps) + st.across_tasks(scores, measure, reps)
         if reference is not None:
-            rows += st.improvement(scores, measure, reference)
+            rows += st.improvement(scores, measure, reference, reps)
     find = {(r["kind"], r["measure"], r["task"], r["variant"], r["statistic"]): r for r in rows}
     names = {"train": "train", "eval": "eval", "return": "norm. return"}
     lines = [
         f"{figure.name} ({profile}): final scores, rliable, 95% stratified-bootstrap CIs "
-        f"({st.REPS} resamples), {len(scores.tasks)} task(s) × {scores.runs} run(s)",
+        f"({reps} resamples), {len(scores.tasks)} task(s) × {scores.runs} run(s)",
         "",
         f"train: mean training success of the last {st.TRAIN_TAIL} iterations (the paper's "
         "fig. 2); eval: the last deterministic evaluation; norm. return: the average "
@@ -409,7 +413,7 @@ def tabulate_aggregate(figure: Figure, profile: str, results: Path, out: Path) -
         w.writerows(rows)
     profile_stem = folder / f"{figure.name}-{profile}-profile"
     plots, profile_rows = st.write_profile_plot(
-        scores, profile_stem, f"{figure.title}: performance profiles ({profile})"
+        scores, profile_stem, f"{figure.title}: performance profiles ({profile})", reps
     )
     profile_csv = profile_stem.with_suffix(".csv")
     with _atomic_csv(profile_csv) as f:

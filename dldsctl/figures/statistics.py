@@ -136,30 +136,35 @@ def global_numpy_seed(seed: int) -> Iterator[None]:
         np.random.set_state(state)
 
 
-def interval(score_dict: dict[str, np.ndarray], func, seed: int = 0) -> dict[str, tuple]:
-    """rliable's point estimate and 95% stratified-bootstrap interval of ``func`` per key."""
+def interval(
+    score_dict: dict[str, np.ndarray], func, seed: int = 0, reps: int = REPS
+) -> dict[str, tuple]:
+    """rliable's point estimate and 95% stratified-bootstrap interval (``reps`` resamples) of
+    ``func`` per key."""
     from rliable import library as rly
 
     with global_numpy_seed(seed):
-        points, cis = rly.get_interval_estimates(score_dict, func, reps=REPS)
+        points, cis = rly.get_interval_estimates(score_dict, func, reps=reps)
     return {k: (np.atleast_1d(points[k]), cis[k]) for k in score_dict}
 
 
-def per_task(scores: ScoreSet, measure: str) -> list[dict]:
+def per_task(scores: ScoreSet, measure: str, reps: int = REPS) -> list[dict]:
     """Per task and variant: mean and IQM of the final scores with 95% bootstrap CIs."""
     rows = []
     for j, task in enumerate(scores.tasks):
         single = {v: m[:, j : j + 1] for v, m in scores.scores[measure].items()}
         if not single:
             continue
-        both = interval(single, lambda x: np.array([estimators.mean(x), estimators.iqm(x)]))
+        both = interval(
+            single, lambda x: np.array([estimators.mean(x), estimators.iqm(x)]), reps=reps
+        )
         for v, (point, ci) in both.items():
             rows.append(_row("task", measure, task, v, "mean", (point[:1], ci[:, :1])))
             rows.append(_row("task", measure, task, v, "iqm", (point[1:], ci[:, 1:])))
     return rows
 
 
-def across_tasks(scores: ScoreSet, measure: str) -> list[dict]:
+def across_tasks(scores: ScoreSet, measure: str, reps: int = REPS) -> list[dict]:
     """Per variant over all tasks: the aggregate IQM and optimality gap with 95% CIs."""
     found = scores.scores[measure]
     if not found:
@@ -167,6 +172,7 @@ def across_tasks(scores: ScoreSet, measure: str) -> list[dict]:
     both = interval(
         found,
         lambda x: np.array([estimators.iqm(x), estimators.optimality_gap(x)]),
+        reps=reps,
     )
     rows = []
     for v, (point, ci) in both.items():
@@ -175,7 +181,7 @@ def across_tasks(scores: ScoreSet, measure: str) -> list[dict]:
     return rows
 
 
-def improvement(scores: ScoreSet, measure: str, reference: str) -> list[dict]:
+def improvement(scores: ScoreSet, measure: str, reference: str, reps: int = REPS) -> list[dict]:
     """P(reference > baseline) over tasks with 95% CIs, for every other variant."""
     found = scores.scores[measure]
     if reference not in found:
@@ -183,7 +189,7 @@ def improvement(scores: ScoreSet, measure: str, reference: str) -> list[dict]:
     pairs = {v: (found[reference], found[v]) for v in found if v != reference}
     if not pairs:
         return []
-    est = interval(pairs, estimators.probability_of_improvement)
+    est = interval(pairs, estimators.probability_of_improvement, reps=reps)
     return [_row("improvement", measure, "all", v, f"P({reference} > it)", est[v]) for v in pairs]
 
 
@@ -201,7 +207,7 @@ def _row(kind: str, measure: str, task: str, variant: str, statistic: str, estim
     }
 
 
-def profiles(scores: ScoreSet, measure: str) -> tuple[dict, dict]:
+def profiles(scores: ScoreSet, measure: str, reps: int = REPS) -> tuple[dict, dict]:
     """rliable's performance profiles (fraction of runs with final score > τ, τ in ``TAUS``)
     with 95% CIs (``global_numpy_seed``)."""
     from rliable import library as rly
@@ -211,7 +217,7 @@ def profiles(scores: ScoreSet, measure: str) -> tuple[dict, dict]:
             scores.scores[measure],
             TAUS,
             custom_profile_func=estimators.score_distribution,
-            reps=REPS,
+            reps=reps,
         )
 
 
@@ -226,7 +232,9 @@ def load_cells(runs, variants_of) -> dict[tuple[str, str], list[dict[str, float]
     return cells
 
 
-def write_profile_plot(scores: ScoreSet, stem: Path, title: str) -> tuple[list[Path], list[list]]:
+def write_profile_plot(
+    scores: ScoreSet, stem: Path, title: str, reps: int = REPS
+) -> tuple[list[Path], list[list]]:
     """The performance profiles of both measures side by side (PNG, PDF); returns the paths and
     the CSV rows (measure, variant, tau, fraction, low, high)."""
     import matplotlib
@@ -243,7 +251,7 @@ def write_profile_plot(scores: ScoreSet, stem: Path, title: str) -> tuple[list[P
         if not scores.scores[measure]:
             ax.set_title(f"{measure}: no runs")
             continue
-        points, cis = profiles(scores, measure)
+        points, cis = profiles(scores, measure, reps)
         for i, v in enumerate(scores.variants):
             if v not in points:
                 continue
