@@ -299,9 +299,11 @@ def test_table_aggregate_gives_rliables_numbers_computed_here_independently(tmp_
             for seed in range(4):
                 s = list(np.round(rng.uniform(0, 1, 4) * 50) / 50)  # of 50 episodes each
                 curves[(algo, task, seed)] = s
-                write_run(tmp_path, algo, task, seed, s)
+                # one goal variation: the expert's reference return is one episode, not 50
+                write_run(tmp_path, algo, task, seed, s, overrides={"goals": "fixed"})
     spec = yaml.safe_load(SPEC.read_text())
     spec["profiles"]["lite"]["seeds"] = 4
+    spec["profiles"]["lite"]["overrides"] = {"goals": "fixed"}
     spec["figures"]["fig2"]["profiles"] = {"lite": {"tasks": tasks}}
     spec["figures"]["fig2"]["variants"] = [
         {"algo": "ppo", "label": "PPO"},

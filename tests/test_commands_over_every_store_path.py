@@ -4,7 +4,11 @@ reads or writes the store. Each command ends within seconds with its work or one
 nothing outside the store and loses nothing inside it.
 
 The commands run in this process (the CLI's app, as a user's shell would run it, less the
-interpreter's start-up), so that the 48 cases × 9 commands fit the test budget.
+interpreter's start-up), so that the 48 cases fit the test budget. The four commands that draw
+figures or run episodes (`table --aggregate`, `plot`, `compare`, `evaluate`) are left out where
+the replaced path is one that none of them reads (error.log, demos.npz, tensorboard/, the
+seed's lock): there they would redo the unchanged store's work, and the five others still walk
+those paths.
 """
 
 from __future__ import annotations
@@ -36,6 +40,14 @@ RUN_PATHS = (
     ("tensorboard", True),
 )
 STORE_PATHS = (("figures", True), ("references", True))
+#: The run's paths that no figure-drawing or evaluating command reads.
+UNREAD_BY_FIGURES = {"error.log", "demos.npz", "tensorboard", ".seed-0.lock"}
+
+
+def _draws_or_evaluates(args: list[str]) -> bool:
+    return args[0] in ("plot", "compare", "evaluate") or "--aggregate" in args
+
+
 #: A command must end within this many seconds (a hang on a FIFO would not).
 LIMIT_S = 60
 
@@ -150,6 +162,8 @@ def test_every_command_over_every_store_path(finished, tmp_path, where, name, fo
         ["run", "--algo", "ppo", "--task", "reach", "--steps", "1000", *TINY,
          "--experiment", "p", "--results", str(store)],
     ]  # fmt: skip
+    if where == "run" and name in UNREAD_BY_FIGURES:
+        commands = [c for c in commands if not _draws_or_evaluates(c)]
     runner = CliRunner()
     for args in commands:
         with _within(LIMIT_S):
