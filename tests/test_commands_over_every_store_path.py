@@ -26,7 +26,7 @@ from typer.testing import CliRunner
 
 from dldsctl.cli import app
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.probe]
 
 #: What may stand in a run's folder, and the store-level folders: (name, a folder?).
 RUN_PATHS = (

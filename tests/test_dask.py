@@ -280,6 +280,7 @@ def test_a_local_and_a_dask_run_of_one_config_started_together(scheduler, tmp_pa
 
 
 @pytest.mark.slow
+@pytest.mark.probe
 def test_a_scheduler_lost_mid_run_is_a_failure_not_a_ctrl_c(tmp_path):
     """The scheduler killed while a run is on a worker: the run is reported failed (exit 1,
     the reason in its row and its error.log), not "stopped by Ctrl-C" with exit 0."""
