@@ -13,7 +13,7 @@ from helpers import TINY, dldsctl, metrics_without_clock, one_run_spec
 
 from dldsctl.runs import store
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.probe]
 TINY_STEPS = ["--steps", "1000", *TINY]  # two iterations of 500 env steps
 
 
