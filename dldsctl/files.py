@@ -63,18 +63,29 @@ def write_atomic(path: Path, data: bytes) -> None:
     rename; the temporary file is removed when a write fails (the old file is kept). A link at
     ``path`` is refused (LinkError); the temporary file is created anew, never through a link."""
     refuse_link(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.unlink(missing_ok=True)
+    tmp = _temporary(path)
     try:
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o644)
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
+        _write_synced(tmp, data)
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def _temporary(path: Path) -> Path:
+    """The temporary name beside ``path`` that a write goes through (a stale one removed)."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.unlink(missing_ok=True)
+    return tmp
+
+
+def _write_synced(tmp: Path, data: bytes) -> None:
+    """Create ``tmp`` anew (never through a link), write ``data`` and fsync it."""
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o644)
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
 
 
 def write_set(files: dict[Path, bytes]) -> None:
@@ -86,21 +97,14 @@ def write_set(files: dict[Path, bytes]) -> None:
         refuse_link(path)
         if path.is_dir():
             raise UsageError(f"{path}: a folder stands where dldsctl writes this file")
-    written: list[Path] = []
+    temporaries = {path: _temporary(path) for path in files}
     try:
         for path, data in files.items():
-            tmp = path.with_name(f".{path.name}.tmp")
-            tmp.unlink(missing_ok=True)
-            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o644)
-            written.append(tmp)
-            with os.fdopen(fd, "wb") as f:
-                f.write(data)
-                f.flush()
-                os.fsync(f.fileno())
-        for path in files:
-            os.replace(path.with_name(f".{path.name}.tmp"), path)
+            _write_synced(temporaries[path], data)
+        for path, tmp in temporaries.items():
+            os.replace(tmp, path)
     finally:
-        for tmp in written:
+        for tmp in temporaries.values():
             tmp.unlink(missing_ok=True)
 
 
