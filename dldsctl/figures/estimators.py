@@ -23,10 +23,10 @@ import numpy as np
 def iqm(scores: np.ndarray) -> float:
     """The interquartile mean of all scores (rliable's ``aggregate_iqm``)."""
     a = np.asarray(scores).ravel()
-    if a.size == 0 or np.isnan(a).any():  # SciPy's own NaN and empty handling
-        from rliable import metrics
+    if a.size == 0 or np.isnan(a).any():  # SciPy's own NaN and empty handling, as rliable's
+        from scipy import stats
 
-        return metrics.aggregate_iqm(scores)
+        return stats.trim_mean(scores, proportiontocut=0.25, axis=None)
     low = int(0.25 * a.size)
     high = a.size - low
     trimmed = np.partition(a, (low, high - 1))[low:high]
@@ -51,6 +51,9 @@ def probability_of_improvement(x: np.ndarray, y: np.ndarray) -> float:
         a, b = x[:, task], y[:, task]
         if np.array_equal(a, b):
             tasks.append(0.5)
+            continue
+        if np.isnan(a).any() or np.isnan(b).any():  # SciPy's U propagates a NaN
+            tasks.append(np.nan)
             continue
         greater = np.count_nonzero(a[:, None] > b[None, :])
         ties = np.count_nonzero(a[:, None] == b[None, :])

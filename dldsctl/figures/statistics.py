@@ -1,7 +1,7 @@
-"""The field's statistics over a figure's runs, with rliable (Agarwal et al. 2021): per task the
-final success's mean and IQM, across tasks the aggregate IQM and optimality gap, the
-probability that one variant improves on another (all with 95% stratified-bootstrap CIs), and
-performance profiles.
+"""The field's statistics over a figure's runs, as rliable computes them (Agarwal et al.
+2021): per task the final success's mean and IQM, across tasks the aggregate IQM and
+optimality gap, the probability that one variant improves on another (all with 95%
+stratified-bootstrap CIs), and performance profiles.
 
 "Final" has three readings, all reported: ``train``, the training success rate of the last
 ``TRAIN_TAIL`` iterations (what the paper's fig. 2 plots); ``eval``, the run's last
@@ -23,7 +23,7 @@ import pandas as pd
 
 from dldsctl.errors import UsageError
 from dldsctl.figures import aggregate as res
-from dldsctl.figures import estimators
+from dldsctl.figures import bootstrap, estimators
 from dldsctl.runs import store
 
 #: Iterations whose training success rates make a run's final training success (150 episodes
@@ -141,10 +141,8 @@ def interval(
 ) -> dict[str, tuple]:
     """rliable's point estimate and 95% stratified-bootstrap interval (``reps`` resamples) of
     ``func`` per key."""
-    from rliable import library as rly
-
     with global_numpy_seed(seed):
-        points, cis = rly.get_interval_estimates(score_dict, func, reps=reps)
+        points, cis = bootstrap.interval_estimates(score_dict, func, reps)
     return {k: (np.atleast_1d(points[k]), cis[k]) for k in score_dict}
 
 
@@ -210,14 +208,9 @@ def _row(kind: str, measure: str, task: str, variant: str, statistic: str, estim
 def profiles(scores: ScoreSet, measure: str, reps: int = REPS) -> tuple[dict, dict]:
     """rliable's performance profiles (fraction of runs with final score > τ, τ in ``TAUS``)
     with 95% CIs (``global_numpy_seed``)."""
-    from rliable import library as rly
-
     with global_numpy_seed(0):
-        return rly.create_performance_profile(
-            scores.scores[measure],
-            TAUS,
-            custom_profile_func=estimators.score_distribution,
-            reps=reps,
+        return bootstrap.performance_profiles(
+            scores.scores[measure], TAUS, estimators.score_distribution, reps
         )
 
 
