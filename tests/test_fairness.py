@@ -33,8 +33,10 @@ def _update_settings(cfg: dict) -> tuple:
 
 @pytest.mark.slow
 def test_one_iteration_makes_the_same_adam_steps_for_every_fig2_algorithm(tmp_path):
-    """A real iteration of each algorithm (compile off: it changes rounding, not the count),
-    once per distinct set of update settings among the profiles."""
+    """A real iteration of each algorithm, once per distinct set of update settings among the
+    profiles. Compile off: it changes rounding, not the count. One epoch: every epoch walks the
+    same minibatches, and only a demo-seeded run (``demo_target_kl``) may stop an epoch early,
+    which no fig2 run is."""
     seen: set[tuple] = set()
     for profile in PROFILES:
         cfgs = _fig2_configs(profile, tmp_path)
@@ -45,12 +47,15 @@ def test_one_iteration_makes_the_same_adam_steps_for_every_fig2_algorithm(tmp_pa
         seen |= settings
         steps = {}
         for cfg in cfgs:
-            trainer = Trainer({**cfg, "compile": False, "total_steps": cfg["batch_size"]})
+            assert not cfg.get("demos"), f"{profile}: a fig2 run is demo-seeded"
+            one_epoch = {**cfg, "compile": False, "total_steps": cfg["batch_size"], "epochs": 1}
+            one_epoch["eval_every"] = 0  # the count is the update's; no evaluation
+            trainer = Trainer(one_epoch)
             try:
                 row = trainer.iteration()
             finally:
                 trainer.close()
-            steps[cfg["algo"]] = row["optimizer_steps"]
+            steps[cfg["algo"]] = row["optimizer_steps"] * cfg["epochs"]
         assert len(set(steps.values())) == 1, f"{profile}: Adam steps {steps}"
         assert min(steps.values()) > 0
 

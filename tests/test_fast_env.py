@@ -149,3 +149,19 @@ def test_bench_measures_every_task_in_turns_and_shows_the_medians():
         cells = [c.strip() for c in row.split("│")]
         stock_ratio, physics_ratio = float(cells[5]), float(cells[7])
         assert 0 < physics_ratio < stock_ratio, row
+
+
+def test_each_fast_env_owns_a_copy_of_the_stock_model():
+    """The fast envs copy one compiled model instead of compiling the file each: the copies
+    hold stock's model bytes, and a reset that moves a body in one env moves it in no other."""
+    stock = EnvBatch("faucet-open-v3", 1, seed=3, env="stock")
+    fast = EnvBatch("faucet-open-v3", 2, seed=3, env="fast")
+    first, second = fast.envs
+    assert first.model is not second.model
+    for name in ("body_pos", "geom_size", "site_pos", "qpos0"):
+        np.testing.assert_array_equal(
+            getattr(first.model, name), getattr(stock.envs[0].model, name)
+        )
+    before = second.model.body_pos.copy()
+    first.model.body_pos[1:] += 0.5
+    np.testing.assert_array_equal(second.model.body_pos, before)

@@ -20,6 +20,7 @@ actions and the scripted expert.
 
 from __future__ import annotations
 
+import copy
 import functools
 import math
 
@@ -132,6 +133,13 @@ def _main_object_id(env: object) -> int:
 
 
 @functools.cache
+def compiled_model(path: str) -> mujoco.MjModel:
+    """The model of a MuJoCo XML file, compiled once per process (never handed out: each env
+    gets a copy of it, which Metaworld's resets then change)."""
+    return mujoco.MjModel.from_xml_path(path)
+
+
+@functools.cache
 def fast_class(cls: type, task: str) -> type:
     """A subclass of ``task``'s Metaworld env class ``cls`` whose step computes the same numbers
     faster."""
@@ -149,6 +157,14 @@ def fast_class(cls: type, task: str) -> type:
         def __init__(self, *args: object, **kwargs: object) -> None:
             self._fast_episode: dict = {}  # fast_rewards.per_episode's store, emptied by reset
             super().__init__(*args, **kwargs)
+
+        def _initialize_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
+            """``MujocoEnv._initialize_simulation`` on a copy of the model compiled once per
+            file: the same bytes, for a copy (~1 ms) instead of a compile (~0.5 s an env)."""
+            model = copy.copy(compiled_model(self.fullpath))
+            model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
+            model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
+            return model, mujoco.MjData(model)
 
         def reset(
             self, seed: int | None = None, options: dict | None = None

@@ -8,7 +8,6 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy import stats
 
 from dldsctl.errors import UsageError
 from dldsctl.files import read_plain
@@ -109,6 +108,8 @@ def bootstrap_ci(
 
     With one seed, or seeds that agree exactly, the interval collapses onto the statistic.
     """
+    from scipy import stats  # loaded by the commands that bootstrap, not by status or show
+
     samples = np.asarray(samples, dtype=float)
     point = statistic(samples, axis=0)
     if samples.shape[0] < 2:
@@ -129,6 +130,8 @@ def bootstrap_ci(
 
 def iqm(samples: np.ndarray, axis: int = 0) -> np.ndarray:
     """Interquartile mean: the mean of the middle 50% (scipy's trim_mean at 25%)."""
+    from scipy import stats
+
     return stats.trim_mean(samples, 0.25, axis=axis)
 
 

@@ -12,7 +12,6 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from dldsctl.files import write_atomic  # noqa: E402
-from dldsctl.maths.lds import open_loop_rollout  # noqa: E402
 
 #: The y-axis label of each figure metric (``figures/spec.py``'s METRICS).
 AXIS_LABELS = {
@@ -84,6 +83,8 @@ def save_atomic(fig, path: Path, **options) -> None:
 def plot_lds_units(r: np.ndarray, eigenvalues: list, path: Path, title: str) -> None:
     """Each unit's vector field ẏ = R (y − g) in the x–y plane (g at the origin), with its
     eigenvalues and a few integrated trajectories."""
+    from dldsctl.maths.lds import open_loop_rollout  # torch: only this picture needs it
+
     n = r.shape[0]
     fig, axes = plt.subplots(1, n, figsize=(3.8 * n, 3.8), squeeze=False)
     grid = np.linspace(-1, 1, 15)

@@ -13,7 +13,6 @@ import numpy as np
 
 from dldsctl.errors import UsageError
 from dldsctl.figures import aggregate as res
-from dldsctl.figures.plots import plot_figure
 from dldsctl.figures.spec import Figure, Variant, expand
 from dldsctl.files import ensure_writable_dir, write_atomic
 from dldsctl.runs import store
@@ -133,6 +132,8 @@ def draw(figure: Figure, profile: str, results: Path, out: Path) -> Drawing:
     if not panels:
         return Drawing([], missing, warnings)
     ensure_writable_dir(out, "output directory ")
+    from dldsctl.figures.plots import plot_figure  # matplotlib: only when drawing
+
     stem = out / f"{figure.name}-{profile}"
     paths = plot_figure(figure.title, figure.metric, panels, stem)
     sidecar = stem.with_suffix(".csv")

@@ -10,7 +10,6 @@ from dldsctl.errors import UsageError
 from dldsctl.runs import store
 from dldsctl.runs.jobs import Job, Outcome, RunStatus
 from dldsctl.runs.run_directory import RunDirectory
-from dldsctl.runs.stored_run import load_resumable
 
 
 def parallel_runs(jobs: int | None, runs: int) -> int:
@@ -32,7 +31,10 @@ def refusal(job: Job) -> str | None:
         store.refuse_linked_run(d)
         if RunDirectory(d).config.exists():
             store.read_config(d)
-        load_resumable(d, job.cfg)
+        if os.path.lexists(RunDirectory(d).checkpoint):  # torch loads only to read one
+            from dldsctl.runs.stored_run import load_resumable
+
+            load_resumable(d, job.cfg)
     except UsageError as exc:
         return str(exc)
     return None
