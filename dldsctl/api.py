@@ -122,10 +122,23 @@ class StoredRun:
     def policy(self) -> TrainedPolicy:
         """The latest checkpoint's policy (loaded once, tensors only)."""
         if self._policy is None:
-            from dldsctl.runs.trained import load_trained
-
-            self._policy = TrainedPolicy(*load_trained(self.path))
+            self._policy = self.policy_at(None)
         return self._policy
+
+    @property
+    def kept_iterations(self) -> list[int]:
+        """The iterations whose checkpoints the run kept (``keep_checkpoints``)."""
+        from dldsctl.runs.kept_checkpoints import kept_iterations
+
+        return kept_iterations(self.path)
+
+    def policy_at(self, iteration: int | str | None) -> TrainedPolicy:
+        """The policy of the checkpoint kept at ``iteration`` ("best": by the periodic
+        evaluation; None: the latest), loaded each call."""
+        from dldsctl.runs.trained import load_trained
+
+        which = None if iteration is None else str(iteration)
+        return TrainedPolicy(*load_trained(self.path, which))
 
 
 def open_run(path: str | Path) -> StoredRun:

@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
+import torch
 from helpers import (
     TINY,
     TINY_PPO,
@@ -70,10 +71,10 @@ def scheduler():
         yield address
 
 
-def jobs_for(root: Path, seeds, steps=1000, task="reach-v3"):
+def jobs_for(root: Path, seeds, steps=1000, task="reach-v3", **more):
     out = []
     for s in seeds:
-        cfg = resolve_config("ppo", task, s, steps, SMALL)
+        cfg = resolve_config("ppo", task, s, steps, {**SMALL, **more})
         out.append(Job(cfg, RunAddress.of(cfg).path(root)))
     return out
 
@@ -93,9 +94,11 @@ def run_on(address: str, jobs, **kwargs):
 
 @pytest.mark.slow
 def test_runs_execute_on_workers_and_fill_the_store_as_a_local_run(scheduler, tmp_path):
-    res = tiny_run(tmp_path / "local", "--algo ppo --task reach-v2 --seeds 2 --steps 1000")
+    """The same files as local runs make, kept checkpoints included (keep_checkpoints)."""
+    keep = "--set keep_checkpoints=1"
+    res = tiny_run(tmp_path / "local", f"--algo ppo --task reach-v2 --seeds 2 --steps 1000 {keep}")
     assert res.returncode == 0, res.stderr
-    outcomes = run_on(scheduler, jobs_for(tmp_path / "dask", [0, 1]))
+    outcomes = run_on(scheduler, jobs_for(tmp_path / "dask", [0, 1], keep_checkpoints=1))
     assert [o.status for o in outcomes] == ["done", "done"]
     assert all(o.pid is not None and o.pid != os.getpid() for o in outcomes)
     for seed in (0, 1):
@@ -106,11 +109,18 @@ def test_runs_execute_on_workers_and_fill_the_store_as_a_local_run(scheduler, tm
             "provenance.json",
             "metrics.csv",
             "checkpoint.pt",
+            "checkpoints",
             "done",
         }
         assert metrics_without_clock(local / "metrics.csv") == metrics_without_clock(
             remote / "metrics.csv"
         )
+        assert store.damage(remote) == ""  # done's digests of the kept ones hold
+        for i in (1, 2):
+            ours = torch.load(remote / "checkpoints" / f"iteration-{i}.pt", weights_only=True)
+            theirs = torch.load(local / "checkpoints" / f"iteration-{i}.pt", weights_only=True)
+            assert ours["iteration"] == theirs["iteration"] == i
+            assert all(torch.equal(ours["policy"][k], v) for k, v in theirs["policy"].items())
 
 
 @pytest.mark.slow

@@ -128,12 +128,12 @@ def test_the_checks_find_a_planted_upward_import_and_cycle(tmp_path: Path) -> No
     assert ["dldsctl.errors", "dldsctl.files", "dldsctl.errors"] in import_cycles(package)
 
 
-def test_readme_tree_lists_the_layers_in_their_order() -> None:
-    readme = (ROOT / "README.md").read_text()
-    block = readme.split("The package's layers", 1)[1].split("```")[1]
-    listed = re.findall(r"^dldsctl/(\w+)", block, flags=re.MULTILINE)
-    shown = [name for line in block.splitlines() for name in re.findall(r"(\w+)\.py|(\w+)/", line)]
-    assert listed, "README's layer tree is missing"
-    order = [n for n in LAYERS if n in listed]
-    assert listed == order, f"README lists {listed}; the layers are {order}"
-    assert {a or b for a, b in shown} >= set(LAYERS) - {"__main__"}
+def test_the_architecture_page_lists_the_layers_in_their_order() -> None:
+    """docs/architecture.md's table of layers, bottom to top, as the imports have them (the
+    README points to it)."""
+    text = (ROOT / "docs" / "architecture.md").read_text()
+    table = text.split("## Layers", 1)[1].split("\n\n| layer |", 1)[1].split("\n\n", 1)[0]
+    cells = [row.split("|")[1] for row in table.splitlines()[2:] if row.startswith("|")]
+    listed = [a or b for cell in cells for a, b in re.findall(r"`(\w+)\.py`|`(\w+)/`", cell)]
+    assert listed == [n for n in LAYERS if n != "__main__"], f"docs/architecture.md: {listed}"
+    assert "docs/architecture.md" in (ROOT / "README.md").read_text()

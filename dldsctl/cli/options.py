@@ -91,3 +91,10 @@ SpecOpt = Annotated[
 FigureOutOpt = Annotated[
     Path | None, typer.Option(help="Output folder \\[default: <results>/figures].")
 ]
+IterationOpt = Annotated[
+    str | None,
+    typer.Option(
+        help="A checkpoint kept by keep_checkpoints: its iteration, or best (by the periodic "
+        "evaluation) \\[default: the last].",
+    ),
+]

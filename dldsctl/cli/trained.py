@@ -10,18 +10,28 @@ import typer
 from rich.table import Table
 
 from dldsctl.cli.app import app, console, err_console, warn
-from dldsctl.cli.options import Listing, ResultsOpt, SpecOpt
+from dldsctl.cli.options import IterationOpt, Listing, ResultsOpt, SpecOpt
 from dldsctl.errors import UsageError
 from dldsctl.files import check_out_file
 
 
 # -- a trained run ----------------------------------------------------------------------------
+def _kept_named(run_dir: Path, iteration: str | None) -> str:
+    """ "" for the run's last checkpoint, else " (iteration N)" for the kept one ``--iteration``
+    names ("best" resolved); UsageError where there is none such."""
+    from dldsctl.runs.kept_checkpoints import chosen_path
+
+    _, number = chosen_path(run_dir, iteration)
+    return "" if number is None else f" (iteration {number})"
+
+
 @app.command()
 def render(
     run_dir: Annotated[Path, typer.Argument(help="A run directory with a checkpoint.pt.")],
     out: Annotated[Path, typer.Option(help="Output GIF.")] = Path("rollout.gif"),
     episodes: Annotated[int, typer.Option(min=1, help="Deterministic episodes to record.")] = 1,
     every: Annotated[int, typer.Option(min=1, help="Keep one frame every N env steps.")] = 2,
+    iteration: IterationOpt = None,
 ) -> None:
     """Record the trained policy with MuJoCo's offscreen renderer (MUJOCO_GL=egl by default)."""
     from dldsctl.runs.store import require_checkpoint
@@ -30,8 +40,9 @@ def render(
     from dldsctl.runs.render import render_run
 
     check_out_file(out, (".gif",))
-    n, successes = render_run(run_dir, episodes, out, every)
-    console.print(f"wrote {out}: {n} frames, success per episode: {successes}")
+    named = _kept_named(run_dir, iteration)
+    n, successes = render_run(run_dir, episodes, out, every, iteration=iteration)
+    console.print(f"wrote {out}{named}: {n} frames, success per episode: {successes}")
 
 
 @app.command()
@@ -41,6 +52,7 @@ def evaluate(
     seed: Annotated[
         int, typer.Option(min=0, max=2**32 - 1, help="Seed of the goal variations.")
     ] = 1000,
+    iteration: IterationOpt = None,
 ) -> None:
     """Deterministic (mean-action) success of a run's checkpoint on goals it never saw.
 
@@ -55,18 +67,19 @@ def evaluate(
     from dldsctl.runs.trained import evaluate_fixed_goal, evaluate_run
 
     warn([n for n in [note(run_dir, "evaluating it with today's")] if n])
+    named = _kept_named(run_dir, iteration)
 
     if read_config(run_dir).get("goals") == "fixed":
-        fixed = evaluate_fixed_goal(run_dir)
+        fixed = evaluate_fixed_goal(run_dir, iteration=iteration)
         console.print(
-            f"{run_dir}: its goal variation {fixed.variation}: success "
+            f"{run_dir}{named}: its goal variation {fixed.variation}: success "
             f"{fixed.own.success_rate:.2f}, return {fixed.own.mean_return:.1f}; the other "
             f"{fixed.others.episodes} variations of its seed: success "
             f"{fixed.others.success_rate:.2f}, mean return {fixed.others.mean_return:.1f}"
         )
-    result = evaluate_run(run_dir, episodes, seed)
+    result = evaluate_run(run_dir, episodes, seed, iteration=iteration)
     console.print(
-        f"{run_dir}: success {result.success_rate:.2f} over {result.episodes} deterministic "
+        f"{run_dir}{named}: success {result.success_rate:.2f} over {result.episodes} deterministic "
         f"episodes, mean return {result.mean_return:.1f}"
     )
 
@@ -79,6 +92,7 @@ def show(
     Python, torch, NumPy, MuJoCo, Metaworld and Gymnasium, the CPU and torch's threads that
     made it ("unknown" for a run made before they were recorded)."""
     from dldsctl.runs import provenance, store
+    from dldsctl.runs.kept_checkpoints import kept_iterations
     from dldsctl.runs.run_directory import RunDirectory
 
     if not RunDirectory(run_dir).config.is_file():
@@ -96,6 +110,9 @@ def show(
         last = rows[-1]
         table.add_row("iterations", f"{last['iteration']} ({last['env_steps']} env steps)")
         table.add_row("last success rate", last["success_rate"])
+    kept = kept_iterations(run_dir)
+    if kept:
+        table.add_row("kept checkpoints", "iterations " + ", ".join(map(str, kept)))
     for entry, value in provenance.describe(run_dir):
         table.add_row(entry, value)
     console.print(table)
@@ -106,6 +123,7 @@ def show(
 def export(
     run_dir: Annotated[Path, typer.Argument(help="A run directory with a checkpoint.pt.")],
     out: Annotated[Path, typer.Option(help="The TorchScript file to write.")] = Path("policy.pt"),
+    iteration: IterationOpt = None,
 ) -> None:
     """Write the run's trained policy as TorchScript, for use without dldsctl.
 
@@ -119,8 +137,9 @@ def export(
     check_out_file(out)
     from dldsctl.runs.export import export_run
 
-    module = export_run(run_dir, out)
-    console.print(f"wrote {out}: TorchScript, {int(module.rollout)} action(s) a decision")
+    named = _kept_named(run_dir, iteration)
+    module = export_run(run_dir, out, iteration)
+    console.print(f"wrote {out}{named}: TorchScript, {int(module.rollout)} action(s) a decision")
 
 
 @app.command("convert-checkpoint")

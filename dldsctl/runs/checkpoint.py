@@ -57,23 +57,28 @@ class CheckpointError(UsageError):
     """A checkpoint that cannot be used: one line naming the file."""
 
 
-def save(directory: Path, state: dict[str, Any]) -> None:
-    """Write ``state`` atomically to ``directory/checkpoint.pt``."""
-    _check_fields(directory / FILE, state)
+def save(directory: Path, state: dict[str, Any], path: Path | None = None) -> None:
+    """Write ``state`` atomically to ``directory/checkpoint.pt`` (or to ``path``: a kept
+    checkpoint of the run)."""
+    path = path if path is not None else directory / FILE
+    _check_fields(path, state)
     buf = io.BytesIO()
     torch.save(state, buf)
-    write_atomic(directory / FILE, buf.getvalue())
+    write_atomic(path, buf.getvalue())
 
 
-def load(directory: Path, cfg: dict[str, Any] | None = None) -> dict[str, Any] | None:
-    """The checkpoint of a run directory (None when it has none), read without running code.
+def load(
+    directory: Path, cfg: dict[str, Any] | None = None, path: Path | None = None
+) -> dict[str, Any] | None:
+    """The checkpoint of a run directory (None when it has none), read without running code;
+    ``path``: another checkpoint file of the run (a kept one) instead of checkpoint.pt.
 
     Refused (CheckpointError, one line): a file whose zip records fail their CRC (flipped
     bytes), a negative iteration or episode count, and, given the run's config ``cfg``, a
     checkpoint of another run (another task, algorithm or training key); anything but a plain
     file at its path (a directory, a FIFO, a device: a run whose checkpoint is not one is not
     a run without one); weights or a normaliser that are not finite."""
-    path = directory / FILE
+    path = path if path is not None else directory / FILE
     if not path.is_file():
         if path.is_symlink() or path.exists():
             raise CheckpointError(f"{path}: not a plain file; move it away to start the run over")

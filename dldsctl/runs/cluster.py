@@ -25,10 +25,11 @@ from pathlib import Path
 from typing import Any
 
 from dldsctl.errors import UsageError
-from dldsctl.files import write_atomic
+from dldsctl.files import refuse_link, write_atomic
 from dldsctl.runs.address import RunAddress
 from dldsctl.runs.executor import run_job
 from dldsctl.runs.jobs import STOPPED, Job, Outcome, RunStatus
+from dldsctl.runs.kept_checkpoints import is_kept_name, kept_names
 from dldsctl.runs.run_directory import RunDirectory
 from dldsctl.runs.store import RunLock, held_message
 
@@ -89,11 +90,12 @@ def run_remote(
         directory = scratch / "run"
         directory.mkdir()
         for name, data in files.items():
+            (directory / name).parent.mkdir(exist_ok=True)  # checkpoints/ of kept ones
             (directory / name).write_bytes(data)
         outcome = run_job(cfg, directory, _publish(key))
         out = {
             n: (directory / n).read_bytes()
-            for n in RunDirectory.RETURNED
+            for n in [*kept_names(directory), *RunDirectory.RETURNED]
             if (directory / n).exists()
         }
         return outcome, out
@@ -107,8 +109,17 @@ def run_shared(cfg: dict[str, Any], directory: str, key: str) -> tuple[Outcome, 
 
 
 def write_back(directory: Path, files: dict[str, bytes]) -> None:
-    """Install a run's returned files into the local run store (atomic, ``done`` last)."""
+    """Install a run's returned files into the local run store (atomic, the kept checkpoints
+    first, ``done`` last); a kept checkpoint the worker dropped goes here too."""
     directory.mkdir(parents=True, exist_ok=True)
+    returned_kept = [n for n in files if is_kept_name(n)]
+    for name in kept_names(directory):
+        if name not in files:
+            (directory / name).unlink()
+    for name in returned_kept:
+        refuse_link(directory / RunDirectory.KEPT)
+        (directory / RunDirectory.KEPT).mkdir(exist_ok=True)
+        write_atomic(directory / name, files[name])
     for name in RunDirectory.RETURNED:
         if name in files:
             write_atomic(directory / name, files[name])
@@ -221,9 +232,10 @@ def _submit_one(client, job: Job, key: str, shared: bool, remote: Callable | Non
         return client.submit(
             remote or run_shared, job.cfg, str(job.directory), key, pure=False, key=key
         )
+    sent = (RunDirectory.CONFIG, RunDirectory.METRICS, RunDirectory.CHECKPOINT)
     files = {
         n: (job.directory / n).read_bytes()
-        for n in (RunDirectory.CONFIG, RunDirectory.METRICS, RunDirectory.CHECKPOINT)
+        for n in [*sent, *kept_names(job.directory)]
         if (job.directory / n).exists()
     }
     return client.submit(remote or run_remote, job.cfg, files, key, pure=False, key=key)

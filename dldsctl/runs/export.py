@@ -49,10 +49,11 @@ class MeanActions(nn.Module):
         return self.policy.mean_actions(normalised.float(), hand, step.float())
 
 
-def export_run(run_dir: Path, out: Path) -> torch.jit.ScriptModule:
-    """Trace the run's policy into a TorchScript file at ``out`` (written atomically);
-    returns the traced module. UsageError where ``out`` cannot be written."""
-    cfg, policy, norm = load_trained(run_dir)
+def export_run(run_dir: Path, out: Path, iteration: str | None = None) -> torch.jit.ScriptModule:
+    """Trace the run's policy (its last checkpoint, or the one kept at ``iteration``) into a
+    TorchScript file at ``out`` (written atomically); returns the traced module. UsageError
+    where ``out`` cannot be written."""
+    cfg, policy, norm = load_trained(run_dir, iteration)
     module = MeanActions(policy.eval().requires_grad_(False), norm, cfg["episode_length"])
     example = (torch.zeros(2, OBS_DIM, dtype=torch.float64), torch.tensor([0.0, 50.0]))
     with torch.no_grad(), warnings.catch_warnings():

@@ -25,6 +25,8 @@ from pathlib import Path
 from dldsctl.errors import UsageError
 from dldsctl.files import NotPlainFileError, read_plain, write_atomic
 from dldsctl.runs import checkpoint
+from dldsctl.runs.kept_checkpoints import digests as kept_digests
+from dldsctl.runs.kept_checkpoints import is_kept_name
 from dldsctl.runs.run_directory import RunDirectory
 from dldsctl.runs.store import read_config
 
@@ -48,7 +50,7 @@ def digest(path: Path) -> str:
 
 def done_record(directory: Path, iterations: int, env_steps: int) -> bytes:
     """The contents of ``done`` for a run that finished now."""
-    record = {
+    record: dict = {
         "iterations": iterations,
         "env_steps": env_steps,
         "metrics_sha256": digest(RunDirectory(directory).metrics),
@@ -57,6 +59,9 @@ def done_record(directory: Path, iterations: int, env_steps: int) -> bytes:
     }
     if RunDirectory(directory).provenance.is_file():
         record["provenance_sha256"] = digest(RunDirectory(directory).provenance)
+    kept = kept_digests(directory)
+    if kept:
+        record["kept_sha256"] = kept
     return (json.dumps(record) + "\n").encode()
 
 
@@ -177,6 +182,18 @@ def problem(directory: Path, columns: list[str], legacy: list[str]) -> str:
             return f"{directory / name}: missing, but done records it"
         if found != record[key]:
             return f"{directory / name}: changed since the run finished (its digest differs)"
+    kept = record.get("kept_sha256", {})
+    for name, recorded in kept.items() if isinstance(kept, dict) else ():
+        path = directory / name
+        try:
+            if not is_kept_name(name):
+                return f"{RunDirectory(directory).done}: names '{name[:60]}', not a kept checkpoint"
+            if digest(path) != recorded:
+                return f"{path}: changed since the run finished (its digest differs)"
+        except NotPlainFileError as exc:
+            return str(exc)
+        except OSError:
+            return f"{path}: missing, but done records it"
     if "checkpoint_sha256" not in record:
         return checkpoint_problem(directory, rows)
     return ""

@@ -12,10 +12,16 @@ from dldsctl.files import write_atomic
 
 
 def render_run(
-    run_dir: Path, episodes: int, out: Path, every: int = 2, size: int = 320
+    run_dir: Path,
+    episodes: int,
+    out: Path,
+    every: int = 2,
+    size: int = 320,
+    iteration: str | None = None,
 ) -> tuple[int, list[bool]]:
-    """Deterministic episodes of the run's latest checkpoint (on its own goal variation for a
-    ``goals: fixed`` run); returns (frames, successes)."""
+    """Deterministic episodes of the run's latest checkpoint, or of the one kept at
+    ``iteration`` (on its own goal variation for a ``goals: fixed`` run); returns (frames,
+    successes)."""
     os.environ.setdefault("MUJOCO_GL", "egl")
     # imported here: MuJoCo reads MUJOCO_GL when it is first imported
     from PIL import Image
@@ -25,7 +31,7 @@ def render_run(
     from dldsctl.training.sampler import deterministic_round
     from dldsctl.training.trainer import goal_of
 
-    cfg, policy, norm = load_trained(run_dir)
+    cfg, policy, norm = load_trained(run_dir, iteration)
     envs = EnvBatch(
         cfg["task"], 1, cfg["seed"], stream=Stream.RENDER, render_size=size, goal=goal_of(cfg)
     )

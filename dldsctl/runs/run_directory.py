@@ -1,6 +1,7 @@
 """The files of one run directory, named in one place: results/<experiment>/<task>/<variant>/
-seed-<n>/ holds config.yaml, provenance.json, metrics.csv, checkpoint.pt, done, error.log and, for a
-demo-seeded run, demos.npz and demos.json; its lock is .seed-<n>.lock beside it."""
+seed-<n>/ holds config.yaml, provenance.json, metrics.csv, checkpoint.pt, done, error.log, for a
+demo-seeded run demos.npz and demos.json, and with ``keep_checkpoints`` the folder checkpoints/
+(iteration-<i>.pt); its lock is .seed-<n>.lock beside it."""
 
 from __future__ import annotations
 
@@ -29,6 +30,7 @@ class RunDirectory:
     DEMO_REPORT: ClassVar[str] = "demos.json"
     TENSORBOARD: ClassVar[str] = "tensorboard"
     PROVENANCE: ClassVar[str] = "provenance.json"
+    KEPT: ClassVar[str] = "checkpoints"
     #: Every file dldsctl writes into a run directory (none is written through a link).
     WRITTEN: ClassVar[tuple[str, ...]] = (
         CONFIG,
@@ -39,6 +41,7 @@ class RunDirectory:
         DEMOS,
         DEMO_REPORT,
         PROVENANCE,
+        KEPT,
     )
     #: The files a dask worker returns to the client, ``done`` last so that it is written last.
     RETURNED: ClassVar[tuple[str, ...]] = (CONFIG, PROVENANCE, METRICS, CHECKPOINT, ERROR_LOG, DONE)
@@ -52,6 +55,11 @@ class RunDirectory:
     demo_report = _file(DEMO_REPORT)
     tensorboard = _file(TENSORBOARD)
     provenance = _file(PROVENANCE)
+    kept = _file(KEPT)
+
+    def kept_checkpoint(self, iteration: int) -> Path:
+        """Where the checkpoint kept at ``iteration`` lies (``keep_checkpoints``)."""
+        return self.path / self.KEPT / f"iteration-{iteration}.pt"
 
     @property
     def lock(self) -> Path:

@@ -21,7 +21,7 @@ import torch
 from dldsctl.errors import UsageError
 from dldsctl.files import write_atomic
 from dldsctl.lfd.demos import DemoSet, file_digest, load_demo_set, record_demos
-from dldsctl.runs import checkpoint, provenance, store
+from dldsctl.runs import checkpoint, kept_checkpoints, provenance, store
 from dldsctl.runs.integrity import done_record
 from dldsctl.runs.run_directory import RunDirectory
 from dldsctl.training.trainer import Trainer
@@ -94,6 +94,7 @@ def train_stored(
         report = json.dumps(trainer.demo_report, indent=2, allow_nan=False).encode()
         write_atomic(RunDirectory(directory).demo_report, report)
     done = trainer.done_iterations
+    kept_checkpoints.drop_after(directory, done)
     # a row that was the last of a smaller budget may have been evaluated for that reason only
     stale_eval = 0 < done < trainer.schedule.iterations and not trainer.evaluates_at(done)
     store.rewrite_metrics(directory, kept, blank_last_eval=stale_eval)
@@ -104,7 +105,10 @@ def train_stored(
             row = trainer.iteration()
             with interrupts_deferred():
                 store.append_metrics(directory, row)
-                checkpoint.save(directory, trainer.state_dict())
+                state = trainer.state_dict()
+                if kept_checkpoints.is_kept_at(cfg, trainer.done_iterations):
+                    kept_checkpoints.keep(directory, trainer.done_iterations, state)
+                checkpoint.save(directory, state)
             if on_iteration is not None:
                 on_iteration(row)
     finally:

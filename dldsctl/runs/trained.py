@@ -13,6 +13,7 @@ import torch
 from dldsctl.env.metaworld import OBS_DIM, VARIATIONS, EnvBatch, Stream, fixed_goal
 from dldsctl.runs import checkpoint
 from dldsctl.runs.config import check_config, with_added_keys
+from dldsctl.runs.kept_checkpoints import chosen_path
 from dldsctl.runs.run_directory import RunDirectory
 from dldsctl.runs.store import damage, read_config, require_checkpoint
 from dldsctl.training.policies.base import KStepPolicy
@@ -20,21 +21,31 @@ from dldsctl.training.policies.build import build_policy
 from dldsctl.training.sampler import RunningNorm, deterministic_round, scored_episodes
 
 
-def load_trained(run_dir: Path) -> tuple[dict[str, Any], KStepPolicy, RunningNorm | None]:
-    """The config, policy and observation normaliser of a run's latest checkpoint.
+def load_trained(
+    run_dir: Path, iteration: str | None = None
+) -> tuple[dict[str, Any], KStepPolicy, RunningNorm | None]:
+    """The config, policy and observation normaliser of a run's latest checkpoint, or of the
+    one kept at ``iteration`` (a number, or "best": ``kept_checkpoints.chosen_path``).
 
     Refused in one line, as resume refuses them: a finished run whose files disagree with its
     ``done`` (a checkpoint copied in from another run, an edited config), a checkpoint of
-    another run than config.yaml's, non-finite weights, a damaged or crafted file."""
-    path = require_checkpoint(run_dir)
+    another run than config.yaml's, non-finite weights, a damaged or crafted file, a kept
+    checkpoint that holds another iteration than its name."""
+    require_checkpoint(run_dir)
+    path, number = chosen_path(run_dir, iteration)
     directory = RunDirectory(run_dir)
     stored = read_config(run_dir) if directory.config.exists() else None
-    state = checkpoint.load(run_dir, stored)  # what is wrong with the file itself, first
-    assert state is not None  # the file exists
+    state = checkpoint.load(run_dir, stored, path)  # what is wrong with the file, first
+    if state is None:
+        raise checkpoint.CheckpointError(f"{path}: missing")
     if directory.done.exists():
         damaged = damage(run_dir)
         if damaged:
             raise checkpoint.CheckpointError(damaged)
+    if number is not None and state["iteration"] != number:
+        raise checkpoint.CheckpointError(
+            f"{path}: holds iteration {state['iteration']}, not {number}; damaged"
+        )
     cfg = check_config(with_added_keys(state["config"]), f"{path}: its config: ")
     torch.set_num_threads(1)
     policy = build_policy(cfg)
@@ -66,10 +77,12 @@ class FixedGoalEvaluation:
     others: Evaluation
 
 
-def evaluate_fixed_goal(run_dir: Path, num_envs: int = 10) -> FixedGoalEvaluation:
+def evaluate_fixed_goal(
+    run_dir: Path, num_envs: int = 10, iteration: str | None = None
+) -> FixedGoalEvaluation:
     """The mean-action policy of a fixed-goal run on its variation (one episode: env and policy
     are deterministic there) and on the other 49 of its seed's MT1 variations."""
-    cfg, policy, norm = load_trained(run_dir)
+    cfg, policy, norm = load_trained(run_dir, iteration)
     goal = fixed_goal(cfg["seed"])
     own_envs = EnvBatch(cfg["task"], 1, cfg["seed"], stream=Stream.EVALUATE, env=cfg["env"])
     others = [v for v in range(VARIATIONS) if v != goal]
@@ -99,9 +112,12 @@ def variation_scores(
     return float(np.mean(success)), float(np.mean(returns))
 
 
-def evaluate_run(run_dir: Path, episodes: int, seed: int, num_envs: int = 10) -> Evaluation:
-    """``episodes`` deterministic (mean-action) episodes of the run's checkpoint."""
-    cfg, policy, norm = load_trained(run_dir)
+def evaluate_run(
+    run_dir: Path, episodes: int, seed: int, num_envs: int = 10, iteration: str | None = None
+) -> Evaluation:
+    """``episodes`` deterministic (mean-action) episodes of the run's checkpoint (or of the one
+    kept at ``iteration``)."""
+    cfg, policy, norm = load_trained(run_dir, iteration)
     envs = EnvBatch(
         cfg["task"], min(episodes, num_envs), seed, stream=Stream.EVALUATE, env=cfg["env"]
     )

@@ -58,6 +58,13 @@ class SamplingSettings:
     )
     eval_every: int = key(5, "iterations between deterministic evaluations (0: none)", at_least=0)
     eval_episodes: int = key(10, "episodes of each deterministic evaluation", at_least=0)
+    keep_checkpoints: int = key(
+        0,
+        "keep every N-th iteration's checkpoint in checkpoints/ (0: the last only)",
+        at_least=0,
+        before=0,
+        inert=always,
+    )
     goals: str = key(
         "variations",
         "variations: a goal variation drawn at every reset; fixed: one for the whole run",
