@@ -1,11 +1,14 @@
 """What was learned: `plot lds`, `render` and `evaluate` on a real (tiny) dLDS run."""
 
+import sys
+
 import numpy as np
 import pytest
 from PIL import Image
 from typer.testing import CliRunner
 
 from dldsctl.cli import app
+from dldsctl.errors import UsageError
 from dldsctl.runs.address import RunAddress
 from dldsctl.runs.config import resolve_config
 from dldsctl.runs.stored_run import train_stored
@@ -85,6 +88,69 @@ def test_render_records_an_upright_gif(dlds_run, tmp_path):
     wood = (r > g + 15) & (g > b + 10) & (r > 70) & (r < 200) & (g < 150)
     half = frame.shape[0] // 2
     assert wood[half:].mean() > 0.1 and wood[half:].mean() > 10 * wood[:half].mean()
+
+
+def mp4_frames(path) -> list[np.ndarray]:
+    """The frames of an MP4, decoded back (what a player shows)."""
+    import av
+
+    with av.open(str(path)) as container:
+        stream = container.streams.video[0]
+        assert stream.codec_context.name == "h264"
+        return [f.to_ndarray(format="rgb24") for f in container.decode(stream)]
+
+
+def test_render_records_an_mp4_of_the_gifs_frames(dlds_run, tmp_path):
+    """The same episode as the GIF, frame for frame (H.264 is lossy: close, not equal)."""
+    gif, mp4 = tmp_path / "r.gif", tmp_path / "r.mp4"
+    for out in (gif, mp4):
+        r = runner.invoke(app, ["render", str(dlds_run), "--out", str(out), "--every", "10"])
+        assert r.exit_code == 0, r.output
+        assert "10 frames" in r.output
+    frames = mp4_frames(mp4)
+    image = Image.open(gif)
+    assert len(frames) == image.n_frames == 10
+    for i, frame in enumerate(frames):
+        image.seek(i)
+        reference = np.asarray(image.convert("RGB"), dtype=float)
+        assert frame.shape == reference.shape
+        assert np.abs(frame - reference).mean() < 12, i  # GIF's palette and H.264 both lose
+
+
+def test_without_pyav_an_mp4_is_one_line_and_exit_2(dlds_run, tmp_path, monkeypatch):
+    from dldsctl.runs.service import Execution, jobs_of
+
+    monkeypatch.setitem(sys.modules, "av", None)  # import av raises ImportError
+    r = runner.invoke(app, ["render", str(dlds_run), "--out", str(tmp_path / "x.mp4")])
+    assert r.exit_code == 2 and "video extra" in r.output, r.output
+    assert not (tmp_path / "x.mp4").exists()
+    cfg = resolve_config("ppo", "reach-v2", 0, 500, {"video_every": 1})
+    with pytest.raises(UsageError, match="video_every needs PyAV"):
+        jobs_of([cfg], tmp_path / "store", Execution(), None)
+    assert not (tmp_path / "store").exists()
+
+
+@pytest.mark.slow
+def test_video_every_writes_an_episode_and_changes_no_number(tmp_path):
+    """``video_every: 1``: an MP4 of a deterministic episode at each iteration, and the same
+    metrics as the run without it."""
+    from helpers import metrics_without_clock
+    from helpers import tiny_run as cli_run
+
+    plain = cli_run(tmp_path / "plain", "--algo ppo --task reach-v2 --steps 1000")
+    filmed = cli_run(
+        tmp_path / "filmed", "--algo ppo --task reach-v2 --steps 1000 --set video_every=1"
+    )
+    assert plain.returncode == 0 and filmed.returncode == 0, filmed.stderr
+    (run,) = [d.parent for d in (tmp_path / "filmed").rglob("done")]
+    (other,) = [d.parent for d in (tmp_path / "plain").rglob("done")]
+    assert run.relative_to(tmp_path / "filmed") == other.relative_to(tmp_path / "plain")
+    videos = sorted(p.name for p in (run / "videos").iterdir())
+    assert videos == ["iteration-1.mp4", "iteration-2.mp4"]
+    assert len(mp4_frames(run / "videos" / "iteration-2.mp4")) == 50  # 100 steps, every 2nd
+    assert metrics_without_clock(run / "metrics.csv") == metrics_without_clock(
+        other / "metrics.csv"
+    )
 
 
 @pytest.mark.slow

@@ -28,18 +28,22 @@ def _kept_named(run_dir: Path, iteration: str | None) -> str:
 @app.command()
 def render(
     run_dir: Annotated[Path, typer.Argument(help="A run directory with a checkpoint.pt.")],
-    out: Annotated[Path, typer.Option(help="Output GIF.")] = Path("rollout.gif"),
+    out: Annotated[Path, typer.Option(help="Output file: .gif, or .mp4 (the video extra).")] = Path(
+        "rollout.gif"
+    ),
     episodes: Annotated[int, typer.Option(min=1, help="Deterministic episodes to record.")] = 1,
     every: Annotated[int, typer.Option(min=1, help="Keep one frame every N env steps.")] = 2,
     iteration: IterationOpt = None,
 ) -> None:
-    """Record the trained policy with MuJoCo's offscreen renderer (MUJOCO_GL=egl by default)."""
+    """Record the trained policy with MuJoCo's offscreen renderer (MUJOCO_GL=egl by default)
+    as an animated GIF or an H.264 MP4."""
     from dldsctl.runs.store import require_checkpoint
 
     require_checkpoint(run_dir)  # before torch and MuJoCo load
-    from dldsctl.runs.render import render_run
+    from dldsctl.runs.render import FORMATS, check_format, render_run
 
-    check_out_file(out, (".gif",))
+    check_out_file(out, FORMATS)
+    check_format(out)
     named = _kept_named(run_dir, iteration)
     n, successes = render_run(run_dir, episodes, out, every, iteration=iteration)
     console.print(f"wrote {out}{named}: {n} frames, success per episode: {successes}")

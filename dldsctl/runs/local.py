@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -32,6 +33,15 @@ class Backend(Protocol):
 
 #: The last line a worker process prints: this marker and its Outcome as JSON.
 OUTCOME_MARKER = "dldsctl-outcome "
+
+
+def worker_environment(cfg: dict) -> dict[str, str] | None:
+    """The environment of a run's worker: this process's, with MUJOCO_GL=egl (headless
+    offscreen rendering, as ``render`` uses) where the run writes videos and none is set;
+    MuJoCo reads it once, when the worker imports it. None: this process's, unchanged."""
+    if not cfg.get("video_every") or os.environ.get("MUJOCO_GL"):
+        return None
+    return {**os.environ, "MUJOCO_GL": "egl"}
 
 
 class LocalBackend:
@@ -62,6 +72,7 @@ class LocalBackend:
                 return Outcome(job.name, RunStatus.INTERRUPTED, "not started")
             proc = subprocess.Popen(
                 [sys.executable, "-m", "dldsctl.runs.worker"],
+                env=worker_environment(job.cfg),
                 stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE,
                 stderr=subprocess.PIPE,

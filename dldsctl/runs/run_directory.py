@@ -1,7 +1,7 @@
 """The files of one run directory, named in one place: results/<experiment>/<task>/<variant>/
 seed-<n>/ holds config.yaml, provenance.json, metrics.csv, checkpoint.pt, done, error.log, for a
-demo-seeded run demos.npz and demos.json, and with ``keep_checkpoints`` the folder checkpoints/
-(iteration-<i>.pt); its lock is .seed-<n>.lock beside it."""
+demo-seeded run demos.npz and demos.json, with ``keep_checkpoints`` checkpoints/iteration-<i>.pt
+and with ``video_every`` videos/iteration-<i>.mp4; its lock is .seed-<n>.lock beside it."""
 
 from __future__ import annotations
 
@@ -31,6 +31,7 @@ class RunDirectory:
     TENSORBOARD: ClassVar[str] = "tensorboard"
     PROVENANCE: ClassVar[str] = "provenance.json"
     KEPT: ClassVar[str] = "checkpoints"
+    VIDEOS: ClassVar[str] = "videos"
     #: Every file dldsctl writes into a run directory (none is written through a link).
     WRITTEN: ClassVar[tuple[str, ...]] = (
         CONFIG,
@@ -42,6 +43,7 @@ class RunDirectory:
         DEMO_REPORT,
         PROVENANCE,
         KEPT,
+        VIDEOS,
     )
     #: The files a dask worker returns to the client, ``done`` last so that it is written last.
     RETURNED: ClassVar[tuple[str, ...]] = (CONFIG, PROVENANCE, METRICS, CHECKPOINT, ERROR_LOG, DONE)
@@ -56,6 +58,10 @@ class RunDirectory:
     tensorboard = _file(TENSORBOARD)
     provenance = _file(PROVENANCE)
     kept = _file(KEPT)
+
+    def video(self, iteration: int) -> Path:
+        """Where the MP4 of ``iteration`` lies (``video_every``)."""
+        return self.path / self.VIDEOS / f"iteration-{iteration}.mp4"
 
     def kept_checkpoint(self, iteration: int) -> Path:
         """Where the checkpoint kept at ``iteration`` lies (``keep_checkpoints``)."""

@@ -100,6 +100,12 @@ def jobs_of(
     """One job per config in the store ``results`` (checked writable), each run directory
     given the demos it starts from."""
     execution.check()
+    if any(c.get("video_every") for c in cfgs):
+        if execution.backend != "local":
+            raise UsageError("video_every works with the local backend only")
+        from dldsctl.runs.render import require_pyav
+
+        require_pyav("video_every")
     ensure_writable_dir(results, "results directory ")
     jobs = [Job(c, RunAddress.of(c).path(results), execution.tensorboard) for c in cfgs]
     if demo_file is not None:

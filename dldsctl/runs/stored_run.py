@@ -109,6 +109,11 @@ def train_stored(
                 if kept_checkpoints.is_kept_at(cfg, trainer.done_iterations):
                     kept_checkpoints.keep(directory, trainer.done_iterations, state)
                 checkpoint.save(directory, state)
+            video_every = int(cfg.get("video_every", 0))
+            if video_every and trainer.done_iterations % video_every == 0:
+                from dldsctl.runs.render import write_training_video
+
+                write_training_video(directory, trainer.done_iterations, trainer)
             if on_iteration is not None:
                 on_iteration(row)
     finally:

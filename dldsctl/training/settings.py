@@ -65,6 +65,13 @@ class SamplingSettings:
         before=0,
         inert=always,
     )
+    video_every: int = key(
+        0,
+        "an MP4 of one deterministic episode every N iterations in videos/ (0: none; PyAV)",
+        at_least=0,
+        before=0,
+        inert=always,
+    )
     goals: str = key(
         "variations",
         "variations: a goal variation drawn at every reset; fixed: one for the whole run",
