@@ -369,5 +369,7 @@ def test_a_machine_limit_at_start_up_is_one_line_and_writes_no_run(tmp_path, lim
     assert res.returncode == 1, (res.stdout, res.stderr)
     assert "Traceback" not in res.stderr
     lines = [line for line in res.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and words in lines[0], res.stderr
+    if not lines:  # only the run's worker loads torch: the run fails, its reason in one line
+        lines = [line for line in res.stdout.splitlines() if ": failed, " in line]
+    assert len(lines) == 1 and words in lines[0], (res.stdout, res.stderr)
     assert not any(tmp_path.rglob("config.yaml"))

@@ -17,7 +17,7 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
-from dldsctl.errors import Interrupted, UsageError
+from dldsctl.errors import Interrupted, UsageError, library_memory_message
 
 #: The order ``dldsctl --help`` lists the commands in.
 COMMAND_ORDER = (
@@ -75,10 +75,10 @@ class _Group(typer.core.TyperGroup):
             one_line("out of memory (a smaller batch_size or hidden_sizes needs less)")
             raise typer.Exit(1) from None
         except ImportError as exc:
-            if not any(sign in str(exc) for sign in _NO_MEMORY_SIGNS):
+            message = library_memory_message(str(exc))
+            if message is None:
                 raise
-            first = str(exc).splitlines()[0]
-            one_line(f"out of memory while loading a library ({first}); is memory limited?")
+            one_line(message)
             raise typer.Exit(1) from None
 
 
@@ -93,10 +93,6 @@ _MACHINE_ERRNOS = {
     errno.EMFILE,
     errno.ENFILE,
 }
-
-
-#: How the dynamic loader says that a library does not fit the memory (a `ulimit -v`).
-_NO_MEMORY_SIGNS = ("failed to map segment", "cannot allocate memory", "Cannot allocate memory")
 
 
 def _is_terminal(stream: Any) -> bool:

@@ -15,7 +15,7 @@ from typing import Protocol
 
 from joblib import Parallel, delayed
 
-from dldsctl.errors import UsageError
+from dldsctl.errors import UsageError, library_memory_message
 from dldsctl.files import write_atomic
 from dldsctl.runs.jobs import STOPPED, Job, Outcome, RunStatus
 from dldsctl.runs.run_directory import RunDirectory
@@ -96,6 +96,8 @@ class LocalBackend:
             if proc.returncode < 0
             else f"its process exited with code {proc.returncode}"
         )
+        last = err.strip().splitlines()[-1] if err.strip() else ""
+        how = library_memory_message(last) or how  # it could not load torch
         log = RunDirectory(job.directory).error_log
         if job.directory.is_dir():
             with contextlib.suppress(OSError, UsageError):
