@@ -62,12 +62,12 @@ def tiny_run(results: Path, args: str) -> subprocess.CompletedProcess:
     return dldsctl("run", *args.split(), "--results", str(results), *TINY)
 
 
-def one_run_spec(path: Path, algo: str, profile: str, steps: int) -> Path:
+def one_run_spec(path: Path, algo: str, profile: str, steps: int, **more: object) -> Path:
     """An experiments.yaml at ``path`` with one figure, ``one``: ``algo`` on reach, one seed of
-    ``steps`` env steps under ``profile`` with TINY's overrides."""
+    ``steps`` env steps under ``profile`` with TINY's overrides (and ``more``)."""
     import yaml
 
-    overrides = {"batch_size": 500, "num_envs": 5, "eval_episodes": 2, "eval_every": 1}
+    overrides = {"batch_size": 500, "num_envs": 5, "eval_episodes": 2, "eval_every": 1, **more}
     spec = {
         "profiles": {profile: {"seeds": 1, "steps": steps, "overrides": overrides}},
         "figures": {

@@ -4,11 +4,11 @@ reads or writes the store. Each command ends within seconds with its work or one
 nothing outside the store and loses nothing inside it.
 
 The commands run in this process (the CLI's app, as a user's shell would run it, less the
-interpreter's start-up), so that the 48 cases fit the test budget. The four commands that draw
+interpreter's start-up), so that the 56 cases fit the test budget. The four commands that draw
 figures or run episodes (`table --aggregate`, `plot`, `compare`, `evaluate`) are left out where
 the replaced path is one that none of them reads (error.log, demos.npz, tensorboard/, the
-seed's lock): there they would redo the unchanged store's work, and the five others still walk
-those paths.
+seed's lock, videos/): there they would redo the unchanged store's work, and the five others
+still walk those paths.
 """
 
 from __future__ import annotations
@@ -38,10 +38,12 @@ RUN_PATHS = (
     ("error.log", False),
     ("demos.npz", False),
     ("tensorboard", True),
+    ("checkpoints", True),
+    ("videos", True),
 )
 STORE_PATHS = (("figures", True), ("references", True))
 #: The run's paths that no figure-drawing or evaluating command reads.
-UNREAD_BY_FIGURES = {"error.log", "demos.npz", "tensorboard", ".seed-0.lock"}
+UNREAD_BY_FIGURES = {"error.log", "demos.npz", "tensorboard", ".seed-0.lock", "videos"}
 
 
 def _draws_or_evaluates(args: list[str]) -> bool:
@@ -82,9 +84,10 @@ KINDS: dict[str, Callable[[Path, Path, bool], None]] = {
 
 @pytest.fixture(scope="module")
 def finished(tmp_path_factory) -> tuple[Path, Path]:
-    """A store with one finished run of the figure ``one`` (profile p), and the spec."""
+    """A store with one finished run of the figure ``one`` (profile p) that kept the
+    checkpoints of both its iterations, and the spec."""
     root = tmp_path_factory.mktemp("walk")
-    spec = one_run_spec(root / "experiments.yaml", "ppo", "p", 1000)
+    spec = one_run_spec(root / "experiments.yaml", "ppo", "p", 1000, keep_checkpoints=1)
     res = dldsctl("reproduce", "one", "--spec", str(spec), "--results", str(root / "store"))
     assert res.returncode == 0, res.stderr
     return root / "store", spec

@@ -332,7 +332,7 @@ def test_bad_files_and_options_are_one_line_not_a_traceback(finished, tmp_path):
     np.savez(empty, hand=np.zeros((0, 101, 3)), obs=np.zeros((0, 101, 39)))
     cases = [
         ["render", str(run), "--out", str(tmp_path)],
-        ["render", str(run), "--out", str(tmp_path / "x.mp4")],
+        ["render", str(run), "--out", str(tmp_path / "x.avi")],
         ["demo", "--task", "reach", "--max-steps", "600", "--out", str(tmp_path / "d.npy")],
         ["convert-checkpoint", str(bare)],
         ["extract", str(empty), "--out", str(tmp_path / "fit")],
