@@ -4,11 +4,11 @@ reads or writes the store. Each command ends within seconds with its work or one
 nothing outside the store and loses nothing inside it.
 
 The commands run in this process (the CLI's app, as a user's shell would run it, less the
-interpreter's start-up), so that the 56 cases fit the test budget. The four commands that draw
+interpreter's start-up), so that the 60 cases fit the test budget. The four commands that draw
 figures or run episodes (`table --aggregate`, `plot`, `compare`, `evaluate`) are left out where
-the replaced path is one that none of them reads (error.log, demos.npz, tensorboard/, the
-seed's lock, videos/): there they would redo the unchanged store's work, and the five others
-still walk those paths.
+the replaced path is one that none of them reads (error.log, demos.npz, demos.json,
+tensorboard/, the seed's lock, videos/): there they would redo the unchanged store's work, and
+the five others still walk those paths.
 """
 
 from __future__ import annotations
@@ -37,13 +37,21 @@ RUN_PATHS = (
     ("provenance.json", False),
     ("error.log", False),
     ("demos.npz", False),
+    ("demos.json", False),
     ("tensorboard", True),
     ("checkpoints", True),
     ("videos", True),
 )
 STORE_PATHS = (("figures", True), ("references", True))
 #: The run's paths that no figure-drawing or evaluating command reads.
-UNREAD_BY_FIGURES = {"error.log", "demos.npz", "tensorboard", ".seed-0.lock", "videos"}
+UNREAD_BY_FIGURES = {
+    "error.log",
+    "demos.npz",
+    "demos.json",
+    "tensorboard",
+    ".seed-0.lock",
+    "videos",
+}
 
 
 def _draws_or_evaluates(args: list[str]) -> bool:
