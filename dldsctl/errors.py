@@ -31,13 +31,13 @@ def closest(name: str, choices: list[str], n: int = 3) -> str:
 
 
 #: How the dynamic loader says that a library does not fit the memory (a `ulimit -v`).
-NO_MEMORY_SIGNS = ("failed to map segment", "cannot allocate memory", "Cannot allocate memory")
+_NO_MEMORY_SIGNS = ("failed to map segment", "cannot allocate memory", "Cannot allocate memory")
 
 
 def library_memory_message(error: str) -> str | None:
     """One line for an ImportError's text that says a library did not fit the memory, or None
     for any other."""
-    if not any(sign in error for sign in NO_MEMORY_SIGNS):
+    if not any(sign in error for sign in _NO_MEMORY_SIGNS):
         return None
     first = error.strip().splitlines()[0] if error.strip() else error
     return f"out of memory while loading a library ({first}); is memory limited?"

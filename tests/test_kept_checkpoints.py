@@ -7,6 +7,7 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from helpers import metrics_without_clock, tiny_run
@@ -52,7 +53,7 @@ def test_the_kept_checkpoints_are_the_runs_at_their_iterations(kept):
     }
     run = dldsctl.open_run(kept)
     assert run.kept_iterations == [2, 4]
-    obs = torch.zeros(39, dtype=torch.float64).numpy() + 0.1
+    obs = np.full(39, 0.1)
     last, at_four, at_two = run.policy(obs, 0), run.policy_at(4)(obs, 0), run.policy_at(2)(obs, 0)
     assert (last == at_four).all()
     assert not (last == at_two).all()

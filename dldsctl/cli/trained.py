@@ -16,13 +16,14 @@ from dldsctl.files import check_out_file
 
 
 # -- a trained run ----------------------------------------------------------------------------
-def _kept_named(run_dir: Path, iteration: str | None) -> str:
-    """ "" for the run's last checkpoint, else " (iteration N)" for the kept one ``--iteration``
-    names ("best" resolved); UsageError where there is none such."""
+def _kept_named(run_dir: Path, iteration: str | None) -> tuple[str | None, str]:
+    """The checkpoint ``--iteration`` names, resolved once ("best" becomes its number; None:
+    the last), and how the output names it ("" or " (iteration N)"); UsageError where the run
+    kept none such."""
     from dldsctl.runs.kept_checkpoints import chosen_path
 
     _, number = chosen_path(run_dir, iteration)
-    return "" if number is None else f" (iteration {number})"
+    return (None, "") if number is None else (str(number), f" (iteration {number})")
 
 
 @app.command()
@@ -44,7 +45,7 @@ def render(
 
     check_out_file(out, FORMATS)
     check_format(out)
-    named = _kept_named(run_dir, iteration)
+    iteration, named = _kept_named(run_dir, iteration)
     n, successes = render_run(run_dir, episodes, out, every, iteration=iteration)
     console.print(f"wrote {out}{named}: {n} frames, success per episode: {successes}")
 
@@ -71,7 +72,7 @@ def evaluate(
     from dldsctl.runs.trained import evaluate_fixed_goal, evaluate_run
 
     warn([n for n in [note(run_dir, "evaluating it with today's")] if n])
-    named = _kept_named(run_dir, iteration)
+    iteration, named = _kept_named(run_dir, iteration)
 
     if read_config(run_dir).get("goals") == "fixed":
         fixed = evaluate_fixed_goal(run_dir, iteration=iteration)
@@ -141,7 +142,7 @@ def export(
     check_out_file(out)
     from dldsctl.runs.export import export_run
 
-    named = _kept_named(run_dir, iteration)
+    iteration, named = _kept_named(run_dir, iteration)
     module = export_run(run_dir, out, iteration)
     console.print(f"wrote {out}{named}: TorchScript, {int(module.rollout)} action(s) a decision")
 

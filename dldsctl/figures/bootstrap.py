@@ -35,15 +35,18 @@ def _resample(scores: np.ndarray, cells: list[np.ndarray]) -> np.ndarray:
     return scores[(runs, *cells)]
 
 
+def _arrays(scores: Scores) -> list[np.ndarray]:
+    """One (runs × tasks) matrix, or several (a comparison's), as a list."""
+    return [scores] if isinstance(scores, np.ndarray) else list(scores)
+
+
 def resampled_statistics(
-    scores: Scores, statistic: Callable[..., np.ndarray], reps: int
+    arrays: list[np.ndarray], statistic: Callable[..., np.ndarray], reps: int, width: int
 ) -> np.ndarray:
-    """``statistic`` of ``reps`` stratified resamples (rows). ``scores``: one (runs × tasks)
-    matrix, or several (a comparison's), each resampled on its own in turn."""
-    arrays = [scores] if isinstance(scores, np.ndarray) else list(scores)
+    """``statistic`` (``width`` numbers) of ``reps`` stratified resamples (rows) of the
+    matrices ``arrays``, each resampled on its own in turn."""
     cells = [_cells(a.shape) for a in arrays]
-    point = statistic(*arrays)
-    results = np.zeros((reps, 1 if np.isscalar(point) else point.shape[0]))
+    results = np.zeros((reps, width))
     for r in range(reps):
         results[r] = statistic(*(_resample(a, c) for a, c in zip(arrays, cells, strict=True)))
     return results
@@ -65,9 +68,10 @@ def interval_estimates(
     resampled in order from one stream (rliable's ``get_interval_estimates``)."""
     points, intervals = {}, {}
     for key, scores in score_dict.items():
-        arrays = [scores] if isinstance(scores, np.ndarray) else list(scores)
-        points[key] = statistic(*arrays)
-        intervals[key] = percentile_interval(resampled_statistics(scores, statistic, reps))
+        arrays = _arrays(scores)
+        point = points[key] = statistic(*arrays)
+        width = 1 if np.isscalar(point) else point.shape[0]
+        intervals[key] = percentile_interval(resampled_statistics(arrays, statistic, reps, width))
     return points, intervals
 
 

@@ -112,13 +112,14 @@ def write_back(directory: Path, files: dict[str, bytes]) -> None:
     """Install a run's returned files into the local run store (atomic, the kept checkpoints
     first, ``done`` last); a kept checkpoint the worker dropped goes here too."""
     directory.mkdir(parents=True, exist_ok=True)
-    returned_kept = [n for n in files if is_kept_name(n)]
     for name in kept_names(directory):
         if name not in files:
             (directory / name).unlink()
+    returned_kept = [n for n in files if is_kept_name(n)]
+    if returned_kept:
+        refuse_link(RunDirectory(directory).kept)
+        RunDirectory(directory).kept.mkdir(exist_ok=True)
     for name in returned_kept:
-        refuse_link(directory / RunDirectory.KEPT)
-        (directory / RunDirectory.KEPT).mkdir(exist_ok=True)
         write_atomic(directory / name, files[name])
     for name in RunDirectory.RETURNED:
         if name in files:

@@ -25,8 +25,7 @@ from pathlib import Path
 from dldsctl.errors import UsageError
 from dldsctl.files import NotPlainFileError, read_plain, write_atomic
 from dldsctl.runs import checkpoint
-from dldsctl.runs.kept_checkpoints import digests as kept_digests
-from dldsctl.runs.kept_checkpoints import is_kept_name
+from dldsctl.runs.kept_checkpoints import is_kept_name, kept_names
 from dldsctl.runs.run_directory import RunDirectory
 from dldsctl.runs.store import read_config
 
@@ -59,7 +58,7 @@ def done_record(directory: Path, iterations: int, env_steps: int) -> bytes:
     }
     if RunDirectory(directory).provenance.is_file():
         record["provenance_sha256"] = digest(RunDirectory(directory).provenance)
-    kept = kept_digests(directory)
+    kept = {name: digest(directory / name) for name in kept_names(directory)}
     if kept:
         record["kept_sha256"] = kept
     return (json.dumps(record) + "\n").encode()
@@ -166,34 +165,30 @@ def problem(directory: Path, columns: list[str], legacy: list[str]) -> str:
     record = read_done(directory)
     if "iterations" in record and record["iterations"] != rows:
         return f"{path}: {rows} rows, but done records {record['iterations']} iterations"
-    for key, name in (
-        ("metrics_sha256", RunDirectory.METRICS),
-        ("checkpoint_sha256", RunDirectory.CHECKPOINT),
-        ("config_sha256", RunDirectory.CONFIG),
-        ("provenance_sha256", RunDirectory.PROVENANCE),
-    ):
-        if key not in record:
-            continue
+    recorded = {
+        name: record[key]
+        for key, name in (
+            ("metrics_sha256", RunDirectory.METRICS),
+            ("checkpoint_sha256", RunDirectory.CHECKPOINT),
+            ("config_sha256", RunDirectory.CONFIG),
+            ("provenance_sha256", RunDirectory.PROVENANCE),
+        )
+        if key in record
+    }
+    kept = record.get("kept_sha256", {})
+    for name in kept if isinstance(kept, dict) else ():
+        if not is_kept_name(name):
+            return f"{RunDirectory(directory).done}: names '{name[:60]}', not a kept checkpoint"
+        recorded[name] = kept[name]
+    for name, expected in recorded.items():
         try:
             found = digest(directory / name)
         except NotPlainFileError as exc:
             return str(exc)
         except OSError:
             return f"{directory / name}: missing, but done records it"
-        if found != record[key]:
+        if found != expected:
             return f"{directory / name}: changed since the run finished (its digest differs)"
-    kept = record.get("kept_sha256", {})
-    for name, recorded in kept.items() if isinstance(kept, dict) else ():
-        path = directory / name
-        try:
-            if not is_kept_name(name):
-                return f"{RunDirectory(directory).done}: names '{name[:60]}', not a kept checkpoint"
-            if digest(path) != recorded:
-                return f"{path}: changed since the run finished (its digest differs)"
-        except NotPlainFileError as exc:
-            return str(exc)
-        except OSError:
-            return f"{path}: missing, but done records it"
     if "checkpoint_sha256" not in record:
         return checkpoint_problem(directory, rows)
     return ""

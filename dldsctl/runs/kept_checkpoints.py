@@ -4,7 +4,7 @@ last one, in the run's checkpoints/ folder, and which of them a command reads.
 A kept checkpoint is written before checkpoint.pt at its iteration, so a run stopped between the
 two redoes that iteration and writes the same file again; a run that resumes from an earlier
 iteration drops the kept checkpoints after it first. ``done`` records the digest of each, and
-every reader checks them as it checks checkpoint.pt.
+every reader checks them as it checks checkpoint.pt (``runs/integrity.py``).
 """
 
 from __future__ import annotations
@@ -17,16 +17,11 @@ from typing import Any
 from dldsctl.errors import UsageError
 from dldsctl.files import refuse_link
 from dldsctl.runs.run_directory import RunDirectory
+from dldsctl.runs.store import read_metrics_rows
 
 _NAME = re.compile(r"iteration-([1-9][0-9]*)\.pt")
 #: What ``--iteration`` takes besides a kept iteration's number.
 BEST, LAST = "best", "last"
-
-
-def is_kept_at(cfg: dict[str, Any], iteration: int) -> bool:
-    """Whether a run of ``cfg`` keeps the checkpoint of ``iteration``."""
-    every = int(cfg.get("keep_checkpoints", 0))
-    return every > 0 and iteration % every == 0
 
 
 def kept_iterations(directory: Path) -> list[int]:
@@ -47,12 +42,13 @@ def is_kept_name(name: str) -> bool:
 def kept_names(directory: Path) -> list[str]:
     """The kept checkpoints' paths in the run directory (``checkpoints/iteration-<i>.pt``), as
     a dask worker and its client send them."""
-    return [f"{RunDirectory.KEPT}/iteration-{i}.pt" for i in kept_iterations(directory)]
+    run = RunDirectory(directory)
+    return [str(run.kept_checkpoint(i).relative_to(run.path)) for i in kept_iterations(directory)]
 
 
 def keep(directory: Path, iteration: int, state: dict[str, Any]) -> None:
     """Write ``state`` as the checkpoint kept at ``iteration``."""
-    from dldsctl.runs import checkpoint
+    from dldsctl.runs import checkpoint  # torch: `show` lists kept checkpoints without it
 
     folder = RunDirectory(directory).kept
     refuse_link(folder)
@@ -68,13 +64,6 @@ def drop_after(directory: Path, iteration: int) -> None:
     for later in kept_iterations(directory):
         if later > iteration:
             RunDirectory(directory).kept_checkpoint(later).unlink()
-
-
-def digests(directory: Path) -> dict[str, str]:
-    """The SHA-256 of each kept checkpoint, by its path in the run directory."""
-    from dldsctl.runs.integrity import digest
-
-    return {name: digest(directory / name) for name in kept_names(directory)}
 
 
 def best_iteration(directory: Path, rows: list[dict[str, str]]) -> int:
@@ -101,8 +90,6 @@ def chosen_path(directory: Path, iteration: str | None) -> tuple[Path, int | Non
     if iteration is None or iteration == LAST:
         return RunDirectory(directory).checkpoint, None
     if iteration == BEST:
-        from dldsctl.runs.store import read_metrics_rows
-
         number = best_iteration(directory, read_metrics_rows(directory))
     else:
         try:

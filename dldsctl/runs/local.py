@@ -41,7 +41,9 @@ def worker_environment(cfg: dict) -> dict[str, str] | None:
     MuJoCo reads it once, when the worker imports it. None: this process's, unchanged."""
     if not cfg.get("video_every") or os.environ.get("MUJOCO_GL"):
         return None
-    return {**os.environ, "MUJOCO_GL": "egl"}
+    from dldsctl.runs.render import HEADLESS_GL
+
+    return {**os.environ, "MUJOCO_GL": HEADLESS_GL}
 
 
 class LocalBackend:

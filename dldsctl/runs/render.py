@@ -16,7 +16,10 @@ from dldsctl.files import write_atomic
 if TYPE_CHECKING:
     from dldsctl.training.policies.base import KStepPolicy
     from dldsctl.training.sampler import RunningNorm
+    from dldsctl.training.trainer import Trainer
 
+#: MuJoCo's offscreen GL where none is set: EGL, which needs no display.
+HEADLESS_GL = "egl"
 #: The formats ``render --out`` writes, by suffix.
 FORMATS = (".gif", ".mp4")
 #: Frames a second of a recording that keeps every env step (each step is 40 ms of MuJoCo
@@ -35,7 +38,7 @@ def render_run(
     """Deterministic episodes of the run's latest checkpoint, or of the one kept at
     ``iteration`` (on its own goal variation for a ``goals: fixed`` run); returns (frames,
     successes)."""
-    os.environ.setdefault("MUJOCO_GL", "egl")
+    os.environ.setdefault("MUJOCO_GL", HEADLESS_GL)
     # imported here: MuJoCo reads MUJOCO_GL when it is first imported
     from dldsctl.runs.trained import load_trained
 
@@ -82,7 +85,7 @@ def record(
     return frames, successes
 
 
-def write_training_video(directory: Path, iteration: int, trainer: Any) -> None:
+def write_training_video(directory: Path, iteration: int, trainer: Trainer) -> None:
     """``video_every``: one deterministic episode of the trainer's current policy as
     videos/iteration-<i>.mp4 in the run directory."""
     from dldsctl.runs.run_directory import RunDirectory

@@ -100,17 +100,17 @@ def train_stored(
     store.rewrite_metrics(directory, kept, blank_last_eval=stale_eval)
     RunDirectory(directory).error_log.unlink(missing_ok=True)
     row: dict[str, Any] = {}
+    keep_every, video_every = (int(cfg.get(k, 0)) for k in ("keep_checkpoints", "video_every"))
     try:
         while trainer.done_iterations < trainer.schedule.iterations:
             row = trainer.iteration()
             with interrupts_deferred():
                 store.append_metrics(directory, row)
                 state = trainer.state_dict()
-                if kept_checkpoints.is_kept_at(cfg, trainer.done_iterations):
+                if _every(keep_every, trainer.done_iterations):
                     kept_checkpoints.keep(directory, trainer.done_iterations, state)
                 checkpoint.save(directory, state)
-            video_every = int(cfg.get("video_every", 0))
-            if video_every and trainer.done_iterations % video_every == 0:
+            if _every(video_every, trainer.done_iterations):
                 from dldsctl.runs.render import write_training_video
 
                 write_training_video(directory, trainer.done_iterations, trainer)
@@ -124,6 +124,11 @@ def train_stored(
     )
     rows = store.read_metrics_rows(directory)
     return rows[-1] if rows else row
+
+
+def _every(n: int, iteration: int) -> bool:
+    """Whether ``iteration`` is one of every ``n``-th (never for ``n`` 0: the key is off)."""
+    return n > 0 and iteration % n == 0
 
 
 def demos_of_run(cfg: dict[str, Any], directory: Path) -> DemoSet | None:
