@@ -113,10 +113,10 @@ class StoredRun:
         import pandas as pd
 
         from dldsctl.figures.aggregate import load_metrics
-        from dldsctl.runs.store import METRIC_COLUMNS
+        from dldsctl.runs.metrics_row import header
 
         frame = load_metrics(self.path)
-        return frame if frame is not None else pd.DataFrame(columns=METRIC_COLUMNS)
+        return frame if frame is not None else pd.DataFrame(columns=header())
 
     @property
     def policy(self) -> TrainedPolicy:

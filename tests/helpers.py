@@ -8,7 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from dldsctl.runs.store import WALL_CLOCK_COLUMNS
+from dldsctl.runs.metrics_row import clock_columns
 
 #: Two iterations of 500 env steps (5 envs × one 100-step episode), a 2-episode evaluation.
 #: The variant directory that TINY's overrides give the ppo algorithm.
@@ -54,7 +54,7 @@ def dldsctl_started(*args: str) -> subprocess.Popen:
 def metrics_without_clock(path: Path) -> list[dict[str, str]]:
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
-    return [{k: v for k, v in row.items() if k not in WALL_CLOCK_COLUMNS} for row in rows]
+    return [{k: v for k, v in row.items() if k not in clock_columns()} for row in rows]
 
 
 def tiny_run(results: Path, args: str) -> subprocess.CompletedProcess:
@@ -87,9 +87,9 @@ def one_run_spec(path: Path, algo: str, profile: str, steps: int, **more: object
 def metrics_row(iteration: int, success: float, **more: object) -> dict[str, object]:
     """A metrics.csv row of iteration ``iteration`` (5,000 env steps, 50 episodes an
     iteration) with training success ``success``, every column filled but the evaluation's."""
-    from dldsctl.runs import store
+    from dldsctl.runs.metrics_row import header
 
-    row: dict[str, object] = {c: "" for c in store.METRIC_COLUMNS}
+    row: dict[str, object] = {c: "" for c in header()}
     row.update(
         iteration=iteration,
         env_steps=5000 * iteration,

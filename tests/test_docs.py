@@ -13,13 +13,28 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def doc_key_table() -> list[tuple[str, str, str, str]]:
     """The rows of docs/store.md's config-key table."""
-    text = (ROOT / "docs" / "store.md").read_text()
+    text = _without_metrics_table((ROOT / "docs" / "store.md").read_text())
     rows = []
     for line in text.splitlines():
         if line.startswith("| `"):
             key, default, algos, meaning = (c.strip() for c in line.strip("|").split(" | "))
             rows.append((key.strip("`"), default, algos, meaning))
     return rows
+
+
+METRICS_BEGIN, METRICS_END = "<!-- metrics columns begin -->\n", "<!-- metrics columns end -->"
+
+
+def _without_metrics_table(text: str) -> str:
+    return text[: text.index(METRICS_BEGIN)] + text[text.index(METRICS_END) :]
+
+
+def test_the_metrics_column_table_of_the_docs_is_the_codes():
+    from dldsctl.runs.metrics_row import markdown_table
+
+    text = (ROOT / "docs" / "store.md").read_text()
+    shown = text[text.index(METRICS_BEGIN) + len(METRICS_BEGIN) : text.index(METRICS_END)]
+    assert shown == markdown_table()
 
 
 def test_the_config_key_table_of_the_docs_is_the_codes():

@@ -181,7 +181,7 @@ def test_a_run_stored_before_the_new_columns_resumes_with_them_empty(tmp_path):
 
     from helpers import TINY, dldsctl
 
-    from dldsctl.runs.store import LEGACY_COLUMNS
+    from dldsctl.runs.metrics_row import header
 
     args = ["run", "--algo", "ppo", "--task", "reach", "--results", str(tmp_path), *TINY]
     assert dldsctl(*args, "--steps", "500").returncode == 0
@@ -189,7 +189,7 @@ def test_a_run_stored_before_the_new_columns_resumes_with_them_empty(tmp_path):
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
     with open(path, "w", newline="") as f:
-        writer = csv.DictWriter(f, LEGACY_COLUMNS, extrasaction="ignore", lineterminator="\n")
+        writer = csv.DictWriter(f, header(1), extrasaction="ignore", lineterminator="\n")
         writer.writeheader()
         writer.writerows(rows)
     (path.parent / "done").write_text("1 iterations\n")  # as runs of that time recorded it

@@ -322,3 +322,28 @@ def test_the_mlp_computes_what_its_layers_compute_to_the_bit():
     (plain**2).sum().backward()
     assert torch.equal(fast, plain)
     assert all(torch.equal(g, p.grad) for g, p in zip(grads, net.parameters(), strict=True))
+
+
+def test_every_policy_option_has_one_declaration():
+    """An algorithm's option defaults, their types and their meanings come from the option's
+    declaration, and an algorithm that does not take an option builds with its ``off``
+    value: no second default lives anywhere else."""
+    from dldsctl.runs.config import KEY_MEANINGS, key_table
+    from dldsctl.training.algos import K_STEP_OPTIONS, LDS_OPTIONS, OPTION_KEYS
+    from dldsctl.training.policies.build import policy_settings
+
+    for name, value in {**K_STEP_OPTIONS, **LDS_OPTIONS}.items():
+        assert value == OPTION_KEYS[name].default
+    for algorithm in REGISTRY.values():
+        for name, value in algorithm.options.items():
+            assert type(value) is OPTION_KEYS[name].kind, (algorithm.name, name)
+            assert not OPTION_KEYS[name].problem(value), (algorithm.name, name)
+        assert not algorithm.meanings  # the built-ins' meanings are the declarations'
+    table = {row[0]: row[3] for row in key_table()}
+    for name, declaration in OPTION_KEYS.items():
+        assert table[name] == KEY_MEANINGS[name] == declaration.meaning
+    ppo = policy_settings(resolve_config("ppo", "reach-v3", 0, 1000, {}))
+    assert ppo.shape.rollout == OPTION_KEYS["rollout"].off == 1
+    assert ppo.units is ppo.residual is ppo.dt is None
+    dlds = policy_settings(resolve_config("dlds", "reach-v3", 0, 1000, {"rollout": 2}))
+    assert (dlds.shape.rollout, dlds.units, dlds.residual) == (2, 3, True)

@@ -11,7 +11,8 @@ import pytest
 import yaml
 from helpers import TINY, TINY_PPO, dldsctl, metrics_without_clock, tiny_run
 
-from dldsctl.runs.store import METRIC_COLUMNS, RunLock
+from dldsctl.runs.metrics_row import header as metrics_header
+from dldsctl.runs.store import RunLock
 
 
 @pytest.mark.slow
@@ -29,7 +30,7 @@ def test_run_writes_the_run_store_and_skips_when_done(tmp_path):
         assert cfg["task"] == "reach-v3" and cfg["task_requested"] == "reach-v2"
         assert cfg["seed"] == seed and cfg["batch_size"] == 500 and cfg["gamma"] == 0.99
         header = (d / "metrics.csv").read_text().splitlines()[0].split(",")
-        assert header == METRIC_COLUMNS
+        assert header == metrics_header()
         rows = metrics_without_clock(d / "metrics.csv")
         assert [r["iteration"] for r in rows] == ["1", "2"]
         assert [r["env_steps"] for r in rows] == ["500", "1000"]

@@ -333,10 +333,10 @@ def compare(
     profile's): per task the final training success and the sample efficiency with 95% CIs,
     P(reference improves on each group) over the tasks both ran, and the curves (PNG, PDF; the
     numbers as Markdown and CSV in <results>/figures)."""
-    from dldsctl.figures.spec import METRICS
+    from dldsctl.figures.spec import metric_labels
 
-    if metric not in METRICS:
-        raise UsageError(f"--metric {metric}: one of {', '.join(METRICS)}")
+    if metric not in metric_labels():
+        raise UsageError(f"--metric {metric}: one of {', '.join(metric_labels())}")
     from dldsctl.runs.address import check_name
 
     check_name(name, "--name")

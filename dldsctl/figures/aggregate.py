@@ -11,7 +11,7 @@ import pandas as pd
 
 from dldsctl.errors import UsageError
 from dldsctl.files import read_plain
-from dldsctl.runs import store
+from dldsctl.runs import metrics_row, store
 from dldsctl.runs.run_directory import RunDirectory
 from dldsctl.training.settings import Schedule
 
@@ -37,7 +37,7 @@ def load_metrics(directory: Path, metric: str | None = None) -> pd.DataFrame | N
         return None  # a damaged file: ``store.damage`` names it for a finished run
     if not len(frame):
         return None
-    for column in store.METRIC_COLUMNS:
+    for column in metrics_row.header():
         if column not in frame:
             frame[column] = np.nan
     if metric == NORMALISED_RETURN:
@@ -70,10 +70,6 @@ def with_normalised_return(directory: Path, frame: pd.DataFrame) -> pd.DataFrame
     return frame.assign(**{NORMALISED_RETURN: frame["average_discounted_return"] / reference})
 
 
-#: Columns filled only at the iterations that evaluate (``eval_every`` and the last).
-EVAL_COLUMNS = ("eval_success_rate", "eval_return")
-
-
 def metric_holes(directory: Path, frame: pd.DataFrame, metric: str) -> list[int]:
     """Iterations whose ``metric`` cell is empty or NaN although the run writes one there.
 
@@ -81,7 +77,7 @@ def metric_holes(directory: Path, frame: pd.DataFrame, metric: str) -> list[int]
     config.yaml schedules an evaluation (not checked for a run without a readable config).
     """
     missing = frame[metric].isna()
-    if metric in EVAL_COLUMNS:
+    if metric in metrics_row.sparse_columns():
         try:
             cfg = store.read_config(directory)
             schedule = Schedule.of(cfg)

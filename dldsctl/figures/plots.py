@@ -11,19 +11,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from dldsctl.figures.spec import metric_labels  # noqa: E402
 from dldsctl.files import write_atomic  # noqa: E402
-
-#: The y-axis label of each figure metric (``figures/spec.py``'s METRICS).
-AXIS_LABELS = {
-    "success_rate": "success rate",
-    "final_success_rate": "success at the last step",
-    "eval_success_rate": "evaluation success rate",
-    "average_return": "average return",
-    "average_discounted_return": "average discounted return",
-    "normalised_return": "discounted return / expert's",
-    "action_std": "action noise std (marginal)",
-    "optimizer_steps": "Adam steps",
-}
 
 
 def plot_figure(
@@ -40,7 +29,7 @@ def plot_figure(
     cols = min(n, 4)
     rows = (n + cols - 1) // cols
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.4 * rows), squeeze=False)
-    ylabel = AXIS_LABELS[metric]
+    ylabel = metric_labels()[metric]
     for ax, (task, lines) in zip(axes.flat, panels.items(), strict=False):
         for i, (label, c) in enumerate(lines):
             color = plt.get_cmap("tab10")(i % 10)

@@ -11,6 +11,7 @@ import yaml
 from dldsctl.env.metaworld import resolve_task
 from dldsctl.errors import UsageError, closest
 from dldsctl.figures import DEFAULT_FILE, DEFAULT_PROFILE
+from dldsctl.runs import metrics_row
 from dldsctl.runs.address import MAX_SEEDS, RunAddress, check_name
 from dldsctl.runs.config import (
     check_keys,
@@ -21,16 +22,14 @@ from dldsctl.runs.config import (
 )
 from dldsctl.training.algos import get_algorithm, is_algorithm
 
-METRICS = (
-    "success_rate",
-    "final_success_rate",
-    "eval_success_rate",
-    "average_return",
-    "average_discounted_return",
-    "normalised_return",
-    "action_std",
-    "optimizer_steps",
-)
+#: Figure metrics computed from a run's columns rather than read: their y-axis labels.
+DERIVED_METRICS = {"normalised_return": "discounted return / expert's"}
+
+
+def metric_labels() -> dict[str, str]:
+    """Every figure metric and its y-axis label: the plottable columns of the metrics row
+    (``runs/metrics_row.py``), then the derived ones."""
+    return {**metrics_row.axis_labels(), **DERIVED_METRICS}
 
 
 @dataclass(frozen=True)
@@ -239,8 +238,9 @@ def resolve_figure(
     except UsageError as exc:
         raise SpecError(f"{where}: profiles: {exc}") from None
     metric = _expect(f"{fw}.metric", _field(fw, fig, "metric"), str, "a string")
-    if metric not in METRICS:
-        raise SpecError(f"{fw}.metric: unknown metric '{metric}' (one of {', '.join(METRICS)})")
+    if metric not in metric_labels():
+        known = ", ".join(metric_labels())
+        raise SpecError(f"{fw}.metric: unknown metric '{metric}' (one of {known})")
     base, folder = _profile(where, profiles, profile)
     own = _expect(f"{fw}.profiles", fig.get("profiles") or {}, dict, "a mapping")
     prof = {

@@ -18,29 +18,15 @@ import csv
 import hashlib
 import io
 import json
-import math
 import re
 from pathlib import Path
 
 from dldsctl.errors import UsageError
 from dldsctl.files import NotPlainFileError, read_plain, write_atomic
-from dldsctl.runs import checkpoint
+from dldsctl.runs import checkpoint, metrics_row
 from dldsctl.runs.kept_checkpoints import is_kept_name, kept_names
 from dldsctl.runs.run_directory import RunDirectory
 from dldsctl.runs.store import read_config
-
-#: The columns that may be empty in a row: the periodic evaluation's, the clock's (they
-#: measure, they are no result), and (in a file of the older 18 columns) those added since.
-OPTIONAL_COLUMNS = {
-    "eval_success_rate",
-    "eval_return",
-    "wall_time_s",
-    "env_steps_per_s",
-    "env_time_s",
-    "inference_time_s",
-    "update_time_s",
-}
-INTEGER_COLUMNS = {"iteration", "env_steps", "episodes", "optimizer_steps"}
 
 
 def digest(path: Path) -> str:
@@ -94,7 +80,7 @@ def read_done(directory: Path) -> dict:
         return {"iterations": int(match.group(1))} if match else {}
 
 
-def metrics_problem(path: Path, columns: list[str], legacy: list[str]) -> tuple[int, str]:
+def metrics_problem(path: Path) -> tuple[int, str]:
     """(rows, "") for a sound metrics.csv, else (rows read, the first problem in one line)."""
     try:
         text = read_plain(path).decode("utf-8")
@@ -112,9 +98,9 @@ def metrics_problem(path: Path, columns: list[str], legacy: list[str]) -> tuple[
     if not text.endswith("\n") and text:
         return 0, f"{path}: its last row is torn (no final newline)"
     header = lines[0].split(",") if lines and lines[0] else []
-    if header not in (columns, legacy):
+    version = metrics_row.format_of(header)
+    if version is None:
         return 0, f"{path}: not a dldsctl metrics file (its header differs)"
-    newer = set(columns) - set(legacy) if header == legacy else set()
     rows = list(csv.reader(io.StringIO(text)))[1:]
     last_steps = -1
     for number, row in enumerate(rows, start=1):
@@ -122,7 +108,7 @@ def metrics_problem(path: Path, columns: list[str], legacy: list[str]) -> tuple[
         if len(row) != len(header):
             return number - 1, f"{where} has {len(row)} fields, not {len(header)}"
         cells = dict(zip(header, row, strict=True))
-        reason = row_problem(cells, number, newer)
+        reason = metrics_row.row_problem(cells, number, version)
         if reason:
             return number - 1, f"{where}: {reason}"
         steps = int(float(cells["env_steps"]))
@@ -132,32 +118,12 @@ def metrics_problem(path: Path, columns: list[str], legacy: list[str]) -> tuple[
     return len(rows), ""
 
 
-def row_problem(cells: dict[str, str], number: int, newer: set[str]) -> str:
-    """What is wrong with row ``number`` of a metrics file ("" if nothing): a cell that is not
-    a finite number where one is written, a fractional count, another iteration number.
-    ``newer``: columns the file's header predates (their cells may be empty)."""
-    for column, cell in cells.items():
-        if cell == "" and (column in OPTIONAL_COLUMNS or column in newer):
-            continue
-        try:
-            value = float(cell)
-        except ValueError:
-            return f"{column} is '{cell[:20]}', not a number"
-        if not math.isfinite(value):
-            return f"{column} is {cell}"
-        if column in INTEGER_COLUMNS and value != int(value):
-            return f"{column} is {cell}, not a whole number"
-    if int(float(cells["iteration"])) != number:
-        return f"it is iteration {cells['iteration']}, not {number}"
-    return ""
-
-
-def problem(directory: Path, columns: list[str], legacy: list[str]) -> str:
+def problem(directory: Path) -> str:
     """The first reason the finished run in ``directory`` cannot be used, or ""."""
     path = RunDirectory(directory).metrics
     if not RunDirectory(directory).done.is_file():
         return f"{RunDirectory(directory).done}: not a plain file"
-    rows, reason = metrics_problem(path, columns, legacy)
+    rows, reason = metrics_problem(path)
     if reason:
         return reason
     if rows == 0:

@@ -26,6 +26,7 @@ from dldsctl.files import (
     refuse_non_folder,
     write_atomic,
 )
+from dldsctl.runs import metrics_row
 from dldsctl.runs.config import inert_keys, with_added_keys
 from dldsctl.runs.run_directory import RunDirectory
 
@@ -38,44 +39,6 @@ def require_checkpoint(directory: Path) -> Path:
     if not path.is_file():
         raise UsageError(f"{directory}: no {RunDirectory.CHECKPOINT} (not a run directory?)")
     return path
-
-
-METRIC_COLUMNS = [
-    "iteration",
-    "env_steps",
-    "episodes",
-    "success_rate",
-    "final_success_rate",
-    "average_return",
-    "average_discounted_return",
-    "eval_success_rate",
-    "eval_return",
-    "policy_loss",
-    "value_loss",
-    "entropy",
-    "approx_kl",
-    "clip_fraction",
-    "action_std",
-    "optimizer_steps",
-    "wall_time_s",
-    "env_steps_per_s",
-    "env_time_s",
-    "inference_time_s",
-    "update_time_s",
-]
-#: The columns of runs stored before ``final_success_rate``, ``action_std`` and
-#: ``optimizer_steps``: such a file resumes, its old rows keeping those cells empty.
-LEGACY_COLUMNS = [
-    c for c in METRIC_COLUMNS if c not in ("final_success_rate", "action_std", "optimizer_steps")
-]
-#: Columns that measure the clock and so differ between identical runs.
-WALL_CLOCK_COLUMNS = [
-    "wall_time_s",
-    "env_steps_per_s",
-    "env_time_s",
-    "inference_time_s",
-    "update_time_s",
-]
 
 
 #: The most bytes a config.yaml may hold.
@@ -138,10 +101,6 @@ def read_metrics_rows(directory: Path) -> list[dict[str, str]]:
     return [row for row in rows if None not in row.values() and None not in row]
 
 
-#: Columns of the periodic deterministic evaluation.
-EVAL_COLUMNS = ["eval_success_rate", "eval_return"]
-
-
 def rows_to_resume(directory: Path, iteration: int) -> list[dict[str, str]]:
     """The rows 1…``iteration`` of metrics.csv, which a checkpoint at ``iteration`` covers.
 
@@ -155,8 +114,6 @@ def rows_to_resume(directory: Path, iteration: int) -> list[dict[str, str]]:
     fix = f"cannot resume the run (delete {directory} to start it over)"
     if not path.is_file():
         raise StoreError(f"{path}: missing, but checkpoint.pt covers {iteration} iterations; {fix}")
-    from dldsctl.runs.integrity import row_problem
-
     try:
         text = read_plain(path).decode("utf-8")
     except NotPlainFileError as exc:
@@ -166,14 +123,14 @@ def rows_to_resume(directory: Path, iteration: int) -> list[dict[str, str]]:
     lines = text.split("\n")
     lines.pop()  # the empty string after the final newline, or a torn last row
     header = lines[0].split(",") if lines else []
-    if header not in (METRIC_COLUMNS, LEGACY_COLUMNS):
+    version = metrics_row.format_of(header)
+    if version is None:
         raise StoreError(f"{path}: not a dldsctl metrics file (its header differs); {fix}")
-    newer = set(METRIC_COLUMNS) - set(LEGACY_COLUMNS) if header == LEGACY_COLUMNS else set()
     rows = list(csv.DictReader(io.StringIO("\n".join(lines) + "\n")))
     for number, row in enumerate(rows[:iteration], start=1):
         if None in row.values() or None in row or row["iteration"] != str(number):
             raise StoreError(f"{path}: row {number} is damaged; {fix}")
-        reason = row_problem(row, number, newer)
+        reason = metrics_row.row_problem(row, number, version)
         if reason:
             raise StoreError(f"{path}: row {number}: {reason}; {fix}")
     if len(rows) < iteration:
@@ -196,9 +153,9 @@ def rewrite_metrics(
     if not path.exists() and not kept:
         return
     if blank_last_eval and kept:
-        kept[-1].update({column: "" for column in EVAL_COLUMNS})
+        kept[-1].update({column: "" for column in metrics_row.sparse_columns()})
     buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=METRIC_COLUMNS, lineterminator="\n")
+    writer = csv.DictWriter(buf, fieldnames=metrics_row.header(), lineterminator="\n")
     writer.writeheader()
     writer.writerows(kept)
     write_atomic(path, buf.getvalue().encode())
@@ -207,8 +164,12 @@ def rewrite_metrics(
 def append_metrics(directory: Path, row: dict[str, Any]) -> None:
     """Append one row (writing the header first if the file is new), flushed to disk."""
     path = RunDirectory(directory).metrics
+    header = metrics_row.header()
+    missing = [name for name in header if name not in row]
+    if missing:
+        raise ValueError(f"a metrics row without {', '.join(missing)} (no producer wrote it)")
     buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=METRIC_COLUMNS, lineterminator="\n")
+    writer = csv.DictWriter(buf, fieldnames=header, lineterminator="\n")
     if not path.exists():
         writer.writeheader()
     writer.writerow(row)
@@ -304,7 +265,7 @@ def damage(directory: Path) -> str:
     """Why a run marked done cannot be used (``runs/integrity.py``), or ""."""
     from dldsctl.runs.integrity import problem
 
-    return problem(directory, METRIC_COLUMNS, LEGACY_COLUMNS)
+    return problem(directory)
 
 
 def run_state(directory: Path) -> str:

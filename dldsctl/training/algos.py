@@ -37,8 +37,8 @@ NDP = "ndp:NDPPolicy"
 def _coherent_noise_unsplit(cfg: Any) -> bool:
     """init_noise changes nothing without a shared offset (k = 1 or independent exploration)
     or with demos (they set the noise)."""
-    one_action = cfg.get("rollout", 1) == 1
-    return one_action or cfg.get("exploration") != "coherent" or bool(cfg.get("demos"))
+    one_action = option_value(cfg, "rollout") == 1
+    return one_action or option_value(cfg, "exploration") != "coherent" or bool(cfg.get("demos"))
 
 
 #: The policy options, each declared once; an algorithm's ``options`` say which it takes and
@@ -46,7 +46,7 @@ def _coherent_noise_unsplit(cfg: Any) -> bool:
 OPTION_KEYS: dict[str, Key] = {
     name: declaration.named(name)
     for name, declaration in {
-        "rollout": Key(5, "k, the actions one decision applies"),
+        "rollout": Key(5, "k, the actions one decision applies", off=1),
         # noise of a k-step decision's actions: "independent" per action number (a diagonal
         # Gaussian, as the paper states), or "coherent", one offset per action number shared
         # by the decision's k steps on top of per-step noise
@@ -55,6 +55,7 @@ OPTION_KEYS: dict[str, Key] = {
             "coherent: one noise offset per decision shared by its k steps; independent",
             choices=("independent", "coherent"),
             before="independent",
+            off="independent",
         ),
         # how coherent noise starts: "split", at the same marginal std per action number as
         # every other policy, exp(init_log_std), its variance half per-step and half shared;
@@ -65,6 +66,7 @@ OPTION_KEYS: dict[str, Key] = {
             choices=("split", "per-step"),
             before="per-step",
             inert=_coherent_noise_unsplit,
+            off="split",
         ),
         "units": Key(3, "n, the global dLDS units (unit j = ⌊t/T · n⌋, Eq. 15)"),
         "residual": Key(True, "whether the policy adds a learned per-step residual"),
@@ -73,6 +75,19 @@ OPTION_KEYS: dict[str, Key] = {
 }
 #: Every policy option any algorithm accepts (for "does not apply to …" messages).
 POLICY_OPTION_KEYS = tuple(OPTION_KEYS)
+
+
+def option_value(cfg: Any, name: str, taken: Any = None) -> Any:
+    """The value of the policy option ``name`` in ``cfg``, or its declaration's ``off`` where
+    the algorithm does not take it (``taken``: the algorithm's options; default: the keys of
+    ``cfg``, as a resolved config holds exactly those)."""
+    present = name in (cfg if taken is None else taken)
+    return cfg[name] if present else OPTION_KEYS[name].off
+
+
+def option_defaults(*names: str) -> dict[str, Any]:
+    """The declared defaults of the policy options ``names`` (an algorithm's ``options``)."""
+    return {name: OPTION_KEYS[name].default for name in names}
 
 
 @dataclass(frozen=True)
@@ -105,8 +120,8 @@ class Algorithm:
 
 
 #: Options of every k-step algorithm (k > 1 by default).
-K_STEP_OPTIONS = {"rollout": 5, "exploration": "coherent", "init_noise": "split"}
-LDS_OPTIONS = {**K_STEP_OPTIONS, "units": 3, "residual": True, "dt": 1.0}
+K_STEP_OPTIONS = option_defaults("rollout", "exploration", "init_noise")
+LDS_OPTIONS = {**K_STEP_OPTIONS, **option_defaults("units", "residual", "dt")}
 
 REGISTRY: dict[str, Algorithm] = {
     a.name: a

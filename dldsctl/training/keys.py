@@ -36,7 +36,8 @@ class Key:
     """One config key. ``at_least``/``above``/``at_most`` bound a number (``above``: strictly);
     ``choices`` a string; ``check`` says what is wrong with a value the bounds cannot state.
     ``inert`` says, of a whole config, whether the key changes no number there: then it
-    neither names a run nor tells two runs apart."""
+    neither names a run nor tells two runs apart. ``off`` (a policy option's): the value an
+    algorithm that does not take the option reads it as (k = 1 for ``rollout``)."""
 
     default: Any
     meaning: str
@@ -47,6 +48,7 @@ class Key:
     check: Callable[[Any], str | None] | None = None
     before: Any = ORIGINAL
     inert: Inertness | None = None
+    off: Any = None
     name: str = ""
 
     @property

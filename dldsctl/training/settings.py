@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from dldsctl.lfd.demos import DEMO_GOAL_CHOICES, DIGEST_LENGTH
+from dldsctl.training.algos import option_value
 from dldsctl.training.keys import Key, always, declared_keys, key, settings_of, without_demos
 
 #: Limits that keep a run within what one machine trains (memory and time of an iteration).
@@ -39,7 +40,7 @@ def _digest_problem(digest: str) -> str | None:
 
 def _unit_uncounted(cfg: Mapping[str, Any]) -> bool:
     """minibatch_unit changes nothing where minibatch_size is off or a decision is one action."""
-    return not cfg.get("minibatch_size") or cfg.get("rollout", 1) == 1
+    return not cfg.get("minibatch_size") or option_value(cfg, "rollout") == 1
 
 
 @dataclass(frozen=True)

@@ -10,26 +10,26 @@ from typing import Any
 import torch
 
 from dldsctl.env.metaworld import OBS_DIM
-from dldsctl.training.algos import OPTION_KEYS, get_algorithm
+from dldsctl.training.algos import OPTION_KEYS, get_algorithm, option_value
 from dldsctl.training.policies.base import KStepPolicy, PolicySettings, PolicyShape
 from dldsctl.training.settings import RunSettings
 
 
 def policy_settings(cfg: Mapping[str, Any], obs_dim: int = OBS_DIM) -> PolicySettings:
-    """The settings of ``cfg``'s policy: an option its algorithm does not take reads as off
-    (k = 1, independent noise; None for the rest)."""
+    """The settings of ``cfg``'s policy: an option its algorithm does not take reads as its
+    declaration's ``off`` (k = 1, independent noise; None for the rest)."""
     taken = get_algorithm(cfg["algo"]).options
     run = RunSettings.of(cfg)
     network = run.network
     shape = PolicyShape(
         obs_dim,
-        cfg["rollout"] if "rollout" in taken else 1,
+        option_value(cfg, "rollout", taken),
         network.hidden_sizes,
         network.init_log_std,
-        "exploration" in taken and cfg["exploration"] == "coherent",
-        "init_noise" not in taken or cfg["init_noise"] == "split",
+        option_value(cfg, "exploration", taken) == "coherent",
+        option_value(cfg, "init_noise", taken) == "split",
     )
-    lds = {name: cfg[name] if name in taken else None for name in ("units", "residual", "dt")}
+    lds = {name: option_value(cfg, name, taken) for name in ("units", "residual", "dt")}
     extra = {name: cfg[name] for name in taken if name not in OPTION_KEYS}
     return PolicySettings(shape, run.sampling.episode_length, **lds, extra=extra)
 
