@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from dldsctl.errors import UsageError
-from dldsctl.runs.run_directory import RunDirectory
+from dldsctl.storage.run_directory import RunDirectory
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -75,7 +75,7 @@ class StoredRun:
     @property
     def config(self) -> dict[str, Any]:
         """The run's config.yaml, with keys it predates at the values it ran with."""
-        from dldsctl.runs.store import read_config
+        from dldsctl.storage.config_file import read_config
 
         return read_config(self.path)
 
@@ -103,7 +103,7 @@ class StoredRun:
     @property
     def status(self) -> str:
         """done, running, failed, partial or missing (``dldsctl status``)."""
-        from dldsctl.runs.store import run_state
+        from dldsctl.storage.store import run_state
 
         return run_state(self.path)
 
@@ -113,7 +113,7 @@ class StoredRun:
         import pandas as pd
 
         from dldsctl.figures.aggregate import load_metrics
-        from dldsctl.runs.metrics_row import header
+        from dldsctl.storage.metrics_row import header
 
         frame = load_metrics(self.path)
         return frame if frame is not None else pd.DataFrame(columns=header())
@@ -128,14 +128,14 @@ class StoredRun:
     @property
     def kept_iterations(self) -> list[int]:
         """The iterations whose checkpoints the run kept (``keep_checkpoints``)."""
-        from dldsctl.runs.kept_checkpoints import kept_iterations
+        from dldsctl.storage.kept_checkpoints import kept_iterations
 
         return kept_iterations(self.path)
 
     def policy_at(self, iteration: int | str | None) -> TrainedPolicy:
         """The policy of the checkpoint kept at ``iteration`` ("best": by the periodic
         evaluation; None: the latest), loaded each call."""
-        from dldsctl.runs.trained import load_trained
+        from dldsctl.storage.trained import load_trained
 
         which = None if iteration is None else str(iteration)
         return TrainedPolicy(*load_trained(self.path, which))

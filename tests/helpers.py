@@ -8,7 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from dldsctl.runs.metrics_row import clock_columns
+from dldsctl.storage.metrics_row import clock_columns
 
 #: Two iterations of 500 env steps (5 envs × one 100-step episode), a 2-episode evaluation.
 #: The variant directory that TINY's overrides give the ppo algorithm.
@@ -87,7 +87,7 @@ def one_run_spec(path: Path, algo: str, profile: str, steps: int, **more: object
 def metrics_row(iteration: int, success: float, **more: object) -> dict[str, object]:
     """A metrics.csv row of iteration ``iteration`` (5,000 env steps, 50 episodes an
     iteration) with training success ``success``, every column filled but the evaluation's."""
-    from dldsctl.runs.metrics_row import header
+    from dldsctl.storage.metrics_row import header
 
     row: dict[str, object] = {c: "" for c in header()}
     row.update(

@@ -16,9 +16,9 @@ from dldsctl.cli import app
 from dldsctl.figures import verdicts as vd
 from dldsctl.figures.claim_spec import load_claims
 from dldsctl.figures.spec import SpecError
-from dldsctl.runs import store
-from dldsctl.runs.address import RunAddress
-from dldsctl.runs.config import resolve_config
+from dldsctl.storage import config_file, metrics_file
+from dldsctl.storage.address import RunAddress
+from dldsctl.storage.config import resolve_config
 
 ROOT = Path(__file__).resolve().parents[1]
 runner = CliRunner()
@@ -56,10 +56,10 @@ def write_run(results: Path, algo: str, task: str, seed: int, successes: list[in
     cfg = resolve_config(algo, task, seed, 4 * STEPS, {}, experiment="p")
     d = RunAddress.of(cfg).path(results)
     d.mkdir(parents=True)
-    store.write_config(d, cfg)
+    config_file.write_config(d, cfg)
     for i, s in enumerate(successes, start=1):
         row = metrics_row(i, s / 50)
-        store.append_metrics(d, row)
+        metrics_file.append_metrics(d, row)
     (d / "done").write_text("done\n")
 
 

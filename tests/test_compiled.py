@@ -9,7 +9,7 @@ import yaml
 from helpers import TINY, dldsctl, metrics_without_clock
 
 from dldsctl.env.metaworld import OBS_DIM
-from dldsctl.runs.config import resolve_config
+from dldsctl.storage.config import resolve_config
 from dldsctl.toolchain import compiler_available
 from dldsctl.training.cloning import CloningData
 from dldsctl.training.compiled import CompiledMinibatchStep

@@ -23,10 +23,11 @@ from helpers import (
 from rich.console import Console
 
 from dldsctl.errors import UsageError
-from dldsctl.runs import cluster, display, store
-from dldsctl.runs.address import RunAddress
-from dldsctl.runs.config import resolve_config
+from dldsctl.runs import cluster, display
 from dldsctl.runs.jobs import Job
+from dldsctl.storage import store
+from dldsctl.storage.address import RunAddress
+from dldsctl.storage.config import resolve_config
 
 DASK = str(Path(sys.executable).with_name("dask"))
 SMALL = {"batch_size": 500, "num_envs": 5, "eval_episodes": 2, "eval_every": 1}
@@ -241,7 +242,7 @@ def test_the_store_owner_holds_each_runs_lock_while_dask_runs_it(scheduler, tmp_
         from pathlib import Path as P
 
         from dldsctl.runs.jobs import Outcome as O
-        from dldsctl.runs.store import RunLock
+        from dldsctl.storage.store import RunLock
 
         held = RunLock(P(directory)).is_held_elsewhere()
         return O(name, "done", "held" if held else "free"), {}

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import click
 
-from dldsctl.runs.config import BASE_DEFAULTS, KEY_MEANINGS, format_value, key_table
+from dldsctl.storage.config import BASE_DEFAULTS, KEY_MEANINGS, format_value, key_table
 from dldsctl.training.algos import REGISTRY
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -30,7 +30,7 @@ def _without_metrics_table(text: str) -> str:
 
 
 def test_the_metrics_column_table_of_the_docs_is_the_codes():
-    from dldsctl.runs.metrics_row import markdown_table
+    from dldsctl.storage.metrics_row import markdown_table
 
     text = (ROOT / "docs" / "store.md").read_text()
     shown = text[text.index(METRICS_BEGIN) + len(METRICS_BEGIN) : text.index(METRICS_END)]

@@ -20,9 +20,9 @@ from dldsctl.training.algos import REGISTRY
 def trained(tmp_path_factory):
     """One tiny finished run of every built-in algorithm (one iteration of 500 env steps),
     made in this process as a worker makes it."""
-    from dldsctl.runs.address import RunAddress
-    from dldsctl.runs.config import resolve_config
     from dldsctl.runs.executor import run_job
+    from dldsctl.storage.address import RunAddress
+    from dldsctl.storage.config import resolve_config
 
     results = tmp_path_factory.mktemp("store")
     small = {"batch_size": 500, "num_envs": 5, "eval_episodes": 2, "eval_every": 1}
@@ -53,7 +53,7 @@ def _observations(run) -> tuple[np.ndarray, np.ndarray]:
 def test_an_exported_policy_acts_as_the_tool_does_for_every_algorithm(trained, tmp_path):
     """`dldsctl export` for one algorithm; every algorithm's file loaded by a process that
     imports torch and numpy only, whose actions on 100 real observations equal the tool's."""
-    from dldsctl.runs.export import export_run
+    from dldsctl.storage.export import export_run
 
     store = api.open_store(trained)
     assert {r.algo for r in store} == set(REGISTRY)

@@ -95,7 +95,7 @@ def test_a_fixed_goal_run_trains_and_evaluates_on_its_seeds_one_variation():
     """``goals: fixed``: every reset of training and of the periodic evaluation is on one
     variation, the same for every algorithm of the seed; ``variations`` draws them."""
     from dldsctl.env.metaworld import fixed_goal
-    from dldsctl.runs.config import resolve_config
+    from dldsctl.storage.config import resolve_config
 
     for seed in (0, 3):
         cfgs = [
@@ -134,7 +134,7 @@ def test_final_success_counts_only_the_last_step():
 
     import torch
 
-    from dldsctl.runs.config import resolve_config
+    from dldsctl.storage.config import resolve_config
 
     torch.manual_seed(0)
     policy = build_policy(resolve_config("ppo", "reach-v3", 0, 1000, {}))
@@ -146,8 +146,8 @@ def test_final_success_counts_only_the_last_step():
 
 
 def test_the_expert_reference_is_computed_once_per_protocol_and_kept(tmp_path):
-    from dldsctl.runs.config import resolve_config
-    from dldsctl.runs.references import reference_path, reference_return
+    from dldsctl.storage.config import resolve_config
+    from dldsctl.storage.references import reference_path, reference_return
 
     fixed = resolve_config("dlds", "reach-v3", 1, 1000, {"goals": "fixed"})
     drawn = resolve_config("dlds", "reach-v3", 1, 1000, {})
@@ -181,7 +181,7 @@ def test_a_run_stored_before_the_new_columns_resumes_with_them_empty(tmp_path):
 
     from helpers import TINY, dldsctl
 
-    from dldsctl.runs.metrics_row import header
+    from dldsctl.storage.metrics_row import header
 
     args = ["run", "--algo", "ppo", "--task", "reach", "--results", str(tmp_path), *TINY]
     assert dldsctl(*args, "--steps", "500").returncode == 0

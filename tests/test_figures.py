@@ -11,9 +11,9 @@ from PIL import Image
 from typer.testing import CliRunner
 
 from dldsctl.cli import app
-from dldsctl.runs import store
-from dldsctl.runs.address import RunAddress
-from dldsctl.runs.config import resolve_config
+from dldsctl.storage import config_file, metrics_file
+from dldsctl.storage.address import RunAddress
+from dldsctl.storage.config import resolve_config
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEC = ROOT / "experiments.yaml"
@@ -36,10 +36,10 @@ def write_run(
     cfg.update({k: v for k, v in baseline.items() if k in cfg})
     d = RunAddress.of(cfg).path(results)
     d.mkdir(parents=True)
-    store.write_config(d, cfg)
+    config_file.write_config(d, cfg)
     for i, s in enumerate(success, start=1):
         row = metrics_row(i, s, eval_success_rate=s if i == len(success) else "")
-        store.append_metrics(d, row)
+        metrics_file.append_metrics(d, row)
     if done:
         (d / "done").write_text("done\n")
     return d

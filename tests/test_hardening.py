@@ -24,7 +24,7 @@ from helpers import TINY, TINY_PPO, dldsctl, metrics_without_clock, tiny_run
 
 from dldsctl.errors import UsageError
 from dldsctl.files import ensure_writable_dir
-from dldsctl.runs import checkpoint, store
+from dldsctl.storage import checkpoint, metrics_file, store
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -254,7 +254,7 @@ def test_a_diverging_run_stops_with_a_clear_error_and_a_finite_checkpoint(tmp_pa
     state = checkpoint.load(run)
     if state is not None:  # only iterations before the divergence were written
         assert all(torch.isfinite(v).all() for v in state["policy"].values())
-        assert len(store.read_metrics_rows(run)) == state["iteration"]
+        assert len(metrics_file.read_metrics_rows(run)) == state["iteration"]
 
 
 # -- 5 ---------------------------------------------------------------------------------------
@@ -274,7 +274,7 @@ def start_run(results: Path, *args: str) -> subprocess.Popen:
 def wait_for_rows(results: Path, runs: int, rows: int = 1, timeout: float = 120) -> None:
     deadline = time.time() + timeout
     while time.time() < deadline:
-        found = [store.read_metrics_rows(p.parent) for p in results.rglob("metrics.csv")]
+        found = [metrics_file.read_metrics_rows(p.parent) for p in results.rglob("metrics.csv")]
         if len(found) >= runs and all(len(f) >= rows for f in found):
             return
         time.sleep(0.1)
@@ -302,7 +302,7 @@ def test_ctrl_c_leaves_every_run_partial_and_exits_130(tmp_path, seeds, presses)
     for run in runs:
         assert store.run_state(run) == "partial"
         done = checkpoint.load(run)["iteration"]
-        assert done >= 1 and len(store.rows_to_resume(run, done)) == done
+        assert done >= 1 and len(metrics_file.rows_to_resume(run, done)) == done
 
 
 @pytest.mark.slow
@@ -335,7 +335,7 @@ def test_a_killed_worker_fails_its_own_run_and_the_others_finish(tmp_path):
     out, err = proc.communicate(timeout=180)
     assert proc.returncode == 1, err
     assert (variant / "seed-0" / "done").exists()
-    assert len(store.read_metrics_rows(variant / "seed-0")) == 6
+    assert len(metrics_file.read_metrics_rows(variant / "seed-0")) == 6
     assert store.run_state(variant / "seed-1") == "failed"
     assert "SIGKILL" in (variant / "seed-1" / "error.log").read_text()
 

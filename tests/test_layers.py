@@ -20,6 +20,7 @@ LAYERS = [
     "env",
     "lfd",
     "training",
+    "storage",
     "runs",
     "figures",
     "api",
@@ -35,27 +36,30 @@ def module_name(package: Path, path: Path) -> str:
 
 def imports(package: Path) -> list[tuple[str, str, int, bool]]:
     """Every import of a dldsctl module in ``package``: (importer, imported, line, whether it
-    runs at import time: at module level, outside ``if TYPE_CHECKING``)."""
+    runs: at module level or inside a function, but not under ``if TYPE_CHECKING``)."""
     found = []
+    known = {module_name(package, p) for p in package.rglob("*.py")}
     for path in sorted(package.rglob("*.py")):
         importer = module_name(package, path)
         tree = ast.parse(path.read_text(), str(path))
-        top = set()
-        for node in tree.body:
-            if isinstance(node, ast.Import | ast.ImportFrom):
-                top.add(id(node))
+        typing_only = {
+            id(inner)
+            for node in ast.walk(tree)
+            if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test)
+            for inner in ast.walk(node)
+        }
         for node in ast.walk(tree):
             if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-                names = [node.module]
-                if node.module == "dldsctl":
-                    names = [f"dldsctl.{a.name}" for a in node.names]
+                # a module imported from its package is an import of that module
+                inner = [f"{node.module}.{a.name}" for a in node.names]
+                names = [n for n in inner if n in known] or [node.module]
             elif isinstance(node, ast.Import):
                 names = [a.name for a in node.names]
             else:
                 continue
             for name in names:
                 if name == "dldsctl" or name.startswith("dldsctl."):
-                    found.append((importer, name, node.lineno, id(node) in top))
+                    found.append((importer, name, node.lineno, id(node) not in typing_only))
     return found
 
 
@@ -76,12 +80,13 @@ def upward_imports(package: Path) -> list[str]:
 
 
 def import_cycles(package: Path) -> list[list[str]]:
-    """Cycles among the module-level imports (the ones that run when a module loads)."""
+    """Cycles among the imports that run, at module level or inside a function (a cycle a
+    function-level import closes is one all the same: the two modules need each other)."""
     graph: dict[str, set[str]] = {}
     known = {module_name(package, p) for p in package.rglob("*.py")}
-    for importer, name, _, at_load in imports(package):
+    for importer, name, _, runs in imports(package):
         target = name if name in known else name.rsplit(".", 1)[0]
-        if at_load and target != importer and target in known:
+        if runs and target != importer and target in known:
             graph.setdefault(importer, set()).add(target)
     cycles, state = [], {}
 
@@ -112,7 +117,7 @@ def test_no_module_imports_from_a_layer_above_its_own() -> None:
     assert upward_imports(ROOT / "dldsctl") == []
 
 
-def test_no_module_level_import_cycle() -> None:
+def test_no_import_cycle() -> None:
     assert import_cycles(ROOT / "dldsctl") == []
 
 
@@ -120,12 +125,26 @@ def test_the_checks_find_a_planted_upward_import_and_cycle(tmp_path: Path) -> No
     package = tmp_path / "dldsctl"
     shutil.copytree(ROOT / "dldsctl", package, ignore=shutil.ignore_patterns("__pycache__"))
     lds = package / "maths" / "lds.py"
-    lds.write_text("from dldsctl.runs.config import BASE_DEFAULTS\n" + lds.read_text())
+    lds.write_text("from dldsctl.storage.config import BASE_DEFAULTS\n" + lds.read_text())
     found = upward_imports(package)
-    assert found == ["dldsctl.maths.lds:1 imports dldsctl.runs.config"]
+    assert found == ["dldsctl.maths.lds:1 imports dldsctl.storage.config"]
     errors = package / "errors.py"
     errors.write_text("import dldsctl.files\n" + errors.read_text())
     assert ["dldsctl.errors", "dldsctl.files", "dldsctl.errors"] in import_cycles(package)
+
+
+def test_a_function_level_import_that_closes_a_cycle_is_found(tmp_path: Path) -> None:
+    """The cycle the store had (store.py imported integrity.py inside a function, integrity.py
+    imported store.py at its top) is one: the check reads imports inside functions too, and
+    from a package (``from dldsctl.storage import store``) as the module's."""
+    package = tmp_path / "dldsctl"
+    shutil.copytree(ROOT / "dldsctl", package, ignore=shutil.ignore_patterns("__pycache__"))
+    integrity = package / "storage" / "integrity.py"
+    text = integrity.read_text()
+    integrity.write_text(text + "\n\ndef _state(d):\n    from dldsctl.storage import store\n\n"
+                         "    return store.run_state(d)\n")  # fmt: skip
+    pair = {"dldsctl.storage.integrity", "dldsctl.storage.store"}
+    assert any(pair <= set(cycle) for cycle in import_cycles(package))
 
 
 def test_the_architecture_page_lists_the_layers_in_their_order() -> None:

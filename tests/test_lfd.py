@@ -21,8 +21,8 @@ from dldsctl.env.metaworld import HAND, POSITIONS, EnvBatch, Stream
 from dldsctl.errors import UsageError
 from dldsctl.lfd.demos import DemoSet, record_demos, spread_variations
 from dldsctl.lfd.fitting import extract
-from dldsctl.runs.config import resolve_config
-from dldsctl.runs.store import read_config
+from dldsctl.storage.config import resolve_config
+from dldsctl.storage.config_file import read_config
 from dldsctl.training.cloning import clone, cloning_data, scaling, shifted
 from dldsctl.training.policies.build import build_policy
 from dldsctl.training.ppo import DemoTerm

@@ -8,10 +8,10 @@ from pathlib import Path
 
 import pytest
 
-from dldsctl.runs import metrics_row, store
-from dldsctl.runs.address import RunAddress
-from dldsctl.runs.config import resolve_config
-from dldsctl.runs.metrics_row import Column
+from dldsctl.storage import metrics_row, store
+from dldsctl.storage.address import RunAddress
+from dldsctl.storage.config import resolve_config
+from dldsctl.storage.metrics_row import Column
 
 SMALL = {"batch_size": 500, "num_envs": 5, "eval_episodes": 2, "eval_every": 1}
 

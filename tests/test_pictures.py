@@ -9,9 +9,9 @@ from typer.testing import CliRunner
 
 from dldsctl.cli import app
 from dldsctl.errors import UsageError
-from dldsctl.runs.address import RunAddress
-from dldsctl.runs.config import resolve_config
 from dldsctl.runs.stored_run import train_stored
+from dldsctl.storage.address import RunAddress
+from dldsctl.storage.config import resolve_config
 
 runner = CliRunner()
 
@@ -31,7 +31,7 @@ def test_plot_lds_draws_every_unit(dlds_run, tmp_path, monkeypatch):
     """lds.png has a panel per learned unit, titled with that unit's eigenvalues, whose arrows
     are ẏ = R_j y of the checkpoint's own R_j (read back from it)."""
     from dldsctl.figures import plots
-    from dldsctl.runs.trained import load_trained
+    from dldsctl.storage.trained import load_trained
 
     drawn = []
     monkeypatch.setattr(plots.plt, "close", drawn.append)
@@ -160,7 +160,7 @@ def test_evaluate_reports_what_the_checkpoints_policy_does(dlds_run):
     decision's k actions applied in turn; another seed meets other goal variations."""
     import dldsctl
     from dldsctl.env.metaworld import EnvBatch, Stream
-    from dldsctl.runs.trained import evaluate_run
+    from dldsctl.storage.trained import evaluate_run
 
     r = runner.invoke(app, ["evaluate", str(dlds_run), "--episodes", "3", "--seed", "5"])
     assert r.exit_code == 0, r.output

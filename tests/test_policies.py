@@ -9,7 +9,7 @@ import torch
 from dldsctl.env.metaworld import ACTION_SCALE, OBS_DIM
 from dldsctl.maths import dmp, lds
 from dldsctl.maths.dmp import dmp_rollout, dmp_rollout_loop
-from dldsctl.runs.config import resolve_config
+from dldsctl.storage.config import resolve_config
 from dldsctl.training.algos import REGISTRY
 from dldsctl.training.policies.base import (
     KStepGaussian,
@@ -328,7 +328,7 @@ def test_every_policy_option_has_one_declaration():
     """An algorithm's option defaults, their types and their meanings come from the option's
     declaration, and an algorithm that does not take an option builds with its ``off``
     value: no second default lives anywhere else."""
-    from dldsctl.runs.config import KEY_MEANINGS, key_table
+    from dldsctl.storage.config import KEY_MEANINGS, key_table
     from dldsctl.training.algos import K_STEP_OPTIONS, LDS_OPTIONS, OPTION_KEYS
     from dldsctl.training.policies.build import policy_settings
 

@@ -4,7 +4,7 @@ import numpy as np
 import torch
 
 from dldsctl.env.metaworld import EnvBatch
-from dldsctl.runs.config import resolve_config
+from dldsctl.storage.config import resolve_config
 from dldsctl.training.policies.build import build_policy
 from dldsctl.training.ppo import Batch, decision_advantages
 from dldsctl.training.sampler import Round, collect_round

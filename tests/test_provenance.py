@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 from helpers import TINY, dldsctl
 
-from dldsctl.runs import store
+from dldsctl.storage import store
 
 pytestmark = pytest.mark.slow
 ROOT = Path(__file__).resolve().parents[1]

@@ -11,8 +11,8 @@ import pytest
 import yaml
 from helpers import TINY, TINY_PPO, dldsctl, metrics_without_clock, tiny_run
 
-from dldsctl.runs.metrics_row import header as metrics_header
-from dldsctl.runs.store import RunLock
+from dldsctl.storage.metrics_row import header as metrics_header
+from dldsctl.storage.store import RunLock
 
 
 @pytest.mark.slow
@@ -151,8 +151,8 @@ def test_from_reruns_a_stored_config_exactly(tmp_path):
 
 
 def test_a_config_stored_before_the_credit_or_exploration_key_reads_as_then(tmp_path):
-    from dldsctl.runs.config import resolve_config
-    from dldsctl.runs.store import read_config, write_config
+    from dldsctl.storage.config import resolve_config
+    from dldsctl.storage.config_file import read_config, write_config
 
     cfg = resolve_config("dlds", "reach-v3", 0, 1000, {"credit": "step"})
     write_config(tmp_path, cfg)

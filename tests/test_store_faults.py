@@ -171,7 +171,7 @@ def test_a_finished_run_without_digests_is_checked_by_what_its_files_allow(
 ):
     """A done written before the digests ("2 iterations"): done while its checkpoint and CSV
     agree, damaged (naming the checkpoint) when the checkpoint is one iteration behind."""
-    from dldsctl.runs import store
+    from dldsctl.storage import store
 
     results = tmp_path / "results"
     shutil.copytree(two_iterations / "results", results)
@@ -188,7 +188,7 @@ def test_a_finished_run_without_digests_is_checked_by_what_its_files_allow(
 @pytest.mark.slow
 @pytest.mark.parametrize("damage", DAMAGE)
 def test_a_damaged_finished_run_is_damaged_not_done(two_iterations, tmp_path, damage):
-    from dldsctl.runs import store
+    from dldsctl.storage import store
 
     _, run = _damaged_copy(two_iterations, tmp_path, damage)
     assert store.run_state(run) == "damaged"
@@ -269,7 +269,7 @@ def test_a_second_reproduce_names_what_the_first_is_making_and_draws_nothing(
 
     import yaml
 
-    from dldsctl.runs import store
+    from dldsctl.storage import store
 
     results = tmp_path / "results"
     shutil.copytree(two_iterations / "results", results)

@@ -11,7 +11,7 @@ import torch
 import yaml
 from helpers import TINY, dldsctl, metrics_without_clock, one_run_spec
 
-from dldsctl.runs import store
+from dldsctl.storage import config_file, store
 
 pytestmark = [pytest.mark.slow, pytest.mark.probe]
 TINY_STEPS = ["--steps", "1000", *TINY]  # two iterations of 500 env steps
@@ -101,10 +101,10 @@ class Killed(BaseException):
 @pytest.mark.parametrize(
     "write",
     [
-        "dldsctl.runs.store.write_config",
-        "dldsctl.runs.store.rewrite_metrics",
-        "dldsctl.runs.store.append_metrics",
-        "dldsctl.runs.checkpoint.save",
+        "dldsctl.storage.config_file.write_config",
+        "dldsctl.storage.metrics_file.rewrite_metrics",
+        "dldsctl.storage.metrics_file.append_metrics",
+        "dldsctl.storage.checkpoint.save",
     ],
 )
 def test_an_extension_killed_at_any_write_resumes_to_the_uninterrupted_run(
@@ -118,7 +118,7 @@ def test_an_extension_killed_at_any_write_resumes_to_the_uninterrupted_run(
     from dldsctl.runs.stored_run import train_stored
 
     run = copy_of(made, tmp_path)
-    cfg = {**store.read_config(run), "total_steps": 1500}
+    cfg = {**config_file.read_config(run), "total_steps": 1500}
     module_name, name = write.rsplit(".", 1)
     module = importlib.import_module(module_name)
     real = getattr(module, name)
@@ -311,7 +311,7 @@ def test_demo_into_a_folder_and_a_figure_of_damaged_runs_say_what_happened(made,
     figure = experiments.resolve_figure(experiments.load(path), "one", "p", path)
     (cfg, directory), *_ = experiments.expand(figure, tmp_path / "results")
     shutil.copytree(run_of(made), directory)
-    store.write_config(directory, cfg)  # the figure's config: the digest in done now differs
+    config_file.write_config(directory, cfg)  # the figure's config: the digest in done now differs
     res = dldsctl("plot", "one", "--results", str(tmp_path / "results"), "--spec", str(path))
     one_line(res, "none of the 1 runs of one (p) can be drawn", "changed since the run finished")
 

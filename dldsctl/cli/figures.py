@@ -82,7 +82,7 @@ def reproduce(
     the wall time for --jobs, from the rates of the store's finished runs.
     """
     from dldsctl.figures import spec as experiments
-    from dldsctl.runs import store
+    from dldsctl.storage import store
 
     figure = _figure(
         fig, profile, spec, results
@@ -337,7 +337,7 @@ def compare(
 
     if metric not in metric_labels():
         raise UsageError(f"--metric {metric}: one of {', '.join(metric_labels())}")
-    from dldsctl.runs.address import check_name
+    from dldsctl.storage.address import check_name
 
     check_name(name, "--name")
     from dldsctl.figures.compare import compare as compare_runs

@@ -20,7 +20,7 @@ def _kept_named(run_dir: Path, iteration: str | None) -> tuple[str | None, str]:
     """The checkpoint ``--iteration`` names, resolved once ("best" becomes its number; None:
     the last), and how the output names it ("" or " (iteration N)"); UsageError where the run
     kept none such."""
-    from dldsctl.runs.kept_checkpoints import chosen_path
+    from dldsctl.storage.kept_checkpoints import chosen_path
 
     _, number = chosen_path(run_dir, iteration)
     return (None, "") if number is None else (str(number), f" (iteration {number})")
@@ -38,10 +38,10 @@ def render(
 ) -> None:
     """Record the trained policy with MuJoCo's offscreen renderer (MUJOCO_GL=egl by default)
     as an animated GIF or an H.264 MP4."""
-    from dldsctl.runs.store import require_checkpoint
+    from dldsctl.storage.store import require_checkpoint
 
     require_checkpoint(run_dir)  # before torch and MuJoCo load
-    from dldsctl.runs.render import FORMATS, check_format, render_run
+    from dldsctl.storage.render import FORMATS, check_format, render_run
 
     check_out_file(out, FORMATS)
     check_format(out)
@@ -65,11 +65,12 @@ def evaluate(
     `goals: fixed` run is also scored on its own goal variation and on the other 49 of its
     seed, one episode each (how far it generalises).
     """
-    from dldsctl.runs.store import read_config, require_checkpoint
+    from dldsctl.storage.config_file import read_config
+    from dldsctl.storage.store import require_checkpoint
 
     require_checkpoint(run_dir)  # before torch and MuJoCo load
-    from dldsctl.runs.provenance import note
-    from dldsctl.runs.trained import evaluate_fixed_goal, evaluate_run
+    from dldsctl.storage.provenance import note
+    from dldsctl.storage.trained import evaluate_fixed_goal, evaluate_run
 
     warn([n for n in [note(run_dir, "evaluating it with today's")] if n])
     iteration, named = _kept_named(run_dir, iteration)
@@ -96,15 +97,15 @@ def show(
     """A run's state, config and provenance: the dldsctl version and commit, the versions of
     Python, torch, NumPy, MuJoCo, Metaworld and Gymnasium, the CPU and torch's threads that
     made it ("unknown" for a run made before they were recorded)."""
-    from dldsctl.runs import provenance, store
-    from dldsctl.runs.kept_checkpoints import kept_iterations
-    from dldsctl.runs.run_directory import RunDirectory
+    from dldsctl.storage import config_file, metrics_file, provenance, store
+    from dldsctl.storage.kept_checkpoints import kept_iterations
+    from dldsctl.storage.run_directory import RunDirectory
 
     if not RunDirectory(run_dir).config.is_file():
         raise UsageError(f"{run_dir}: no config.yaml (not a run directory?)")
-    cfg = store.read_config(run_dir)
+    cfg = config_file.read_config(run_dir)
     state = store.run_state(run_dir)
-    rows = store.read_metrics_rows(run_dir)
+    rows = metrics_file.read_metrics_rows(run_dir)
     table = Table(title=f"{run_dir}", show_header=False)
     table.add_column("entry")
     table.add_column("value")
@@ -136,11 +137,11 @@ def export(
     (B,) to the decision's k mean actions (B, k, 4), the observation normaliser baked in; its
     buffer `rollout` is k. Clip the actions to [-1, 1] before env.step (docs/api.md).
     """
-    from dldsctl.runs.store import require_checkpoint
+    from dldsctl.storage.store import require_checkpoint
 
     require_checkpoint(run_dir)  # before torch loads
     check_out_file(out)
-    from dldsctl.runs.export import export_run
+    from dldsctl.storage.export import export_run
 
     iteration, named = _kept_named(run_dir, iteration)
     module = export_run(run_dir, out, iteration)
@@ -160,8 +161,8 @@ def convert_checkpoint(
     constructors and nothing else while reading, so a checkpoint that holds any other object
     is refused here too. The numbers in the file do not change.
     """
-    from dldsctl.runs import checkpoint
-    from dldsctl.runs.integrity import converted_checkpoint
+    from dldsctl.storage import checkpoint
+    from dldsctl.storage.integrity import converted_checkpoint
 
     found = checkpoint.find(paths)
     converted = sum(converted_checkpoint(d) for d in found)
@@ -203,7 +204,7 @@ def list_(
             mark = "  [bold](paper)[/bold]" if name in PAPER_TASKS else ""
             console.print(f"{name}{mark}")
     else:
-        from dldsctl.runs.config import key_table
+        from dldsctl.storage.config import key_table
 
         table = Table("key", "default", "algorithms", "meaning")
         for row in key_table():

@@ -75,7 +75,7 @@ def run(
         note_alias(task)
     execution = execution_of(jobs, backend, scheduler, shared_results, tensorboard)
     job_list = jobs_of(cfgs, results, execution, demo_file)
-    from dldsctl.runs.provenance import note
+    from dldsctl.storage.provenance import note
 
     notes = [note(from_, "re-running its config with today's")] if from_ is not None else []
     notes += [note(j.directory, "resuming it with today's") for j in job_list if j.resumes]
@@ -88,7 +88,7 @@ def _seed_list(seeds: int | None, seed: list[int] | None) -> list[int]:
         raise UsageError("give either --seeds N or --seed S ..., not both")
     if seeds is not None and seeds < 1:
         raise UsageError(f"--seeds must be at least 1, got {seeds}")
-    from dldsctl.runs.address import MAX_SEEDS
+    from dldsctl.storage.address import MAX_SEEDS
 
     if seeds is not None and seeds > MAX_SEEDS or len(seed or []) > MAX_SEEDS:
         raise UsageError(f"at most {MAX_SEEDS} seeds a command, got {seeds or len(seed or [])}")
@@ -140,10 +140,10 @@ def sweep(
         cfgs += request.configs()[0]
     note_alias(task)
     if dry_run:
-        from dldsctl.runs import store
-        from dldsctl.runs.address import RunAddress
         from dldsctl.runs.estimate import cost, describe
         from dldsctl.runs.planning import parallel_runs
+        from dldsctl.storage import store
+        from dldsctl.storage.address import RunAddress
 
         runs = [(c, RunAddress.of(c).path(results)) for c in cfgs]
         table = Table(title=f"sweep: {len(runs)} runs")
@@ -192,7 +192,7 @@ def bench(
     """
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from dldsctl.runs.config import resolve_seeds
+    from dldsctl.storage.config import resolve_seeds
     from dldsctl.training.bench import measure_tasks
 
     names = algo or ["ppo"]

@@ -11,8 +11,8 @@ import pandas as pd
 
 from dldsctl.errors import UsageError
 from dldsctl.files import read_plain
-from dldsctl.runs import metrics_row, store
-from dldsctl.runs.run_directory import RunDirectory
+from dldsctl.storage import config_file, metrics_row, store
+from dldsctl.storage.run_directory import RunDirectory
 from dldsctl.training.settings import Schedule
 
 BOOTSTRAP_RESAMPLES = 2000
@@ -55,16 +55,16 @@ def success_counts(frame: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
 
 
 #: The figure metric that divides a run's average discounted return by the scripted expert's
-#: under the run's goal protocol (``runs/references.py``).
+#: under the run's goal protocol (``storage/references.py``).
 NORMALISED_RETURN = "normalised_return"
 
 
 def with_normalised_return(directory: Path, frame: pd.DataFrame) -> pd.DataFrame:
     """``frame`` with the column ``normalised_return``: average discounted return over the
     expert's (its reference, cached in the run's store, ``<results>/references/``)."""
-    from dldsctl.runs.references import reference_return
+    from dldsctl.storage.references import reference_return
 
-    cfg = store.read_config(directory)
+    cfg = config_file.read_config(directory)
     results = directory.parents[3]  # <results>/<experiment>/<task>/<variant>/seed-<n>
     reference = reference_return(results, cfg)
     return frame.assign(**{NORMALISED_RETURN: frame["average_discounted_return"] / reference})
@@ -79,7 +79,7 @@ def metric_holes(directory: Path, frame: pd.DataFrame, metric: str) -> list[int]
     missing = frame[metric].isna()
     if metric in metrics_row.sparse_columns():
         try:
-            cfg = store.read_config(directory)
+            cfg = config_file.read_config(directory)
             schedule = Schedule.of(cfg)
             expected = frame["iteration"].map(lambda i: schedule.evaluates_at(int(i)))
         except (UsageError, KeyError, TypeError, ValueError):
@@ -176,7 +176,7 @@ def final_column(directory: Path, frame: pd.DataFrame, metric: str) -> str:
     if frame["eval_success_rate"].notna().any():
         return "eval_success_rate"
     try:
-        cfg = store.read_config(directory)
+        cfg = config_file.read_config(directory)
         evaluates = bool(cfg["eval_every"] and cfg["eval_episodes"])
     except (UsageError, KeyError):
         evaluates = False
@@ -223,7 +223,7 @@ def run_summary(directory: Path, expected: dict | None = None) -> dict:
         out["iterations"] = int(frame["iteration"].iloc[-1])
         out["success"] = float(frame["success_rate"].iloc[-1])
         if state != "done" and RunDirectory(directory).config.exists():
-            cfg = store.read_config(directory)
+            cfg = config_file.read_config(directory)
             remaining = max(0, cfg["total_steps"] - int(frame["env_steps"].iloc[-1]))
             rate = float(frame["env_steps_per_s"].tail(5).mean())
             out["eta_s"] = remaining / rate if rate > 0 else None

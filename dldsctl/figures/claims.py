@@ -18,7 +18,7 @@ from dldsctl.figures.claim_spec import Claim
 from dldsctl.figures.spec import Figure, expand, resolve_figure, runs_in
 from dldsctl.figures.statistics import TRAIN_TAIL
 from dldsctl.files import ensure_writable_dir, write_atomic
-from dldsctl.runs import store
+from dldsctl.storage import store
 
 MEASURE_NAMES = {
     "final": "final training success",

@@ -18,8 +18,8 @@ from dldsctl.figures import verdicts as vd
 from dldsctl.figures.claims import run_scores, short
 from dldsctl.figures.plots import plot_figure
 from dldsctl.files import ensure_writable_dir, write_atomic
-from dldsctl.runs import store
-from dldsctl.runs.store import RUN_DEPTH
+from dldsctl.storage import store
+from dldsctl.storage.store import RUN_DEPTH
 
 
 @dataclass

@@ -15,9 +15,9 @@ from dldsctl.errors import UsageError
 from dldsctl.figures import aggregate as res
 from dldsctl.figures.spec import Figure, Variant, expand
 from dldsctl.files import ensure_writable_dir, write_atomic
-from dldsctl.runs import store
-from dldsctl.runs.address import RunAddress
-from dldsctl.runs.run_directory import RunDirectory
+from dldsctl.storage import config_file, store
+from dldsctl.storage.address import RunAddress
+from dldsctl.storage.run_directory import RunDirectory
 
 
 @dataclass(frozen=True)
@@ -39,7 +39,7 @@ class FigureRun:
                 return f"{damaged}; the run is left out"
         stale = store.stale_keys(self.directory, self.cfg)
         if stale:
-            return f"{store.stale_message(self.directory, stale)}; the run is left out"
+            return f"{config_file.stale_message(self.directory, stale)}; the run is left out"
         return ""
 
 

@@ -11,9 +11,9 @@ import yaml
 from dldsctl.env.metaworld import resolve_task
 from dldsctl.errors import UsageError, closest
 from dldsctl.figures import DEFAULT_FILE, DEFAULT_PROFILE
-from dldsctl.runs import metrics_row
-from dldsctl.runs.address import MAX_SEEDS, RunAddress, check_name
-from dldsctl.runs.config import (
+from dldsctl.storage import metrics_row
+from dldsctl.storage.address import MAX_SEEDS, RunAddress, check_name
+from dldsctl.storage.config import (
     check_keys,
     defaults_for,
     parse_value,
@@ -28,7 +28,7 @@ DERIVED_METRICS = {"normalised_return": "discounted return / expert's"}
 
 def metric_labels() -> dict[str, str]:
     """Every figure metric and its y-axis label: the plottable columns of the metrics row
-    (``runs/metrics_row.py``), then the derived ones."""
+    (``storage/metrics_row.py``), then the derived ones."""
     return {**metrics_row.axis_labels(), **DERIVED_METRICS}
 
 

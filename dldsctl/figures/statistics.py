@@ -24,7 +24,7 @@ import pandas as pd
 from dldsctl.errors import UsageError
 from dldsctl.figures import aggregate as res
 from dldsctl.figures import bootstrap, estimators
-from dldsctl.runs import store
+from dldsctl.storage import store
 
 #: Iterations whose training success rates make a run's final training success (150 episodes
 #: at the default schedule of 50 episodes an iteration).

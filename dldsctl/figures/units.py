@@ -10,7 +10,7 @@ import torch
 from dldsctl.errors import UsageError
 from dldsctl.figures.plots import plot_lds_units
 from dldsctl.files import ensure_writable_dir
-from dldsctl.runs.trained import load_trained
+from dldsctl.storage.trained import load_trained
 
 
 def draw_units(run_dir: Path, out: Path | None) -> Path:

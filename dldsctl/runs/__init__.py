@@ -1,3 +1,4 @@
-"""Runs on disk and their execution: config keys and checks, the run store and checkpoints,
-a trained run's evaluation, the local executor and the dask backend. Imports training/ and below.
+"""The execution of runs: a request made jobs, planned against the store, run on the local or
+the dask backend (one process or worker each), trained into their run directories, and shown
+as they go. Imports storage/ and below.
 """

@@ -26,12 +26,12 @@ from typing import Any
 
 from dldsctl.errors import UsageError
 from dldsctl.files import refuse_link, write_atomic
-from dldsctl.runs.address import RunAddress
 from dldsctl.runs.executor import run_job
 from dldsctl.runs.jobs import STOPPED, Job, Outcome, RunStatus
-from dldsctl.runs.kept_checkpoints import is_kept_name, kept_names
-from dldsctl.runs.run_directory import RunDirectory
-from dldsctl.runs.store import RunLock, held_message
+from dldsctl.storage.address import RunAddress
+from dldsctl.storage.kept_checkpoints import is_kept_name, kept_names
+from dldsctl.storage.run_directory import RunDirectory
+from dldsctl.storage.store import RunLock, held_message
 
 #: The files a run returns to the client, ``done`` last so that it is written last.
 CONNECT_TIMEOUT = 10.0

@@ -15,10 +15,10 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from dldsctl.errors import Interrupted
-from dldsctl.runs import store
 from dldsctl.runs.jobs import Job, Outcome, RunStatus
 from dldsctl.runs.local import Backend
 from dldsctl.runs.planning import plan
+from dldsctl.storage import metrics_file
 from dldsctl.training.settings import Schedule
 
 
@@ -36,7 +36,7 @@ def progress_fields(last: dict[str, Any] | None) -> dict[str, Any]:
 
 def progress_from_store(job: Job) -> dict[str, Any] | None:
     """The last metrics row of a job's run directory (runs append and flush every iteration)."""
-    rows = store.read_metrics_rows(job.directory)
+    rows = metrics_file.read_metrics_rows(job.directory)
     return rows[-1] if rows else None
 
 

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from dldsctl.runs import store
+from dldsctl.storage import config_file, metrics_file, run_directory, store
 
 #: Seconds to start a run's process (Python, torch, Metaworld imports) and build its envs.
 START_S = 3.0
@@ -51,17 +51,17 @@ def finished_rates(results: Path) -> dict[Key, list[float]]:
     for done in results.glob("*/*/*/seed-*/done"):
         directory = done.parent
         try:
-            cfg = store.read_config(directory)
-            last = store.read_metrics_rows(directory)[-1]
+            cfg = config_file.read_config(directory)
+            last = metrics_file.read_metrics_rows(directory)[-1]
             rate = float(last["wall_time_s"]) / float(last["env_steps"])
-        except (store.StoreError, IndexError, KeyError, ValueError, ZeroDivisionError):
+        except (run_directory.StoreError, IndexError, KeyError, ValueError, ZeroDivisionError):
             continue
         rates.setdefault(_rate_key(cfg), []).append(rate)
     return rates
 
 
 def _steps_done(directory: Path) -> int:
-    rows = store.read_metrics_rows(directory)
+    rows = metrics_file.read_metrics_rows(directory)
     return int(rows[-1]["env_steps"]) if rows else 0
 
 

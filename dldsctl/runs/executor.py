@@ -15,14 +15,14 @@ import torch
 
 from dldsctl.errors import UsageError
 from dldsctl.files import write_atomic
-from dldsctl.runs import store
 from dldsctl.runs.jobs import STOPPED, Job, Outcome, RunStatus
-from dldsctl.runs.run_directory import RunDirectory
 from dldsctl.runs.stored_run import train_stored
+from dldsctl.storage import config_file, store
+from dldsctl.storage.run_directory import RunDirectory
 
 
 def _same_run(stored: dict[str, Any], cfg: dict[str, Any]) -> bool:
-    return not store.differing_keys(stored, cfg)
+    return not config_file.differing_keys(stored, cfg)
 
 
 def _stop_when_orphaned(on_iteration=None):
@@ -67,7 +67,7 @@ def run_job(
         return Outcome(name, RunStatus.LOCKED, store.held_message(directory))
     try:
         if RunDirectory(directory).config.exists():
-            stored = store.read_config(directory)
+            stored = config_file.read_config(directory)
             if not _same_run(stored, cfg):
                 raise RuntimeError(
                     f"{directory} holds a run with a different configuration; "

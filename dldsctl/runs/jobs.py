@@ -7,8 +7,8 @@ from enum import StrEnum
 from pathlib import Path
 from typing import Any
 
-from dldsctl.runs.address import RunAddress
-from dldsctl.runs.run_directory import RunDirectory
+from dldsctl.storage.address import RunAddress
+from dldsctl.storage.run_directory import RunDirectory
 
 #: What an interrupted run's outcome says, on every backend.
 STOPPED = "stopped by Ctrl-C; resumes"

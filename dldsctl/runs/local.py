@@ -18,7 +18,7 @@ from joblib import Parallel, delayed
 from dldsctl.errors import UsageError, library_memory_message
 from dldsctl.files import write_atomic
 from dldsctl.runs.jobs import STOPPED, Job, Outcome, RunStatus
-from dldsctl.runs.run_directory import RunDirectory
+from dldsctl.storage.run_directory import RunDirectory
 
 
 class Backend(Protocol):
@@ -41,7 +41,7 @@ def worker_environment(cfg: dict) -> dict[str, str] | None:
     MuJoCo reads it once, when the worker imports it. None: this process's, unchanged."""
     if not cfg.get("video_every") or os.environ.get("MUJOCO_GL"):
         return None
-    from dldsctl.runs.render import HEADLESS_GL
+    from dldsctl.storage.render import HEADLESS_GL
 
     return {**os.environ, "MUJOCO_GL": HEADLESS_GL}
 

@@ -7,9 +7,9 @@ import os
 from collections.abc import Iterable
 
 from dldsctl.errors import UsageError
-from dldsctl.runs import store
 from dldsctl.runs.jobs import Job, Outcome, RunStatus
-from dldsctl.runs.run_directory import RunDirectory
+from dldsctl.storage import config_file, metrics_file, store
+from dldsctl.storage.run_directory import RunDirectory
 
 
 def parallel_runs(jobs: int | None, runs: int) -> int:
@@ -30,7 +30,7 @@ def refusal(job: Job) -> str | None:
     try:
         store.refuse_linked_run(d)
         if RunDirectory(d).config.exists():
-            store.read_config(d)
+            config_file.read_config(d)
         if os.path.lexists(RunDirectory(d).checkpoint):  # torch loads only to read one
             from dldsctl.runs.stored_run import load_resumable
 
@@ -52,7 +52,7 @@ def plan(jobs: Iterable[Job]) -> tuple[list[Job], list[Outcome]]:
             continue
         if RunDirectory(d).done.exists() and RunDirectory(d).config.exists():
             try:
-                stored = store.read_config(d)
+                stored = config_file.read_config(d)
             except UsageError as exc:
                 skipped.append(Outcome(job.name, RunStatus.REFUSED, str(exc)))
                 continue
@@ -61,12 +61,13 @@ def plan(jobs: Iterable[Job]) -> tuple[list[Job], list[Outcome]]:
                 fix = f"; move {d} away to make the run again"
                 skipped.append(Outcome(job.name, RunStatus.REFUSED, damaged + fix))
                 continue
-            differ = store.differing_keys(stored, job.cfg)
+            differ = config_file.differing_keys(stored, job.cfg)
             if differ:
-                skipped.append(Outcome(job.name, RunStatus.REFUSED, store.stale_message(d, differ)))
+                stale = config_file.stale_message(d, differ)
+                skipped.append(Outcome(job.name, RunStatus.REFUSED, stale))
                 continue
             if stored.get("total_steps", 0) >= job.cfg["total_steps"]:
-                rows = store.read_metrics_rows(d)
+                rows = metrics_file.read_metrics_rows(d)
                 skipped.append(
                     Outcome(job.name, RunStatus.SKIPPED, "already done", rows[-1] if rows else None)
                 )

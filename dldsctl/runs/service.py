@@ -13,10 +13,10 @@ from rich.console import Console
 from dldsctl.errors import UsageError
 from dldsctl.files import ensure_writable_dir, refuse_link, write_atomic
 from dldsctl.lfd.demos import check_demo_steps, file_digest, load_demo_set
-from dldsctl.runs import config, store
-from dldsctl.runs.address import RunAddress
 from dldsctl.runs.jobs import Job, Outcome
-from dldsctl.runs.run_directory import RunDirectory
+from dldsctl.storage import config, config_file, store
+from dldsctl.storage.address import RunAddress
+from dldsctl.storage.run_directory import RunDirectory
 
 BACKENDS = ("local", "dask")
 
@@ -68,7 +68,7 @@ class RunRequest:
                 raise UsageError("--from re-runs a stored run with its own demos; drop --demos")
             if not RunDirectory(self.from_run).config.is_file():
                 raise UsageError(f"--from {self.from_run}: no config.yaml there")
-            stored = store.read_config(self.from_run)
+            stored = config_file.read_config(self.from_run)
             where = f"{self.from_run / 'config.yaml'}: "
             cfg = config.from_stored(stored, where, self.steps)
             if not cfg["demo_file"]:
@@ -103,7 +103,7 @@ def jobs_of(
     if any(c.get("video_every") for c in cfgs):
         if execution.backend != "local":
             raise UsageError("video_every works with the local backend only")
-        from dldsctl.runs.render import require_pyav
+        from dldsctl.storage.render import require_pyav
 
         require_pyav("video_every")
     ensure_writable_dir(results, "results directory ")

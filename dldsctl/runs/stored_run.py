@@ -21,9 +21,15 @@ import torch
 from dldsctl.errors import UsageError
 from dldsctl.files import write_atomic
 from dldsctl.lfd.demos import DemoSet, file_digest, load_demo_set, record_demos
-from dldsctl.runs import checkpoint, kept_checkpoints, provenance, store
-from dldsctl.runs.integrity import done_record
-from dldsctl.runs.run_directory import RunDirectory
+from dldsctl.storage import (
+    checkpoint,
+    config_file,
+    kept_checkpoints,
+    metrics_file,
+    provenance,
+)
+from dldsctl.storage.integrity import done_record
+from dldsctl.storage.run_directory import RunDirectory
 from dldsctl.training.trainer import Trainer
 
 
@@ -37,7 +43,7 @@ def load_resumable(
     """
     state = checkpoint.load(directory, cfg)
     done = state["iteration"] if state is not None else 0
-    rows = store.rows_to_resume(directory, done)
+    rows = metrics_file.rows_to_resume(directory, done)
     if rows and state is not None and int(float(rows[-1]["episodes"])) != state["episodes"]:
         raise checkpoint.CheckpointError(
             f"{directory / checkpoint.FILE}: counts {state['episodes']} episodes at iteration "
@@ -88,7 +94,7 @@ def train_stored(
             ) from None
     # `done` goes first: a run killed at any later write is partial, never done early
     RunDirectory(directory).done.unlink(missing_ok=True)
-    store.write_config(directory, cfg)
+    config_file.write_config(directory, cfg)
     provenance.record(directory, trainer.done_iterations)
     if trainer.demo_report is not None:
         report = json.dumps(trainer.demo_report, indent=2, allow_nan=False).encode()
@@ -97,7 +103,7 @@ def train_stored(
     kept_checkpoints.drop_after(directory, done)
     # a row that was the last of a smaller budget may have been evaluated for that reason only
     stale_eval = 0 < done < trainer.schedule.iterations and not trainer.evaluates_at(done)
-    store.rewrite_metrics(directory, kept, blank_last_eval=stale_eval)
+    metrics_file.rewrite_metrics(directory, kept, blank_last_eval=stale_eval)
     RunDirectory(directory).error_log.unlink(missing_ok=True)
     row: dict[str, Any] = {}
     keep_every, video_every = (int(cfg.get(k, 0)) for k in ("keep_checkpoints", "video_every"))
@@ -105,13 +111,13 @@ def train_stored(
         while trainer.done_iterations < trainer.schedule.iterations:
             row = trainer.iteration()
             with interrupts_deferred():
-                store.append_metrics(directory, row)
+                metrics_file.append_metrics(directory, row)
                 state = trainer.state_dict()
                 if _every(keep_every, trainer.done_iterations):
                     kept_checkpoints.keep(directory, trainer.done_iterations, state)
                 checkpoint.save(directory, state)
             if _every(video_every, trainer.done_iterations):
-                from dldsctl.runs.render import write_training_video
+                from dldsctl.storage.render import write_training_video
 
                 write_training_video(directory, trainer.done_iterations, trainer)
             if on_iteration is not None:
@@ -122,7 +128,7 @@ def train_stored(
     write_atomic(
         RunDirectory(directory).done, done_record(directory, trainer.done_iterations, steps)
     )
-    rows = store.read_metrics_rows(directory)
+    rows = metrics_file.read_metrics_rows(directory)
     return rows[-1] if rows else row
 
 

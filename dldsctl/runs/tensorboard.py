@@ -13,7 +13,7 @@ from typing import Any
 
 from dldsctl.errors import UsageError
 from dldsctl.files import refuse_link
-from dldsctl.runs.run_directory import RunDirectory
+from dldsctl.storage.run_directory import RunDirectory
 
 
 def require() -> None:

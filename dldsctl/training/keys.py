@@ -3,7 +3,7 @@ stored before the key read as, and when it changes no number (so names no run).
 
 Training's settings (``training/settings.py``) declare their keys as dataclass fields with
 ``key(...)``; the policy options are declared in ``training/algos.py``. The checks of
-``runs/config.py``, ``dldsctl list keys``, docs/store.md's table and the reading of old runs
+``storage/config.py``, ``dldsctl list keys``, docs/store.md's table and the reading of old runs
 all come from these declarations.
 """
 

@@ -1,6 +1,6 @@
 """Typed settings of one run, read once from its config, grouped by what they govern; each
 field is the one declaration of its config key (``training/keys.py``), with the paper's
-Appendix C values as defaults. The checks that span keys are ``runs/config.py``'s."""
+Appendix C values as defaults. The checks that span keys are ``storage/config.py``'s."""
 
 from __future__ import annotations
 

@@ -4,7 +4,7 @@ last one, in the run's checkpoints/ folder, and which of them a command reads.
 A kept checkpoint is written before checkpoint.pt at its iteration, so a run stopped between the
 two redoes that iteration and writes the same file again; a run that resumes from an earlier
 iteration drops the kept checkpoints after it first. ``done`` records the digest of each, and
-every reader checks them as it checks checkpoint.pt (``runs/integrity.py``).
+every reader checks them as it checks checkpoint.pt (``storage/integrity.py``).
 """
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ from typing import Any
 
 from dldsctl.errors import UsageError
 from dldsctl.files import refuse_link
-from dldsctl.runs.run_directory import RunDirectory
-from dldsctl.runs.store import read_metrics_rows
+from dldsctl.storage.metrics_file import read_metrics_rows
+from dldsctl.storage.run_directory import RunDirectory
 
 _NAME = re.compile(r"iteration-([1-9][0-9]*)\.pt")
 #: What ``--iteration`` takes besides a kept iteration's number.
@@ -48,7 +48,7 @@ def kept_names(directory: Path) -> list[str]:
 
 def keep(directory: Path, iteration: int, state: dict[str, Any]) -> None:
     """Write ``state`` as the checkpoint kept at ``iteration``."""
-    from dldsctl.runs import checkpoint  # torch: `show` lists kept checkpoints without it
+    from dldsctl.storage import checkpoint  # torch: `show` lists kept checkpoints without it
 
     folder = RunDirectory(directory).kept
     refuse_link(folder)

@@ -23,9 +23,9 @@ import torch
 
 from dldsctl.errors import UsageError
 from dldsctl.files import write_atomic
-from dldsctl.runs.config import with_added_keys
-from dldsctl.runs.run_directory import RunDirectory
-from dldsctl.runs.store import differing_keys
+from dldsctl.storage.config import with_added_keys
+from dldsctl.storage.config_file import differing_keys
+from dldsctl.storage.run_directory import RunDirectory
 
 FILE = RunDirectory.CHECKPOINT
 #: What a checkpoint holds, with the type each entry must have.

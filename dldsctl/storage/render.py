@@ -40,7 +40,7 @@ def render_run(
     successes)."""
     os.environ.setdefault("MUJOCO_GL", HEADLESS_GL)
     # imported here: MuJoCo reads MUJOCO_GL when it is first imported
-    from dldsctl.runs.trained import load_trained
+    from dldsctl.storage.trained import load_trained
 
     cfg, policy, norm = load_trained(run_dir, iteration)
     frames, successes = record(cfg, policy, norm, episodes, every, size)
@@ -88,7 +88,7 @@ def record(
 def write_training_video(directory: Path, iteration: int, trainer: Trainer) -> None:
     """``video_every``: one deterministic episode of the trainer's current policy as
     videos/iteration-<i>.mp4 in the run directory."""
-    from dldsctl.runs.run_directory import RunDirectory
+    from dldsctl.storage.run_directory import RunDirectory
 
     frames, _ = record(trainer.cfg, trainer.policy, trainer.norm, 1)
     path = RunDirectory(directory).video(iteration)

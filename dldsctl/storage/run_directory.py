@@ -9,6 +9,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar
 
+from dldsctl.errors import UsageError
+
 
 def _file(name: str) -> property:
     """The property of a run's file ``name``: its path in the run directory."""
@@ -70,3 +72,7 @@ class RunDirectory:
     @property
     def lock(self) -> Path:
         return self.path.parent / f".{self.path.name}.lock"
+
+
+class StoreError(UsageError):
+    """A run directory whose files cannot be used as they are: one line naming the file."""

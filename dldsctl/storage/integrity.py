@@ -23,10 +23,10 @@ from pathlib import Path
 
 from dldsctl.errors import UsageError
 from dldsctl.files import NotPlainFileError, read_plain, write_atomic
-from dldsctl.runs import checkpoint, metrics_row
-from dldsctl.runs.kept_checkpoints import is_kept_name, kept_names
-from dldsctl.runs.run_directory import RunDirectory
-from dldsctl.runs.store import read_config
+from dldsctl.storage import checkpoint, metrics_row
+from dldsctl.storage.config_file import read_config
+from dldsctl.storage.kept_checkpoints import is_kept_name, kept_names
+from dldsctl.storage.run_directory import RunDirectory
 
 
 def digest(path: Path) -> str:

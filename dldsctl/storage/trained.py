@@ -11,11 +11,12 @@ import numpy as np
 import torch
 
 from dldsctl.env.metaworld import OBS_DIM, VARIATIONS, EnvBatch, Stream, fixed_goal
-from dldsctl.runs import checkpoint
-from dldsctl.runs.config import check_config, with_added_keys
-from dldsctl.runs.kept_checkpoints import chosen_path
-from dldsctl.runs.run_directory import RunDirectory
-from dldsctl.runs.store import damage, read_config, require_checkpoint
+from dldsctl.storage import checkpoint
+from dldsctl.storage.config import check_config, with_added_keys
+from dldsctl.storage.config_file import read_config
+from dldsctl.storage.kept_checkpoints import chosen_path
+from dldsctl.storage.run_directory import RunDirectory
+from dldsctl.storage.store import damage, require_checkpoint
 from dldsctl.training.policies.base import KStepPolicy
 from dldsctl.training.policies.build import build_policy
 from dldsctl.training.sampler import RunningNorm, deterministic_round, scored_episodes

@@ -20,7 +20,7 @@ from typing import Any
 
 from dldsctl.errors import UsageError
 from dldsctl.files import read_plain, write_atomic
-from dldsctl.runs.run_directory import RunDirectory
+from dldsctl.storage.run_directory import RunDirectory
 
 #: The distributions whose versions a run records, as its provenance names them.
 PACKAGES = {

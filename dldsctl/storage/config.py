@@ -7,7 +7,7 @@ from typing import Any
 
 from dldsctl.env.metaworld import resolve_task
 from dldsctl.errors import UsageError
-from dldsctl.runs.address import SEED_LIMIT, check_name
+from dldsctl.storage.address import SEED_LIMIT, check_name
 from dldsctl.toolchain import compiler_available
 from dldsctl.training.algos import (
     OPTION_KEYS,

@@ -19,7 +19,7 @@ from torch import Tensor, nn
 from dldsctl.env.metaworld import HAND, OBS_DIM
 from dldsctl.errors import UsageError
 from dldsctl.files import write_atomic
-from dldsctl.runs.trained import load_trained
+from dldsctl.storage.trained import load_trained
 from dldsctl.training.policies.base import KStepPolicy
 from dldsctl.training.sampler import RunningNorm
 
