@@ -22,7 +22,7 @@ from dldsctl.training.ppo import (
     make_optimizer,
     ppo_update,
 )
-from dldsctl.training.settings import PPOSettings
+from dldsctl.training.settings import PPOSettings, RunSettings
 
 needs_compiler = pytest.mark.skipif(not compiler_available(), reason="no C++ compiler")
 
@@ -53,7 +53,7 @@ def test_a_compiled_minibatch_step_equals_the_eager_one(grad_clip):
     batch = _batch(cfg["rollout"])
     runs = []
     for compiled in (False, True):
-        policy = build_policy(cfg)
+        policy = build_policy(RunSettings.of(cfg))
         opt = make_optimizer(policy, cfg["learning_rate"], cfg["lds_learning_rate"], grad_clip)
         before = opt.flat.clone()
         step = CompiledMinibatchStep(policy, opt, settings, 0.5) if compiled else None
@@ -93,7 +93,7 @@ def test_the_demo_terms_and_held_parameters_compile_to_the_eager_step(held):
     batch.anchor = torch.randn(batch.actions.shape, generator=torch.Generator().manual_seed(2))
     runs = []
     for compiled in (False, True):
-        policy = build_policy(cfg)
+        policy = build_policy(RunSettings.of(cfg))
         opt = make_optimizer(policy, cfg["learning_rate"], cfg["lds_learning_rate"])
         critic = {id(p) for p in policy.critic.parameters()}
         actor = [p for p in policy.parameters() if id(p) not in critic]

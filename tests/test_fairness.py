@@ -13,6 +13,7 @@ import yaml
 from dldsctl.figures import DEFAULT_FILE
 from dldsctl.figures.spec import expand, load, resolve_figure
 from dldsctl.training.policies.build import build_policy
+from dldsctl.training.settings import RunSettings
 from dldsctl.training.trainer import Trainer
 
 PROFILES = list(yaml.safe_load(DEFAULT_FILE.read_text())["profiles"])
@@ -50,7 +51,7 @@ def test_one_iteration_makes_the_same_adam_steps_for_every_fig2_algorithm(tmp_pa
             assert not cfg.get("demos"), f"{profile}: a fig2 run is demo-seeded"
             one_epoch = {**cfg, "compile": False, "total_steps": cfg["batch_size"], "epochs": 1}
             one_epoch["eval_every"] = 0  # the count is the update's; no evaluation
-            trainer = Trainer(one_epoch)
+            trainer = Trainer(RunSettings.of(one_epoch))
             try:
                 row = trainer.iteration()
             finally:
@@ -81,7 +82,7 @@ def test_every_fig2_algorithm_starts_at_the_same_marginal_noise(profile, tmp_pat
     default), every algorithm's actions start at std exp(init_log_std), per-step and shared
     parts combined; a profile that keeps the older noise says so in its ``defaults``."""
     cfgs = _fig2_configs(profile, tmp_path)
-    stds = {c["algo"]: build_policy(c).action_std() for c in cfgs}
+    stds = {c["algo"]: build_policy(RunSettings.of(c)).action_std() for c in cfgs}
     legacy = {c.get("init_noise") for c in cfgs} == {"per-step", None}
     if legacy:
         assert stds["dlds"] == pytest.approx(math.sqrt(2) * stds["ppo"])
@@ -104,7 +105,7 @@ def test_a_fixed_goal_run_trains_and_evaluates_on_its_seeds_one_variation():
         ]
         goals = set()
         for cfg in cfgs:
-            trainer = Trainer(cfg)
+            trainer = Trainer(RunSettings.of(cfg))
             try:
                 trainer.maybe_evaluate()  # builds the evaluation envs at the last iteration
                 trainer.done_iterations = 1
@@ -115,7 +116,7 @@ def test_a_fixed_goal_run_trains_and_evaluates_on_its_seeds_one_variation():
                 trainer.close()
         assert goals == {fixed_goal(seed)}
     assert len({fixed_goal(s) for s in range(20)}) > 5  # seeds get different variations
-    drawn = Trainer(resolve_config("ppo", "reach-v3", 0, 1000, {"num_envs": 2}))
+    drawn = Trainer(RunSettings.of(resolve_config("ppo", "reach-v3", 0, 1000, {"num_envs": 2})))
     assert len({drawn.envs.variation(i, e) for i in range(2) for e in range(10)}) > 5
     drawn.close()
 
@@ -137,7 +138,7 @@ def test_final_success_counts_only_the_last_step():
     from dldsctl.storage.config import resolve_config
 
     torch.manual_seed(0)
-    policy = build_policy(resolve_config("ppo", "reach-v3", 0, 1000, {}))
+    policy = build_policy(RunSettings.of(resolve_config("ppo", "reach-v3", 0, 1000, {})))
     envs = Flickering("reach-v3", 2, 0)
     rnd = collect_round(envs, policy, None, 0, 10, 0.99)
     envs.close()
@@ -149,8 +150,8 @@ def test_the_expert_reference_is_computed_once_per_protocol_and_kept(tmp_path):
     from dldsctl.storage.config import resolve_config
     from dldsctl.storage.references import reference_path, reference_return
 
-    fixed = resolve_config("dlds", "reach-v3", 1, 1000, {"goals": "fixed"})
-    drawn = resolve_config("dlds", "reach-v3", 1, 1000, {})
+    fixed = RunSettings.of(resolve_config("dlds", "reach-v3", 1, 1000, {"goals": "fixed"}))
+    drawn = RunSettings.of(resolve_config("dlds", "reach-v3", 1, 1000, {}))
     a = reference_return(tmp_path, fixed)
     assert reference_path(tmp_path, fixed).is_file()
     assert reference_path(tmp_path, fixed) != reference_path(tmp_path, drawn)

@@ -29,6 +29,7 @@ from dldsctl.training.ppo import DemoTerm
 from dldsctl.training.sampler import RunningNorm, collect_round
 from dldsctl.training.seeding import fit_demo_units, seed_units
 from dldsctl.training.selection import Score, best, score, selection_envs
+from dldsctl.training.settings import RunSettings
 from dldsctl.training.trainer import Trainer
 
 
@@ -77,7 +78,7 @@ def test_rollout_fit_halves_the_open_loop_error_at_a_similar_one_step_error(asse
 
 def test_seeding_gives_the_policy_the_units_of_the_fit(assembly_demos):
     cfg = resolve_config("dlds", "assembly-v2", 0, 5000, {})
-    policy = build_policy(cfg)
+    policy = build_policy(RunSettings.of(cfg))
     fits = seed_units(policy, assembly_demos)
     expected = fit_demo_units(assembly_demos, 3)
     r = policy.lds_matrices().detach().numpy()
@@ -93,12 +94,16 @@ def test_seeded_units_move_the_hand_as_the_fit_whatever_the_euler_step(assembly_
     """A policy of Euler step dt moves the hand by dt · R (y − g) an env step: seeded, its R is
     the fit's R / dt; a dt too small for the fitted eigenvalues is one line."""
     fits = fit_demo_units(assembly_demos, 3)
-    policy = build_policy(resolve_config("dlds", "assembly-v2", 0, 5000, {"dt": 2.0}))
+    policy = build_policy(
+        RunSettings.of(resolve_config("dlds", "assembly-v2", 0, 5000, {"dt": 2.0}))
+    )
     seed_units(policy, assembly_demos)
     r = policy.lds_matrices().detach().numpy()
     for j in range(3):
         np.testing.assert_allclose(2.0 * r[j], fits[j].r, rtol=1e-5, atol=1e-6)  # float32
-    small = build_policy(resolve_config("dlds", "assembly-v2", 0, 5000, {"dt": 0.01}))
+    small = build_policy(
+        RunSettings.of(resolve_config("dlds", "assembly-v2", 0, 5000, {"dt": 0.01}))
+    )
     with pytest.raises(UsageError, match="dt=0.01: the demos' units contract by up to"):
         seed_units(small, assembly_demos)
 
@@ -110,7 +115,7 @@ def test_a_cloned_dlds_policy_does_what_the_expert_does(assembly_demos):
     error is the expert's own action size, ~0.7), and, acting on it, assembles on goals it
     never saw."""
     cfg = resolve_config("dlds", "assembly-v2", 0, 5000, {})
-    policy = build_policy(cfg)
+    policy = build_policy(RunSettings.of(cfg))
     seed_units(policy, assembly_demos)
     data = cloning_data(assembly_demos, policy.rollout)
     norm = RunningNorm(39)
@@ -166,7 +171,7 @@ def test_a_shifted_demo_term_draws_the_same_samples_moved(assembly_demos):
 
 def cloned_success(cfg: dict, demos: DemoSet, episodes: int = 20) -> float:
     """Deterministic success of the policy a demo-seeded trainer starts PPO with."""
-    trainer = Trainer(cfg, demos, fresh=True)
+    trainer = Trainer(RunSettings.of(cfg), demos, fresh=True)
     rounds = [
         collect_round(trainer.envs, trainer.policy, trainer.norm, e, 100, 0.99, True, False)
         for e in range(episodes // cfg["num_envs"])
@@ -198,7 +203,7 @@ def test_a_demo_seeded_run_goes_on_with_the_clone_that_succeeds_most(assembly_de
     candidate."""
     base = {"demos": 10, "bc_epochs": 50, "selection_episodes": 20}
     cfg = resolve_config("dlds", "assembly-v2", 0, 5000, {**base, "bc_candidates": 3})
-    trainer = Trainer(cfg, assembly_demos, fresh=True)
+    trainer = Trainer(RunSettings.of(cfg), assembly_demos, fresh=True)
     picked = trainer.demo_report["selection"]
     assert picked["episodes_per_candidate"] == 20
     scores = [
@@ -209,7 +214,7 @@ def test_a_demo_seeded_run_goes_on_with_the_clone_that_succeeds_most(assembly_de
     envs = selection_envs("assembly-v3", 0, 10, 20, "fast")
     again = score(trainer.policy, trainer.norm, envs, 20, 100)
     assert again == scores[picked["chosen"]]
-    single = Trainer({**cfg, "bc_candidates": 1}, assembly_demos, fresh=True)
+    single = Trainer(RunSettings.of({**cfg, "bc_candidates": 1}), assembly_demos, fresh=True)
     assert "selection" not in single.demo_report
     assert score(single.policy, single.norm, envs, 20, 100) == scores[0]
     # sampled actions: the same draws for the same noise seed, the run's own generator
@@ -240,7 +245,7 @@ def test_the_anchor_holds_the_actor_near_the_policy_ppo_started_from(assembly_de
     moved_by = {}
     for weight in (0.0, 100.0):
         cfg = resolve_config("dlds", "assembly-v2", 0, 1000, {**base, "demo_anchor": weight})
-        trainer = Trainer(cfg, assembly_demos, fresh=True)
+        trainer = Trainer(RunSettings.of(cfg), assembly_demos, fresh=True)
         data = trainer.cloning
         obs = torch.as_tensor(scaling(trainer.norm)(data.obs), dtype=torch.float32)
         hand, step = data.hand, data.step

@@ -21,13 +21,13 @@ from dldsctl.training.policies.base import (
 from dldsctl.training.policies.build import build_policy
 from dldsctl.training.policies.dlds import GOAL_SCALE, unit_index
 from dldsctl.training.ppo import Batch, LossSettings, SeededUpdate, make_optimizer, ppo_update
-from dldsctl.training.settings import PPOSettings
+from dldsctl.training.settings import PPOSettings, RunSettings
 from dldsctl.training.trainer import Trainer
 
 
 def policy_for(algo: str, **overrides):
     cfg = resolve_config(algo, "reach-v3", 0, 1000, overrides)
-    return build_policy(cfg), cfg
+    return build_policy(RunSettings.of(cfg)), cfg
 
 
 def random_inputs(b: int = 16, seed: int = 0):
@@ -210,7 +210,7 @@ def test_every_algorithm_trains_two_iterations_on_a_real_task(algo):
     cfg = resolve_config(
         algo, "reach-v3", 0, 1000, {"batch_size": 500, "num_envs": 5, "eval_every": 0}
     )
-    trainer = Trainer(cfg)
+    trainer = Trainer(RunSettings.of(cfg))
     before = {name: p.detach().clone() for name, p in trainer.policy.named_parameters()}
     rows = [trainer.iteration() for _ in range(2)]
     trainer.close()
@@ -342,8 +342,10 @@ def test_every_policy_option_has_one_declaration():
     table = {row[0]: row[3] for row in key_table()}
     for name, declaration in OPTION_KEYS.items():
         assert table[name] == KEY_MEANINGS[name] == declaration.meaning
-    ppo = policy_settings(resolve_config("ppo", "reach-v3", 0, 1000, {}))
+    ppo = policy_settings(RunSettings.of(resolve_config("ppo", "reach-v3", 0, 1000, {})))
     assert ppo.shape.rollout == OPTION_KEYS["rollout"].off == 1
     assert ppo.units is ppo.residual is ppo.dt is None
-    dlds = policy_settings(resolve_config("dlds", "reach-v3", 0, 1000, {"rollout": 2}))
+    dlds = policy_settings(
+        RunSettings.of(resolve_config("dlds", "reach-v3", 0, 1000, {"rollout": 2}))
+    )
     assert (dlds.shape.rollout, dlds.units, dlds.residual) == (2, 3, True)

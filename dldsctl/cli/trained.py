@@ -71,11 +71,12 @@ def evaluate(
     require_checkpoint(run_dir)  # before torch and MuJoCo load
     from dldsctl.storage.provenance import note
     from dldsctl.storage.trained import evaluate_fixed_goal, evaluate_run
+    from dldsctl.training.settings import RunSettings
 
     warn([n for n in [note(run_dir, "evaluating it with today's")] if n])
     iteration, named = _kept_named(run_dir, iteration)
 
-    if read_config(run_dir).get("goals") == "fixed":
+    if RunSettings.of(read_config(run_dir)).goal is not None:
         fixed = evaluate_fixed_goal(run_dir, iteration=iteration)
         console.print(
             f"{run_dir}{named}: its goal variation {fixed.variation}: success "

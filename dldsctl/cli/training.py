@@ -194,12 +194,13 @@ def bench(
 
     from dldsctl.storage.config import resolve_seeds
     from dldsctl.training.bench import measure_tasks
+    from dldsctl.training.settings import RunSettings
 
     names = algo or ["ppo"]
     plans = {}
     for name in task or ["reach-v3"]:
         cfgs = [resolve_seeds(a, name, [0], steps, set_ or [], "bench")[0] for a in names]
-        plans[cfgs[0]["task"]] = cfgs
+        plans[cfgs[0]["task"]] = [RunSettings.of(cfg) for cfg in cfgs]
     first = next(iter(plans.values()))[0]
     rounds = f", median of {repeat}" if repeat > 1 else ""
     columns = (TextColumn("{task.description}"), BarColumn(), TimeElapsedColumn())
@@ -212,7 +213,7 @@ def bench(
             progress.update(bar, description=what, completed=next(measured))
 
         found = measure_tasks(plans, steps, repeat, next_measurement)
-    envs = Table(title=f"random-action env-steps/s, {first['num_envs']} envs{rounds}")
+    envs = Table(title=f"random-action env-steps/s, {first.sampling.num_envs} envs{rounds}")
     for col in ("task", "stock", "fast", "physics only", "fast / stock"):
         envs.add_column(col)
     envs.add_column("fast time / physics time")
@@ -228,12 +229,12 @@ def bench(
     for col in ("train / physics", "after 1st", "env", "inference", "update", "other"):
         table.add_column(col)
     for name, measured in found.items():
-        for a, cfg in zip(names, plans[name], strict=True):
+        for a, run in zip(names, plans[name], strict=True):
             row = measured.training_row(a)
             table.add_row(
                 name,
                 a,
-                cfg["env"],
+                run.execution.env,
                 f"{row.steps_per_s:.0f}",
                 *(
                     f"{x:.2f}" if x is not None else "-"

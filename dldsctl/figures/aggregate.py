@@ -13,7 +13,7 @@ from dldsctl.errors import UsageError
 from dldsctl.files import read_plain
 from dldsctl.storage import config_file, metrics_row, store
 from dldsctl.storage.run_directory import RunDirectory
-from dldsctl.training.settings import Schedule
+from dldsctl.training.settings import RunSettings
 
 BOOTSTRAP_RESAMPLES = 2000
 
@@ -66,7 +66,7 @@ def with_normalised_return(directory: Path, frame: pd.DataFrame) -> pd.DataFrame
 
     cfg = config_file.read_config(directory)
     results = directory.parents[3]  # <results>/<experiment>/<task>/<variant>/seed-<n>
-    reference = reference_return(results, cfg)
+    reference = reference_return(results, RunSettings.of(cfg))
     return frame.assign(**{NORMALISED_RETURN: frame["average_discounted_return"] / reference})
 
 
@@ -80,7 +80,7 @@ def metric_holes(directory: Path, frame: pd.DataFrame, metric: str) -> list[int]
     if metric in metrics_row.sparse_columns():
         try:
             cfg = config_file.read_config(directory)
-            schedule = Schedule.of(cfg)
+            schedule = RunSettings.of(cfg).schedule
             expected = frame["iteration"].map(lambda i: schedule.evaluates_at(int(i)))
         except (UsageError, KeyError, TypeError, ValueError):
             return []

@@ -19,7 +19,6 @@ from dldsctl.runs.jobs import Job, Outcome, RunStatus
 from dldsctl.runs.local import Backend
 from dldsctl.runs.planning import plan
 from dldsctl.storage import metrics_file
-from dldsctl.training.settings import Schedule
 
 
 def progress_fields(last: dict[str, Any] | None) -> dict[str, Any]:
@@ -84,7 +83,7 @@ def execute(
     with progress:
         ids = {}
         for job in todo:
-            sched = Schedule.of(job.cfg)
+            sched = job.settings.schedule
             ids[job.name] = progress.add_task(
                 job.name,
                 total=sched.iterations,

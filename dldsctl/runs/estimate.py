@@ -16,7 +16,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from dldsctl.storage import config_file, metrics_file, run_directory, store
+from dldsctl.errors import UsageError
+from dldsctl.storage import config_file, metrics_file, store
+from dldsctl.training.settings import RunSettings
 
 #: Seconds to start a run's process (Python, torch, Metaworld imports) and build its envs.
 START_S = 3.0
@@ -40,8 +42,8 @@ class Cost:
 Key = tuple[str, str, bool, str]  # task, algo, compile, env
 
 
-def _rate_key(cfg: dict[str, Any]) -> Key:
-    return cfg["task"], cfg["algo"], bool(cfg["compile"]), cfg["env"]
+def _rate_key(run: RunSettings) -> Key:
+    return run.task, run.policy.algo, run.execution.compile, run.execution.env
 
 
 def finished_rates(results: Path) -> dict[Key, list[float]]:
@@ -51,12 +53,12 @@ def finished_rates(results: Path) -> dict[Key, list[float]]:
     for done in results.glob("*/*/*/seed-*/done"):
         directory = done.parent
         try:
-            cfg = config_file.read_config(directory)
+            run = RunSettings.of(config_file.read_config(directory))
             last = metrics_file.read_metrics_rows(directory)[-1]
             rate = float(last["wall_time_s"]) / float(last["env_steps"])
-        except (run_directory.StoreError, IndexError, KeyError, ValueError, ZeroDivisionError):
-            continue
-        rates.setdefault(_rate_key(cfg), []).append(rate)
+        except (UsageError, IndexError, KeyError, TypeError, ValueError, ZeroDivisionError):
+            continue  # an unreadable config (StoreError), a plugin no longer installed, …
+        rates.setdefault(_rate_key(run), []).append(rate)
     return rates
 
 
@@ -92,9 +94,10 @@ def cost(runs: list[tuple[dict[str, Any], Path]], results: Path, jobs: int) -> C
         stale_runs += stale
         done_steps = _steps_done(directory) if state != "missing" and not stale else 0
         partial += done_steps > 0
-        left = max(0, cfg["total_steps"] - done_steps)
+        run = RunSettings.of(cfg)
+        left = max(0, run.total_steps - done_steps)
         steps += left
-        key = _rate_key(cfg)
+        key = _rate_key(run)
         _, algo, compiled, env = key
         known = rates.get(key)
         other_tasks = by_engine.get((algo, compiled, env)) or by_name.get(algo)
@@ -125,10 +128,9 @@ COMPILE_PAYS_AFTER = 25
 def compile_advice(cfgs: list[dict[str, Any]]) -> str:
     """One line where eager runs still to do are long enough for ``compile=true`` to pay for
     its compile (a k-step policy's update about four times as fast); "" otherwise."""
-    from dldsctl.training.settings import Schedule
-
+    runs = [RunSettings.of(c) for c in cfgs]
     long_eager = [
-        c for c in cfgs if not c["compile"] and Schedule.of(c).iterations >= COMPILE_PAYS_AFTER
+        r for r in runs if not r.execution.compile and r.schedule.iterations >= COMPILE_PAYS_AFTER
     ]
     if not long_eager:
         return ""

@@ -4,11 +4,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import StrEnum
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
 from dldsctl.storage.address import RunAddress
 from dldsctl.storage.run_directory import RunDirectory
+from dldsctl.training.settings import RunSettings
 
 #: What an interrupted run's outcome says, on every backend.
 STOPPED = "stopped by Ctrl-C; resumes"
@@ -27,9 +29,16 @@ class RunStatus(StrEnum):
 
 @dataclass
 class Job:
+    """One run to make: its config (the dict config.yaml will hold, and a worker is sent),
+    its run directory, and its typed settings, read from the config once."""
+
     cfg: dict[str, Any]
     directory: Path
     tensorboard: bool = False  # also write each metrics row as TensorBoard scalars
+
+    @cached_property
+    def settings(self) -> RunSettings:
+        return RunSettings.of(self.cfg)
 
     @property
     def name(self) -> str:

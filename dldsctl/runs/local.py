@@ -35,11 +35,11 @@ class Backend(Protocol):
 OUTCOME_MARKER = "dldsctl-outcome "
 
 
-def worker_environment(cfg: dict) -> dict[str, str] | None:
+def worker_environment(job: Job) -> dict[str, str] | None:
     """The environment of a run's worker: this process's, with MUJOCO_GL=egl (headless
     offscreen rendering, as ``render`` uses) where the run writes videos and none is set;
     MuJoCo reads it once, when the worker imports it. None: this process's, unchanged."""
-    if not cfg.get("video_every") or os.environ.get("MUJOCO_GL"):
+    if not job.settings.sampling.video_every or os.environ.get("MUJOCO_GL"):
         return None
     from dldsctl.storage.render import HEADLESS_GL
 
@@ -74,7 +74,7 @@ class LocalBackend:
                 return Outcome(job.name, RunStatus.INTERRUPTED, "not started")
             proc = subprocess.Popen(
                 [sys.executable, "-m", "dldsctl.runs.worker"],
-                env=worker_environment(job.cfg),
+                env=worker_environment(job),
                 stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE,
                 stderr=subprocess.PIPE,

@@ -66,7 +66,7 @@ def plan(jobs: Iterable[Job]) -> tuple[list[Job], list[Outcome]]:
                 stale = config_file.stale_message(d, differ)
                 skipped.append(Outcome(job.name, RunStatus.REFUSED, stale))
                 continue
-            if stored.get("total_steps", 0) >= job.cfg["total_steps"]:
+            if stored.get("total_steps", 0) >= job.settings.total_steps:
                 rows = metrics_file.read_metrics_rows(d)
                 skipped.append(
                     Outcome(job.name, RunStatus.SKIPPED, "already done", rows[-1] if rows else None)

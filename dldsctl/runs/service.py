@@ -17,6 +17,7 @@ from dldsctl.runs.jobs import Job, Outcome
 from dldsctl.storage import config, config_file, store
 from dldsctl.storage.address import RunAddress
 from dldsctl.storage.run_directory import RunDirectory
+from dldsctl.training.settings import RunSettings
 
 BACKENDS = ("local", "dask")
 
@@ -71,12 +72,13 @@ class RunRequest:
             stored = config_file.read_config(self.from_run)
             where = f"{self.from_run / 'config.yaml'}: "
             cfg = config.from_stored(stored, where, self.steps)
-            if not cfg["demo_file"]:
+            run = RunSettings.of(cfg)
+            if not run.demos.demo_file:
                 return [cfg], None
             demos = RunDirectory(self.from_run).demos
             if not demos.is_file():
                 raise UsageError(f"{demos}: the demos of this run are missing")
-            load_demo_set(demos, cfg["task"], cfg["episode_length"])
+            load_demo_set(demos, run.task, run.sampling.episode_length)
             return [cfg], demos
         if self.algo is None or self.task is None:
             raise UsageError("run needs --algo and --task (or --from RUN_DIR)")
@@ -90,7 +92,8 @@ class RunRequest:
             self.algo, self.task, self.seeds, self.steps, self.pairs, self.experiment, demo_keys
         )
         if self.demo_file is not None:
-            check_demo_steps(demos, self.demo_file, cfgs[0]["episode_length"])
+            length = RunSettings.of(cfgs[0]).sampling.episode_length
+            check_demo_steps(demos, self.demo_file, length)
         return cfgs, self.demo_file
 
 
@@ -100,33 +103,34 @@ def jobs_of(
     """One job per config in the store ``results`` (checked writable), each run directory
     given the demos it starts from."""
     execution.check()
-    if any(c.get("video_every") for c in cfgs):
+    jobs = [Job(c, RunAddress.of(c).path(results), execution.tensorboard) for c in cfgs]
+    if any(job.settings.sampling.video_every for job in jobs):
         if execution.backend != "local":
             raise UsageError("video_every works with the local backend only")
         from dldsctl.storage.render import require_pyav
 
         require_pyav("video_every")
     ensure_writable_dir(results, "results directory ")
-    jobs = [Job(c, RunAddress.of(c).path(results), execution.tensorboard) for c in cfgs]
     if demo_file is not None:
-        place_demos(demo_file, cfgs[0], [job.directory for job in jobs], execution.backend)
+        digest = jobs[0].settings.demos.demo_file
+        place_demos(demo_file, digest, [job.directory for job in jobs], execution.backend)
     return jobs
 
 
-def place_demos(source: Path, cfg: dict[str, Any], directories: list[Path], backend: str) -> None:
+def place_demos(source: Path, digest: str, directories: list[Path], backend: str) -> None:
     """Copy a demo file (``RunRequest.configs`` has read and checked it) into every run
-    directory as demos.npz, where it is not already; the digest is the config's."""
+    directory as demos.npz, where it is not already; ``digest``: the runs' ``demo_file``."""
     if backend != "local":
         raise UsageError("runs from a demo file (--demos) work with the local backend only")
-    if file_digest(source) != cfg["demo_file"]:
-        raise UsageError(f"{source}: not the demos this run names (digest {cfg['demo_file']})")
+    if file_digest(source) != digest:
+        raise UsageError(f"{source}: not the demos this run names (digest {digest})")
     for directory in directories:  # every target checked before the first is written
         store.refuse_linked_run(directory)
         refuse_link(RunDirectory(directory).demos)
     data = source.read_bytes()
     for directory in directories:
         target = RunDirectory(directory).demos
-        if target.is_file() and file_digest(target) == cfg["demo_file"]:
+        if target.is_file() and file_digest(target) == digest:
             continue
         directory.mkdir(parents=True, exist_ok=True)
         write_atomic(target, data)

@@ -30,6 +30,7 @@ from dldsctl.storage import (
 )
 from dldsctl.storage.integrity import done_record
 from dldsctl.storage.run_directory import RunDirectory
+from dldsctl.training.settings import RunSettings
 from dldsctl.training.trainer import Trainer
 
 
@@ -81,7 +82,8 @@ def train_stored(
     torch.set_num_threads(1)
     state, kept = load_resumable(directory, cfg)
     directory.mkdir(parents=True, exist_ok=True)
-    trainer = Trainer(cfg, demos_of_run(cfg, directory), fresh=state is None)
+    run = RunSettings.of(cfg)  # the config.yaml written below stays the dict it came as
+    trainer = Trainer(run, demos_of_run(run, directory), fresh=state is None)
     if state is not None:
         try:
             trainer.load_state_dict(state)
@@ -106,13 +108,13 @@ def train_stored(
     metrics_file.rewrite_metrics(directory, kept, blank_last_eval=stale_eval)
     RunDirectory(directory).error_log.unlink(missing_ok=True)
     row: dict[str, Any] = {}
-    keep_every, video_every = (int(cfg.get(k, 0)) for k in ("keep_checkpoints", "video_every"))
+    keep_every, video_every = run.sampling.keep_checkpoints, run.sampling.video_every
     try:
         while trainer.done_iterations < trainer.schedule.iterations:
             row = trainer.iteration()
             with interrupts_deferred():
                 metrics_file.append_metrics(directory, row)
-                state = trainer.state_dict()
+                state = {**trainer.state_dict(), "config": cfg}
                 if _every(keep_every, trainer.done_iterations):
                     kept_checkpoints.keep(directory, trainer.done_iterations, state)
                 checkpoint.save(directory, state)
@@ -137,25 +139,27 @@ def _every(n: int, iteration: int) -> bool:
     return n > 0 and iteration % n == 0
 
 
-def demos_of_run(cfg: dict[str, Any], directory: Path) -> DemoSet | None:
+def demos_of_run(run: RunSettings, directory: Path) -> DemoSet | None:
     """The demos a run trains from: None without; with ``demo_file``, the run's demos.npz
     (checked against the digest); otherwise the recipe, ``demos`` expert episodes of the
     run's seed on the goal variations ``demo_goals`` picks, recorded again (the same numbers
     every time) and kept in the run as demos.npz for inspection."""
-    if cfg["demos"] == 0:
+    wanted = run.demos
+    if wanted.demos == 0:
         return None
     path = RunDirectory(directory).demos
-    if cfg["demo_file"]:
+    length = run.sampling.episode_length
+    if wanted.demo_file:
         if not path.is_file():
             raise UsageError(f"{directory}: the run's demos ({RunDirectory.DEMOS}) are missing")
-        if file_digest(path) != cfg["demo_file"]:
-            raise UsageError(f"{path}: not the demos of this run (digest {cfg['demo_file']})")
-        demos = load_demo_set(path, cfg["task"], cfg["episode_length"])
-        if demos.episodes != cfg["demos"]:
-            raise UsageError(f"{path}: {demos.episodes} episodes, the run names {cfg['demos']}")
+        if file_digest(path) != wanted.demo_file:
+            raise UsageError(f"{path}: not the demos of this run (digest {wanted.demo_file})")
+        demos = load_demo_set(path, run.task, length)
+        if demos.episodes != wanted.demos:
+            raise UsageError(f"{path}: {demos.episodes} episodes, the run names {wanted.demos}")
         return demos
     demos = record_demos(
-        cfg["task"], cfg["seed"], cfg["demos"], cfg["episode_length"], cfg["env"], cfg["demo_goals"]
+        run.task, run.seed, wanted.demos, length, run.execution.env, wanted.demo_goals
     )
     if not path.exists():
         demos.save(path)

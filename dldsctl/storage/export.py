@@ -22,6 +22,7 @@ from dldsctl.files import write_atomic
 from dldsctl.storage.trained import load_trained
 from dldsctl.training.policies.base import KStepPolicy
 from dldsctl.training.sampler import RunningNorm
+from dldsctl.training.settings import RunSettings
 
 
 class MeanActions(nn.Module):
@@ -54,7 +55,8 @@ def export_run(run_dir: Path, out: Path, iteration: str | None = None) -> torch.
     TorchScript file at ``out`` (written atomically); returns the traced module. UsageError
     where ``out`` cannot be written."""
     cfg, policy, norm = load_trained(run_dir, iteration)
-    module = MeanActions(policy.eval().requires_grad_(False), norm, cfg["episode_length"])
+    length = RunSettings.of(cfg).sampling.episode_length
+    module = MeanActions(policy.eval().requires_grad_(False), norm, length)
     example = (torch.zeros(2, OBS_DIM, dtype=torch.float64), torch.tensor([0.0, 50.0]))
     with torch.no_grad(), warnings.catch_warnings():
         # the tracer warns about shape checks (constant for a policy), not data flow

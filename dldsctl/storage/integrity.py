@@ -23,7 +23,7 @@ from pathlib import Path
 
 from dldsctl.errors import UsageError
 from dldsctl.files import NotPlainFileError, read_plain, write_atomic
-from dldsctl.storage import checkpoint, metrics_row
+from dldsctl.storage import metrics_row
 from dldsctl.storage.config_file import read_config
 from dldsctl.storage.kept_checkpoints import is_kept_name, kept_names
 from dldsctl.storage.run_directory import RunDirectory
@@ -56,6 +56,8 @@ def converted_checkpoint(directory: Path) -> bool:
     numbers, rewritten by dldsctl itself), so the run stays done."""
     path = RunDirectory(directory).checkpoint
     before = digest(path)
+    from dldsctl.storage import checkpoint  # torch: a run's state is read without it
+
     if not checkpoint.convert(directory):
         return False
     record = read_done(directory)
@@ -164,6 +166,8 @@ def checkpoint_problem(directory: Path, rows: int) -> str:
     """Why the checkpoint of a finished run without digests does not go with its metrics.csv
     of ``rows`` rows and its config.yaml (another run's, unreadable, another iteration), or ""
     (also where it has none: such a run is read by its CSV alone)."""
+    from dldsctl.storage import checkpoint  # torch, for runs finished before digests
+
     path = RunDirectory(directory).checkpoint
     try:
         state = checkpoint.load(directory, read_config(directory))

@@ -11,34 +11,33 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
-from typing import Any
 
-from dldsctl.env.metaworld import VARIATIONS, fixed_goal
+from dldsctl.env.metaworld import VARIATIONS
 from dldsctl.errors import UsageError
 from dldsctl.files import read_plain, refuse_link, write_atomic
+from dldsctl.training.settings import RunSettings
 
 #: The folder of the store that holds reference returns.
 REFERENCES = "references"
 
 
-def protocol_variations(cfg: dict[str, Any]) -> list[int]:
-    """The goal variations a run of ``cfg`` trains on."""
-    if cfg["goals"] == "fixed":
-        return [fixed_goal(cfg["seed"])]
-    return list(range(VARIATIONS))
+def protocol_variations(run: RunSettings) -> list[int]:
+    """The goal variations a run trains on."""
+    return [run.goal] if run.goal is not None else list(range(VARIATIONS))
 
 
-def reference_path(results: Path, cfg: dict[str, Any]) -> Path:
-    protocol = f"{cfg['goals']}_length={cfg['episode_length']}_gamma={cfg['gamma']:g}"
-    return results / REFERENCES / cfg["task"] / protocol / f"seed-{cfg['seed']}.json"
+def reference_path(results: Path, run: RunSettings) -> Path:
+    length, gamma = run.sampling.episode_length, run.ppo.gamma
+    protocol = f"{run.sampling.goals}_length={length}_gamma={gamma:g}"
+    return results / REFERENCES / run.task / protocol / f"seed-{run.seed}.json"
 
 
-def reference_return(results: Path, cfg: dict[str, Any]) -> float:
-    """The expert's average discounted return for a run of ``cfg``: read from the store, or
-    computed (a few seconds) and stored. A cached file that does not hold the same variations
-    and a finite return is computed again."""
-    path = reference_path(results, cfg)
-    variations = protocol_variations(cfg)
+def reference_return(results: Path, run: RunSettings) -> float:
+    """The expert's average discounted return for a run: read from the store, or computed (a
+    few seconds) and stored. A cached file that does not hold the same variations and a finite
+    return is computed again."""
+    path = reference_path(results, run)
+    variations = protocol_variations(run)
     for folder in [path, *list(path.parents)[:3]]:  # the file and its folders in the store
         refuse_link(folder)
     try:
@@ -50,13 +49,14 @@ def reference_return(results: Path, cfg: dict[str, Any]) -> float:
         pass
     from dldsctl.lfd.expert_return import expert_return
 
-    found = expert_return(cfg["task"], cfg["seed"], variations, cfg["episode_length"], cfg["gamma"])
+    length, gamma = run.sampling.episode_length, run.ppo.gamma
+    found = expert_return(run.task, run.seed, variations, length, gamma)
     record = {
-        "task": cfg["task"],
-        "goals": cfg["goals"],
-        "seed": cfg["seed"],
-        "episode_length": cfg["episode_length"],
-        "gamma": cfg["gamma"],
+        "task": run.task,
+        "goals": str(run.sampling.goals),
+        "seed": run.seed,
+        "episode_length": length,
+        "gamma": gamma,
         "variations": found.variations,
         "discounted_return": found.discounted_return,
         "success_rate": found.success_rate,

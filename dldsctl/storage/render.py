@@ -6,7 +6,7 @@ import io
 import os
 from fractions import Fraction
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -16,6 +16,7 @@ from dldsctl.files import write_atomic
 if TYPE_CHECKING:
     from dldsctl.training.policies.base import KStepPolicy
     from dldsctl.training.sampler import RunningNorm
+    from dldsctl.training.settings import RunSettings
     from dldsctl.training.trainer import Trainer
 
 #: MuJoCo's offscreen GL where none is set: EGL, which needs no display.
@@ -41,16 +42,17 @@ def render_run(
     os.environ.setdefault("MUJOCO_GL", HEADLESS_GL)
     # imported here: MuJoCo reads MUJOCO_GL when it is first imported
     from dldsctl.storage.trained import load_trained
+    from dldsctl.training.settings import RunSettings
 
     cfg, policy, norm = load_trained(run_dir, iteration)
-    frames, successes = record(cfg, policy, norm, episodes, every, size)
+    frames, successes = record(RunSettings.of(cfg), policy, norm, episodes, every, size)
     out.parent.mkdir(parents=True, exist_ok=True)
     write_atomic(out, encode(frames, out.suffix.lower(), every))
     return len(frames), successes
 
 
 def record(
-    cfg: dict[str, Any],
+    run: RunSettings,
     policy: KStepPolicy,
     norm: RunningNorm | None,
     episodes: int,
@@ -62,11 +64,8 @@ def record(
     MuJoCo must have been imported with MUJOCO_GL set for offscreen rendering."""
     from dldsctl.env.metaworld import EnvBatch, Stream
     from dldsctl.training.sampler import deterministic_round
-    from dldsctl.training.trainer import goal_of
 
-    envs = EnvBatch(
-        cfg["task"], 1, cfg["seed"], stream=Stream.RENDER, render_size=size, goal=goal_of(cfg)
-    )
+    envs = EnvBatch(run.task, 1, run.seed, stream=Stream.RENDER, render_size=size, goal=run.goal)
     frames: list[np.ndarray] = []
     successes = []
     try:
@@ -76,9 +75,8 @@ def record(
                 if step % every == 0:
                     frames.append(envs.render()[0][::-1])  # MuJoCo images are bottom-up
 
-            rnd = deterministic_round(
-                envs, policy, norm, cfg["episode_length"], cfg["gamma"], episode, after_step=grab
-            )
+            length, gamma = run.sampling.episode_length, run.ppo.gamma
+            rnd = deterministic_round(envs, policy, norm, length, gamma, episode, after_step=grab)
             successes.append(bool(rnd.success[0]))
     finally:
         envs.close()
@@ -90,7 +88,7 @@ def write_training_video(directory: Path, iteration: int, trainer: Trainer) -> N
     videos/iteration-<i>.mp4 in the run directory."""
     from dldsctl.storage.run_directory import RunDirectory
 
-    frames, _ = record(trainer.cfg, trainer.policy, trainer.norm, 1)
+    frames, _ = record(trainer.run, trainer.policy, trainer.norm, 1)
     path = RunDirectory(directory).video(iteration)
     path.parent.mkdir(exist_ok=True)
     write_atomic(path, encode(frames, ".mp4", 2))

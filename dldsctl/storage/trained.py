@@ -20,6 +20,7 @@ from dldsctl.storage.store import damage, require_checkpoint
 from dldsctl.training.policies.base import KStepPolicy
 from dldsctl.training.policies.build import build_policy
 from dldsctl.training.sampler import RunningNorm, deterministic_round, scored_episodes
+from dldsctl.training.settings import RunSettings
 
 
 def load_trained(
@@ -49,7 +50,7 @@ def load_trained(
         )
     cfg = check_config(with_added_keys(state["config"]), f"{path}: its config: ")
     torch.set_num_threads(1)
-    policy = build_policy(cfg)
+    policy = build_policy(RunSettings.of(cfg))
     norm = RunningNorm(OBS_DIM) if state["norm"] is not None else None
     try:
         policy.load_state_dict(state["policy"])
@@ -84,13 +85,15 @@ def evaluate_fixed_goal(
     """The mean-action policy of a fixed-goal run on its variation (one episode: env and policy
     are deterministic there) and on the other 49 of its seed's MT1 variations."""
     cfg, policy, norm = load_trained(run_dir, iteration)
-    goal = fixed_goal(cfg["seed"])
-    own_envs = EnvBatch(cfg["task"], 1, cfg["seed"], stream=Stream.EVALUATE, env=cfg["env"])
+    run = RunSettings.of(cfg)
+    goal = fixed_goal(run.seed)
+    env = run.execution.env
+    own_envs = EnvBatch(run.task, 1, run.seed, stream=Stream.EVALUATE, env=env)
     others = [v for v in range(VARIATIONS) if v != goal]
-    envs = EnvBatch(cfg["task"], num_envs, cfg["seed"], stream=Stream.EVALUATE, env=cfg["env"])
+    envs = EnvBatch(run.task, num_envs, run.seed, stream=Stream.EVALUATE, env=env)
     try:
-        own = Evaluation(1, *variation_scores(own_envs, policy, norm, cfg, [goal]))
-        rest = Evaluation(len(others), *variation_scores(envs, policy, norm, cfg, others))
+        own = Evaluation(1, *variation_scores(own_envs, policy, norm, run, [goal]))
+        rest = Evaluation(len(others), *variation_scores(envs, policy, norm, run, others))
     finally:
         own_envs.close()
         envs.close()
@@ -98,16 +101,15 @@ def evaluate_fixed_goal(
 
 
 def variation_scores(
-    envs: EnvBatch, policy: KStepPolicy, norm: RunningNorm | None, cfg: dict[str, Any], goals
+    envs: EnvBatch, policy: KStepPolicy, norm: RunningNorm | None, run: RunSettings, goals
 ) -> tuple[float, float]:
     """Success rate and mean return of one deterministic episode on each of ``goals``."""
     success, returns = [], []
     for start in range(0, len(goals), envs.num_envs):
         chunk = list(goals[start : start + envs.num_envs])
         padded = chunk + [chunk[-1]] * (envs.num_envs - len(chunk))
-        rnd = deterministic_round(
-            envs, policy, norm, cfg["episode_length"], cfg["gamma"], 0, variations=padded
-        )
+        length, gamma = run.sampling.episode_length, run.ppo.gamma
+        rnd = deterministic_round(envs, policy, norm, length, gamma, 0, variations=padded)
         success.extend(rnd.success[: len(chunk)])
         returns.extend(rnd.returns[: len(chunk)])
     return float(np.mean(success)), float(np.mean(returns))
@@ -119,11 +121,11 @@ def evaluate_run(
     """``episodes`` deterministic (mean-action) episodes of the run's checkpoint (or of the one
     kept at ``iteration``)."""
     cfg, policy, norm = load_trained(run_dir, iteration)
-    envs = EnvBatch(
-        cfg["task"], min(episodes, num_envs), seed, stream=Stream.EVALUATE, env=cfg["env"]
-    )
+    run = RunSettings.of(cfg)
+    count = min(episodes, num_envs)
+    envs = EnvBatch(run.task, count, seed, stream=Stream.EVALUATE, env=run.execution.env)
     success, mean_return = scored_episodes(
-        envs, policy, norm, episodes, cfg["episode_length"], cfg["gamma"]
+        envs, policy, norm, episodes, run.sampling.episode_length, run.ppo.gamma
     )
     envs.close()
     return Evaluation(episodes, success, mean_return)

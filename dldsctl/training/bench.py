@@ -7,18 +7,18 @@ of the same env batch, and where the training time goes (env, inference, update)
 
 from __future__ import annotations
 
+import dataclasses
 import statistics
 import time
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Any
 
 import mujoco
 import numpy as np
 import torch
 
 from dldsctl.env.metaworld import ACTION_DIM, EnvBatch
-from dldsctl.training.settings import Schedule
+from dldsctl.training.settings import RunSettings
 from dldsctl.training.trainer import Trainer
 
 
@@ -131,16 +131,17 @@ def env_rates(task: str, num_envs: int, seed: int, steps: int, episode_length: i
 
 
 def bench(
-    cfg: dict[str, Any], steps: int, stock_rate: float, physics_rate: float | None = None
+    run: RunSettings, steps: int, stock_rate: float, physics_rate: float | None = None
 ) -> BenchResult:
-    """Measure the training throughput of ``cfg`` (evaluation off) over ``steps`` steps, overall
-    and after the first iteration, against the stock random-action rate ``stock_rate`` and the
-    physics-only rate ``physics_rate``."""
+    """Measure the training throughput of a run's settings (evaluation off) over ``steps``
+    steps, overall and after the first iteration, against the stock random-action rate
+    ``stock_rate`` and the physics-only rate ``physics_rate``."""
     torch.set_num_threads(1)
-    cfg = {**cfg, "eval_every": 0, "total_steps": steps}
-    sched = Schedule.of(cfg)
+    sampling = dataclasses.replace(run.sampling, eval_every=0)
+    run = dataclasses.replace(run, total_steps=steps, sampling=sampling)
+    sched = run.schedule
     raw = stock_rate
-    trainer = Trainer(cfg)
+    trainer = Trainer(run)
     env_s = inf_s = upd_s = 0.0
     start = time.perf_counter()
     first = start
@@ -156,7 +157,7 @@ def bench(
     done = sched.steps_per_iteration * sched.iterations
     later = done - sched.steps_per_iteration
     return BenchResult(
-        num_envs=cfg["num_envs"],
+        num_envs=sampling.num_envs,
         raw_steps_per_s=raw,
         train_steps_per_s=done / total,
         env_s=env_s,
@@ -225,25 +226,26 @@ def _median_or_none(values: Iterable[float | None]) -> float | None:
 
 
 def measure_tasks(
-    plans: dict[str, list[dict[str, Any]]],
+    plans: dict[str, list[RunSettings]],
     steps: int,
     repeat: int,
     step_done: Callable[[str], None] = lambda _: None,
 ) -> dict[str, TaskBench]:
-    """Every task of ``plans`` (task → one config per algorithm) measured once per round,
+    """Every task of ``plans`` (task → one run's settings per algorithm) measured once a round,
     ``repeat`` rounds in turns: its random-action rates, then each algorithm's training.
     ``step_done`` hears what is measured next ("reach-v3: training ppo") before each of the
     ``repeat · len(plans) · (1 + algorithms)`` measurements."""
     found = {task: TaskBench(task) for task in plans}
     for _ in range(repeat):
-        for task, cfgs in plans.items():
-            first = cfgs[0]
+        for task, runs in plans.items():
+            sampling = runs[0].sampling
             step_done(f"{task}: random actions")
-            rates = env_rates(task, first["num_envs"], 0, steps, first["episode_length"])
+            rates = env_rates(task, sampling.num_envs, 0, steps, sampling.episode_length)
             found[task].rates.append(rates)
-            for cfg in cfgs:
-                step_done(f"{task}: training {cfg['algo']}")
-                found[task].training.setdefault(cfg["algo"], []).append(
-                    bench(cfg, steps, rates.stock, rates.physics)
+            for run in runs:
+                algo = run.policy.algo
+                step_done(f"{task}: training {algo}")
+                found[task].training.setdefault(algo, []).append(
+                    bench(run, steps, rates.stock, rates.physics)
                 )
     return found

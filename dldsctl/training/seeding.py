@@ -8,6 +8,7 @@ j·T/n … (j+1)·T/n), and unit j is fitted to segment j of every demo by the r
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
@@ -70,15 +71,14 @@ def start_from_demos(
     norm: RunningNorm | None,
     demos: DemoSet,
     data: CloningData,
-    cfg: dict[str, Any],
+    run: RunSettings,
 ) -> tuple[KStepPolicy, dict[str, Any]]:
     """Everything a demo-seeded run does before PPO: the normaliser from the demo states (as
-    recorded); then ``bc_candidates`` policies (``policy`` and more built from the config with
-    the candidate's seed), each with the units from the fit, the actor cloned on
+    recorded); then ``bc_candidates`` policies (``policy`` and more built from the run's
+    settings with the candidate's seed), each with the units from the fit, the actor cloned on
     shifted copies of the demos (``bc_shift``) and the noise at ``demo_log_std``; the one whose
     selection episodes succeed most (``training/selection.py``) goes on.
     Returns that policy and what was done, for the run's demos.json."""
-    run = RunSettings.of(cfg)
     settings = run.demos
     if norm is not None:
         norm.update(data.obs)
@@ -86,7 +86,7 @@ def start_from_demos(
     candidates, losses = [], []
     for index in range(settings.bc_candidates):
         seed = candidate_seed(run.seed, index)
-        candidate = policy if index == 0 else build_policy({**cfg, "seed": seed})
+        candidate = policy if index == 0 else build_policy(dataclasses.replace(run, seed=seed))
         fits = seed_units(candidate, demos, fits)
         losses.append(
             clone(candidate, data, scaling(norm), settings.bc_epochs, settings.bc_shift, seed)

@@ -6,11 +6,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import Any
 
+from dldsctl.env.metaworld import fixed_goal
 from dldsctl.lfd.demos import DEMO_GOAL_CHOICES, DIGEST_LENGTH
-from dldsctl.training.algos import option_value
+from dldsctl.training.algos import OPTION_KEYS, get_algorithm, option_value
 from dldsctl.training.keys import Key, always, declared_keys, key, settings_of, without_demos
 
 #: Limits that keep a run within what one machine trains (memory and time of an iteration).
@@ -43,6 +45,14 @@ def _unit_uncounted(cfg: Mapping[str, Any]) -> bool:
     return not cfg.get("minibatch_size") or option_value(cfg, "rollout") == 1
 
 
+class Goals(StrEnum):
+    """The goal protocol (config key ``goals``): a goal variation drawn at every reset, or one
+    fixed for the whole run (Metaworld v2's single-task protocol)."""
+
+    VARIATIONS = "variations"
+    FIXED = "fixed"
+
+
 @dataclass(frozen=True)
 class SamplingSettings:
     """What an iteration collects and how a run is evaluated."""
@@ -73,12 +83,15 @@ class SamplingSettings:
         before=0,
         inert=always,
     )
-    goals: str = key(
-        "variations",
+    goals: Goals = key(
+        Goals.VARIATIONS.value,
         "variations: a goal variation drawn at every reset; fixed: one for the whole run",
-        choices=("variations", "fixed"),
-        before="variations",
+        choices=tuple(Goals),
+        before=Goals.VARIATIONS.value,
     )
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "goals", Goals(self.goals))
 
 
 @dataclass(frozen=True)
@@ -307,8 +320,34 @@ BASE_KEYS: dict[str, Key] = declared_keys(*GROUPS)
 
 
 @dataclass(frozen=True)
+class PolicyOptions:
+    """The algorithm and its policy options (``training/algos.py:OPTION_KEYS``), typed; an
+    option the algorithm does not take holds its declaration's ``off`` (k = 1 for ``ppo``).
+    ``extra``: a plugin's own options by name."""
+
+    algo: str
+    rollout: int
+    exploration: str
+    init_noise: str
+    units: int | None
+    residual: bool | None
+    dt: float | None
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    @staticmethod
+    def of(cfg: Mapping[str, Any]) -> PolicyOptions:
+        taken = get_algorithm(cfg["algo"]).options
+        built_in = {name: option_value(cfg, name, taken) for name in OPTION_KEYS}
+        extra = {name: cfg[name] for name in taken if name not in OPTION_KEYS}
+        return PolicyOptions(cfg["algo"], **built_in, extra=extra)
+
+
+@dataclass(frozen=True)
 class RunSettings:
-    """Every base setting of one run, by group, and its seed and task."""
+    """Every setting of one run, typed: its task, seed and budget, the base settings by group
+    and its policy options. Read once from a config (``of``) where one enters, at the command
+    line, experiments.yaml, ``run --from`` or a stored config.yaml; everything below takes
+    this."""
 
     task: str
     seed: int
@@ -318,6 +357,7 @@ class RunSettings:
     network: NetworkSettings
     execution: ExecutionSettings
     demos: DemoSettings
+    policy: PolicyOptions
 
     @staticmethod
     def of(cfg: Mapping[str, Any]) -> RunSettings:
@@ -326,7 +366,17 @@ class RunSettings:
             cfg["seed"],
             cfg["total_steps"],
             *(settings_of(group, cfg) for group in GROUPS),
+            PolicyOptions.of(cfg),
         )
+
+    @property
+    def goal(self) -> int | None:
+        """The run's one goal variation under ``goals: fixed``; None: one drawn at every reset."""
+        return fixed_goal(self.seed) if self.sampling.goals is Goals.FIXED else None
+
+    @property
+    def schedule(self) -> Schedule:
+        return Schedule.of(self)
 
 
 @dataclass
@@ -341,12 +391,12 @@ class Schedule:
     eval_episodes: int = 0
 
     @staticmethod
-    def of(cfg: Mapping[str, Any]) -> Schedule:
-        sampling: SamplingSettings = settings_of(SamplingSettings, cfg)
+    def of(run: RunSettings) -> Schedule:
+        sampling = run.sampling
         per_round = sampling.num_envs * sampling.episode_length
         rounds = max(1, math.ceil(sampling.batch_size / per_round))
         steps = rounds * per_round
-        iterations = max(1, math.ceil(cfg["total_steps"] / steps))
+        iterations = max(1, math.ceil(run.total_steps / steps))
         return Schedule(rounds, steps, iterations, sampling.eval_every, sampling.eval_episodes)
 
     def evaluates_at(self, iteration: int) -> bool:

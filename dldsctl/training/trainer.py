@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from dldsctl.env.metaworld import OBS_DIM, EnvBatch, Stream, fixed_goal
+from dldsctl.env.metaworld import OBS_DIM, EnvBatch, Stream
 from dldsctl.errors import DivergedError
 from dldsctl.lfd.demos import DemoSet
 from dldsctl.training.cloning import cloning_data, scaling
@@ -35,15 +35,10 @@ from dldsctl.training.ppo import (
 )
 from dldsctl.training.sampler import RunningNorm, collect_round, scored_episodes
 from dldsctl.training.seeding import start_from_demos
-from dldsctl.training.settings import RunSettings, Schedule
+from dldsctl.training.settings import RunSettings
 
 #: The demo term stops once its weight falls below this fraction of demo_coef.
 DEMO_TERM_FLOOR = 1e-3
-
-
-def goal_of(cfg: dict[str, Any]) -> int | None:
-    """The one goal variation of a ``goals: fixed`` run; None: one drawn at every reset."""
-    return fixed_goal(cfg["seed"]) if cfg["goals"] == "fixed" else None
 
 
 class Trainer:
@@ -56,20 +51,17 @@ class Trainer:
     one does to a cloned policy).
     """
 
-    def __init__(
-        self, cfg: dict[str, Any], demos: DemoSet | None = None, fresh: bool = True
-    ) -> None:
-        self.cfg = cfg
-        self.run = run = RunSettings.of(cfg)
-        self.schedule = Schedule.of(cfg)
+    def __init__(self, run: RunSettings, demos: DemoSet | None = None, fresh: bool = True) -> None:
+        self.run = run
+        self.schedule = run.schedule
         self.settings = run.ppo
-        self.policy = build_policy(cfg)
+        self.policy = build_policy(run)
         self.norm = RunningNorm(OBS_DIM) if run.network.normalize_obs else None
         self.cloning = cloning_data(demos, self.policy.rollout) if demos is not None else None
         self.demo_report: dict[str, Any] | None = None
         if demos is not None and fresh:
             self.policy, self.demo_report = start_from_demos(
-                self.policy, self.norm, demos, self.cloning, cfg
+                self.policy, self.norm, demos, self.cloning, run
             )
         # the policy PPO starts from, frozen: the anchor term pulls the actor's means back to
         # it (``demo_anchor``); a restored trainer gets its parameters from the checkpoint
@@ -95,7 +87,7 @@ class Trainer:
             run.seed,
             stream=Stream.TRAINING,
             env=run.execution.env,
-            goal=goal_of(self.cfg),
+            goal=run.goal,
         )
         self.eval_envs: EnvBatch | None = None
         self.per_step_credit = self.settings.credit == "step" and self.policy.rollout > 1
@@ -111,6 +103,7 @@ class Trainer:
 
     # -- checkpoint ------------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
+        """The run's state, tensors and numbers (a stored run adds its config beside them)."""
         return {
             "policy": self.policy.state_dict(),
             "optimizer": self.optimizer.state_dict(),
@@ -120,7 +113,6 @@ class Trainer:
             "iteration": self.done_iterations,
             "episodes": self.episodes,
             "wall_time": self.wall_time,
-            "config": self.cfg,
             "reference": self.reference.state_dict() if self.reference else None,
         }
 
@@ -282,7 +274,7 @@ class Trainer:
                 run.seed,
                 stream=Stream.EVALUATION,
                 env=run.execution.env,
-                goal=goal_of(self.cfg),
+                goal=self.run.goal,
             )
         rounds_needed = math.ceil(episodes / self.eval_envs.num_envs)
         return scored_episodes(
