@@ -120,3 +120,25 @@ def finished_before_config_digests(run_dir: Path) -> None:
     record = json.loads((run_dir / "done").read_text())
     record.pop("config_sha256", None)
     (run_dir / "done").write_text(json.dumps(record) + "\n")
+
+
+def assert_a_drawn_picture(path: Path, min_width: int = 300, min_height: int = 200) -> None:
+    """A PNG that shows a plot, as a user opening it would judge: readable, of a useful size,
+    and drawn on: several colours, and a share of its pixels away from the background."""
+    import matplotlib.image as mpimg
+    import numpy as np
+
+    image = mpimg.imread(path)
+    height, width = image.shape[:2]
+    assert width >= min_width and height >= min_height, f"{path}: {width}×{height} pixels"
+    rgb = image[..., :3]
+    drawn = (np.abs(rgb - rgb[0, 0]).sum(-1) > 0.05).mean()  # the corner is background
+    assert drawn > 0.02, f"{path}: {drawn:.1%} of its pixels drawn on"
+    colours = len(np.unique((rgb * 255).round().reshape(-1, 3), axis=0))
+    assert colours > 8, f"{path}: {colours} colours"
+
+
+def assert_a_pdf(path: Path) -> None:
+    """A PDF file with at least one page."""
+    data = path.read_bytes()
+    assert data.startswith(b"%PDF-") and b"/Type /Page" in data, f"{path}: not a PDF with a page"

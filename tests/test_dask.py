@@ -147,7 +147,16 @@ def test_the_cli_backend_and_shared_results(scheduler, tmp_path):
     )
     assert res.returncode == 0, res.stderr
     assert "workers" in res.stdout
-    assert len(list(tmp_path.rglob("done"))) == 1
+    (remote,) = [done.parent for done in tmp_path.rglob("done")]
+    assert store.damage(remote) == ""  # done's digests hold for the files the worker wrote
+    local = tmp_path / "local"
+    args = ["--algo", "dlds", "--task", "reach-v2", "--seed", "0", "--steps", "500", *TINY]
+    assert dldsctl("run", *args, "--results", str(local)).returncode == 0
+    (here,) = [done.parent for done in local.rglob("done")]
+    assert here.relative_to(local) == remote.relative_to(tmp_path)  # the same address
+    assert metrics_without_clock(here / "metrics.csv") == metrics_without_clock(
+        remote / "metrics.csv"
+    )  # a run on the cluster is the run this machine makes
 
 
 @pytest.mark.slow

@@ -5,6 +5,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import assert_a_drawn_picture
 from typer.testing import CliRunner
 
 from dldsctl.cli import app
@@ -63,16 +64,43 @@ def test_extract_writes_the_three_files(reach_demo, tmp_path):
         assert (
             z["Q"].shape == (3, 3, 3) and z["Lambda"].shape == (3, 3) and z["R"].shape == (3, 3, 3)
         )
-    assert (out / "fit.png").stat().st_size > 10_000
+    assert_a_drawn_picture(out / "fit.png")
+
+
+def _segment_residual(y: np.ndarray, start: int, end: int) -> float:
+    """The one-step squared error of Eq. 6's least-squares unit on rows start…end."""
+    seg = y[start : end + 1]
+    x, d = seg[:-1] - seg[-1], seg[1:] - seg[:-1]
+    r_t, *_ = np.linalg.lstsq(x, d, rcond=None)
+    return float(((x @ r_t - d) ** 2).sum())
 
 
 def test_extract_auto_segments_and_csv_input(reach_demo, tmp_path):
-    csv = tmp_path / "d.csv"
-    np.savetxt(csv, np.load(reach_demo), delimiter=",")
-    result = runner.invoke(app, ["extract", str(csv), "--units", "2", "--segment", "auto"])
-    assert result.exit_code == 0, result.output
-    doc = json.loads((tmp_path / "fit.json").read_text())
-    assert len(doc["units"]) == 2
+    """--segment auto puts the breakpoints where the least-squares units fit best (no worse
+    than equal segments), and the demo as CSV gives the fit its .npy gives."""
+    from dldsctl.maths.lds import auto_segments, equal_segments
+
+    y = np.load(reach_demo)
+    csv = tmp_path / "csv" / "d.csv"
+    csv.parent.mkdir()
+    np.savetxt(csv, y, delimiter=",")
+    fits = {}
+    for name, source in (("csv", csv), ("npy", reach_demo)):
+        out = tmp_path / f"fit-{name}"
+        args = ["extract", str(source), "--units", "2", "--segment", "auto", "--out", str(out)]
+        result = runner.invoke(app, args)
+        assert result.exit_code == 0, result.output
+        fits[name] = json.loads((out / "fit.json").read_text())["units"]
+    assert len(fits["csv"]) == 2
+    for a, b in zip(fits["csv"], fits["npy"], strict=True):
+        assert (a["start"], a["end"]) == (b["start"], b["end"])
+        np.testing.assert_allclose(a["R"], b["R"], rtol=1e-12)
+        np.testing.assert_allclose(a["goal"], b["goal"], rtol=1e-12)
+    found = [(u["start"], u["end"]) for u in fits["csv"]]
+    assert found == [tuple(s) for s in auto_segments(y, 2)]
+    auto = sum(_segment_residual(y, a, b) for a, b in found)
+    equal = sum(_segment_residual(y, a, b) for a, b in equal_segments(len(y), 2))
+    assert auto <= equal
 
 
 def bad(tmp_path: Path, name: str, data) -> Path:

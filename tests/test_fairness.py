@@ -125,7 +125,7 @@ def test_final_success_counts_only_the_last_step():
     """An episode whose success flag comes and goes counts for success_rate (any step) and
     for final_success_rate only if it holds at the episode's last step."""
     from dldsctl.env.metaworld import EnvBatch
-    from dldsctl.training.sampler import collect_round
+    from dldsctl.training.sampler import Episode, collect_round
 
     class Flickering(EnvBatch):
         def step(self, actions):
@@ -140,7 +140,7 @@ def test_final_success_counts_only_the_last_step():
     torch.manual_seed(0)
     policy = build_policy(RunSettings.of(resolve_config("ppo", "reach-v3", 0, 1000, {})))
     envs = Flickering("reach-v3", 2, 0)
-    rnd = collect_round(envs, policy, None, 0, 10, 0.99)
+    rnd = collect_round(envs, policy, None, Episode(0, 10, 0.99))
     envs.close()
     assert rnd.success.tolist() == [True, True]
     assert rnd.final_success.tolist() == [False, True]

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from helpers import metrics_row, one_run_spec
+from helpers import assert_a_drawn_picture, assert_a_pdf, metrics_row, one_run_spec
 from PIL import Image
 from typer.testing import CliRunner
 
@@ -358,8 +358,14 @@ def test_table_aggregate_gives_rliables_numbers_computed_here_independently(tmp_
         expected = p_improve(scores("dlds", measure), scores("ppo", measure))
         assert float(row["value"]) == pytest.approx(expected, abs=1e-9)
         assert 0 <= float(row["low"]) <= float(row["value"]) <= float(row["high"]) <= 1
-    for ext in ("png", "pdf", "csv"):
-        assert (tmp_path / "figures" / f"fig2-lite-profile.{ext}").stat().st_size > 1000
+    assert_a_drawn_picture(tmp_path / "figures" / "fig2-lite-profile.png")
+    assert_a_pdf(tmp_path / "figures" / "fig2-lite-profile.pdf")
+    with open(tmp_path / "figures" / "fig2-lite-profile.csv") as f:
+        profiles = list(csv.DictReader(f))
+    assert {row["variant"] for row in profiles} == {"PPO", "dLDS"}
+    for row in profiles:
+        low, high, fraction = (float(row[k]) for k in ("low", "high", "fraction"))
+        assert 0 <= low <= high <= 1 and 0 <= fraction <= 1
     assert "Probability that dLDS improves" in r.output
     # the bootstrap is seeded: the same store gives the same intervals, to the bit
     first = (tmp_path / "figures" / "fig2-lite-aggregate.csv").read_bytes()

@@ -26,7 +26,7 @@ from dldsctl.storage.config_file import read_config
 from dldsctl.training.cloning import clone, cloning_data, scaling, shifted
 from dldsctl.training.policies.build import build_policy
 from dldsctl.training.ppo import DemoTerm
-from dldsctl.training.sampler import RunningNorm, collect_round
+from dldsctl.training.sampler import Episode, RunningNorm, collect_round
 from dldsctl.training.seeding import fit_demo_units, seed_units
 from dldsctl.training.selection import Score, best, score, selection_envs
 from dldsctl.training.settings import RunSettings
@@ -131,7 +131,8 @@ def test_a_cloned_dlds_policy_does_what_the_expert_does(assembly_demos):
     clone(policy, data, norm, epochs=50, shift=0.0, seed=0)
     assert before > 0.5 and rms() < 0.15
     envs = EnvBatch("assembly-v3", 10, 0, stream=Stream.EVALUATION)
-    rnd = collect_round(envs, policy, norm, 0, 100, 0.99, deterministic=True, update_norm=False)
+    mean_actions = Episode(0, 100, 0.99, deterministic=True, update_norm=False)
+    rnd = collect_round(envs, policy, norm, mean_actions)
     assert rnd.success.mean() >= 0.7
 
 
@@ -173,7 +174,9 @@ def cloned_success(cfg: dict, demos: DemoSet, episodes: int = 20) -> float:
     """Deterministic success of the policy a demo-seeded trainer starts PPO with."""
     trainer = Trainer(RunSettings.of(cfg), demos, fresh=True)
     rounds = [
-        collect_round(trainer.envs, trainer.policy, trainer.norm, e, 100, 0.99, True, False)
+        collect_round(
+            trainer.envs, trainer.policy, trainer.norm, Episode(e, 100, 0.99, True, False)
+        )
         for e in range(episodes // cfg["num_envs"])
     ]
     trainer.close()

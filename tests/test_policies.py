@@ -67,13 +67,33 @@ def test_unit_index_switches_exactly_at_the_segment_boundaries():
 
 
 def test_the_ppo_loss_reaches_q_and_lambda():
+    """The log-likelihood's gradient with respect to every unit's Q and Λ is the true one
+    (central differences, in float64): the k-step integration carries the units' effect to
+    the actions, and nothing detaches it."""
     policy, cfg = policy_for("dlds")
-    obs, hand, step = random_inputs()
-    dist = policy.distribution(obs, hand, step)
-    loss = -(log_prob(dist, dist.mean.detach() + 0.3)).mean()
-    loss.backward()
+    randomise_actor(policy, 0.3)
+    policy = policy.double()
+    obs, hand, step = (x.double() for x in random_inputs())
+
+    def loss() -> torch.Tensor:
+        dist = policy.distribution(obs, hand, step)
+        return -(log_prob(dist, target)).mean()
+
+    with torch.no_grad():
+        target = policy.distribution(obs, hand, step).mean + 0.3
+    loss().backward()
     for name, p in policy.eigen.items():
         assert p.grad is not None and p.grad.abs().sum() > 0, name
+        flat, grad = p.data.view(-1), p.grad.view(-1)
+        for i in torch.linspace(0, flat.numel() - 1, 4).long().tolist():
+            with torch.no_grad():
+                flat[i] += 1e-6
+                up = float(loss())
+                flat[i] -= 2e-6
+                down = float(loss())
+                flat[i] += 1e-6
+            numeric = (up - down) / 2e-6
+            assert grad[i].item() == pytest.approx(numeric, rel=1e-4, abs=1e-7), (name, i)
 
 
 def test_eigenvalues_stay_in_range_after_training_steps():

@@ -7,7 +7,7 @@ from dldsctl.env.metaworld import EnvBatch
 from dldsctl.storage.config import resolve_config
 from dldsctl.training.policies.build import build_policy
 from dldsctl.training.ppo import Batch, decision_advantages
-from dldsctl.training.sampler import Round, collect_round
+from dldsctl.training.sampler import Episode, Round, collect_round
 from dldsctl.training.settings import RunSettings
 
 
@@ -55,7 +55,7 @@ def test_collected_decision_rewards_are_discounted_sums_of_env_rewards():
     envs = EnvBatch("reach-v3", 2, 0)
     torch.manual_seed(0)
     rewards = []
-    rnd = collect_round(envs, policy, None, 0, 12, 0.9)
+    rnd = collect_round(envs, policy, None, Episode(0, 12, 0.9))
     assert list(rnd.lengths) == [5, 5, 2] and list(rnd.step) == [0, 5, 10]
     # replay the same actions and check Σ γ^i r_{t+i} per decision
     envs.reset(0)
@@ -133,7 +133,8 @@ def test_decision_credit_is_gae_over_decisions_with_the_summed_log_probability()
 def test_step_credit_records_every_env_step_of_a_real_round():
     cfg = resolve_config("dlds", "reach-v3", 0, 1000, {"num_envs": 2, "episode_length": 12})
     policy = build_policy(RunSettings.of(cfg))
-    rnd = collect_round(EnvBatch("reach-v3", 2, 0), policy, None, 0, 12, 0.9, record_steps=True)
+    envs = EnvBatch("reach-v3", 2, 0)
+    rnd = collect_round(envs, policy, None, Episode(0, 12, 0.9, record_steps=True))
     assert rnd.step_obs.shape == (12, 2, 39) and rnd.step_rewards.shape == (12, 2)
     np.testing.assert_array_equal(rnd.step_obs[[0, 5, 10]], rnd.obs)
     for d, start in enumerate([0, 5, 10]):

@@ -192,73 +192,22 @@ def bench(
     """
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from dldsctl.storage.config import resolve_seeds
+    from dldsctl.runs.benchmark import bench_plans, env_table, extraction_line, training_table
     from dldsctl.training.bench import measure_tasks
-    from dldsctl.training.settings import RunSettings
 
     names = algo or ["ppo"]
-    plans = {}
-    for name in task or ["reach-v3"]:
-        cfgs = [resolve_seeds(a, name, [0], steps, set_ or [], "bench")[0] for a in names]
-        plans[cfgs[0]["task"]] = [RunSettings.of(cfg) for cfg in cfgs]
-    first = next(iter(plans.values()))[0]
-    rounds = f", median of {repeat}" if repeat > 1 else ""
+    plans = bench_plans(names, task or [], steps, set_ or [])
     columns = (TextColumn("{task.description}"), BarColumn(), TimeElapsedColumn())
     with Progress(*columns, console=console, transient=True) as progress:
         bar = progress.add_task("bench", total=repeat * len(plans) * (1 + len(names)))
-
         measured = itertools.count()
 
         def next_measurement(what: str) -> None:
             progress.update(bar, description=what, completed=next(measured))
 
         found = measure_tasks(plans, steps, repeat, next_measurement)
-    envs = Table(title=f"random-action env-steps/s, {first.sampling.num_envs} envs{rounds}")
-    for col in ("task", "stock", "fast", "physics only", "fast / stock"):
-        envs.add_column(col)
-    envs.add_column("fast time / physics time")
-    for name, measured in found.items():
-        stock, fast, physics, gain, over = measured.env_row()
-        envs.add_row(
-            name, f"{stock:.0f}", f"{fast:.0f}", f"{physics:.0f}", f"{gain:.2f}", f"{over:.2f}"
-        )
-    console.print(envs)
-    table = Table(title=f"training (one process, 1 thread){rounds}")
-    for col in ("task", "algo", "env step", "train steps/s", "train / stock", "after 1st"):
-        table.add_column(col)
-    for col in ("train / physics", "after 1st", "env", "inference", "update", "other"):
-        table.add_column(col)
-    for name, measured in found.items():
-        for a, run in zip(names, plans[name], strict=True):
-            row = measured.training_row(a)
-            table.add_row(
-                name,
-                a,
-                run.execution.env,
-                f"{row.steps_per_s:.0f}",
-                *(
-                    f"{x:.2f}" if x is not None else "-"
-                    for x in (
-                        row.stock_ratio,
-                        row.later_stock_ratio,
-                        row.physics_ratio,
-                        row.later_physics_ratio,
-                    )
-                ),
-                *(f"{100 * x:.0f}%" for x in row.shares),
-            )
-    console.print(table)
+    num_envs = next(iter(plans.values()))[0].sampling.num_envs
+    console.print(env_table(found, num_envs, repeat))
+    console.print(training_table(found, plans, repeat))
     if extract_demo is not None:
-        import torch
-
-        from dldsctl.lfd.demos import load_demo
-        from dldsctl.lfd.fitting import time_extraction
-
-        torch.set_num_threads(1)
-        t = time_extraction(load_demo(extract_demo), str(extract_demo))
-        stable = "stable" if t.least_squares_stable else "not stable"
-        console.print(
-            f"extract {extract_demo} (T={t.rows}, 1 unit): {t.seconds:.2f} s, one-step MSE "
-            f"{t.one_step_mse:.3e} = {t.one_step_mse / t.least_squares_mse:.3f} × least squares "
-            f"({t.least_squares_mse:.3e}, {stable})"
-        )
+        console.print(extraction_line(extract_demo))

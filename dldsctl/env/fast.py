@@ -23,6 +23,7 @@ from __future__ import annotations
 import copy
 import functools
 import math
+from typing import Any
 
 import mujoco
 import numpy as np
@@ -139,237 +140,255 @@ def compiled_model(path: str) -> mujoco.MjModel:
     return mujoco.MjModel.from_xml_path(path)
 
 
+class FastStep:
+    """The fast step, mixed in before a Metaworld env class by ``fast_class``: every method
+    computes stock's numbers (docs/performance.md says how). The class ``fast_class`` makes
+    gives the per-task attributes: ``_fast_task``, ``_fast_task_reward`` (a hand-written
+    ``compute_reward`` or None), ``_fast_position`` and ``_fast_orientation`` (where the
+    object's pose is read), and its own ``_hand_resets`` and ``_fast_ids`` caches."""
+
+    _fast_task: str
+    _fast_task_reward: Any
+    _fast_position: tuple[str, str]
+    _fast_orientation: tuple[str, str]
+    _hand_resets: HandResets
+    _fast_ids: dict[tuple[str, str], int]
+    _hand_reset_call: str | None = None
+
+    def __init__(self, *args: object, **kwargs: object) -> None:
+        self._fast_episode: dict = {}  # fast_rewards.per_episode's store, emptied by reset
+        super().__init__(*args, **kwargs)
+
+    def _initialize_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
+        """``MujocoEnv._initialize_simulation`` on a copy of the model compiled once per
+        file: the same bytes, for a copy (~1 ms) instead of a compile (~0.5 s an env)."""
+        model = copy.copy(compiled_model(self.fullpath))
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
+        return model, mujoco.MjData(model)
+
+    def reset(
+        self, seed: int | None = None, options: dict | None = None
+    ) -> tuple[np.ndarray, dict]:
+        """``SawyerXYZEnv.reset``, statement for statement; its two hand resets go through
+        ``_reset_hand`` below (``dldsctl.env.fast_reset``)."""
+        from metaworld.sawyer_xyz_env import SawyerXYZEnv
+
+        self.curr_path_length = 0
+        self._fast_episode = {}
+        self._hand_reset_call = ERASED
+        try:
+            self.reset_model()
+            self._hand_reset_call = CANONICAL  # MujocoEnv.reset: mj_resetData, reset_model
+            obs, info = super(SawyerXYZEnv, self).reset()
+        finally:
+            self._hand_reset_call = None
+        self._prev_obs = obs[:18].copy()
+        obs[18:36] = self._prev_obs
+        obs = obs.astype(np.float64)
+        return obs, info
+
+    def _reset_hand(self, steps: int = 50) -> None:
+        """Stock's hand reset, simulated once per model state (``fast_reset``)."""
+        if self._hand_reset_call == ERASED:
+            # no physics: mj_resetData erases it; the kinematics are what the rest of
+            # reset_model may read (the positions of bodies fixed to the world)
+            mujoco.mj_kinematics(self.model, self.data)
+            self.init_tcp = self.tcp_center
+            return
+        if self._hand_reset_call != CANONICAL:
+            super()._reset_hand(steps)
+            return
+        key = HandResets.key(self.model, self.hand_init_pos, steps)
+        known = self._hand_resets.get(key)
+        if known is None:
+            super()._reset_hand(steps)
+            self._hand_resets.put(key, HandReset.of(self.model, self.data))
+            return
+        known.restore(self.model, self.data)
+        self.init_tcp = self.tcp_center
+
+    def _ids(self, kind: str, name: str) -> int:
+        """The MuJoCo id of a body, site or geom, looked up once per env class (every env
+        of the class loads the same model file, so the ids are the same)."""
+        try:
+            return self._fast_ids[kind, name]
+        except KeyError:
+            found = self._fast_ids[kind, name] = getattr(self.model, kind)(name).id
+            return found
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        """``SawyerXYZEnv.step``, statement for statement, on ids instead of names, less
+        its re-positioning of the target sites before ``mj_forward``, which recomputes
+        every site's position from the model (the sites are set only where stock returns
+        without ``mj_forward``)."""
+        assert len(action) == 4, f"Actions should be size 4, got {len(action)}"
+        self.set_xyz_action(action[:3])
+        if self.curr_path_length >= self.max_path_length:
+            raise ValueError("You must reset the env manually once truncate==True")
+        data = self.data
+        grip = action[-1]
+        ctrl = data.ctrl
+        ctrl[0], ctrl[1] = grip, -grip  # stock's data.ctrl[:] = [grip, -grip] (two actuators)
+        mujoco.mj_step(self.model, data, nstep=self.frame_skip)
+        mujoco.mj_rnePostConstraint(self.model, data)
+        self.curr_path_length += 1
+        if self._did_see_sim_exception:  # as stock: the last stable observation, no reward
+            for name, pos in self._target_site_config:
+                data.site_xpos[self._ids("site", name)] = pos[:3]
+            return self._last_stable_obs, 0.0, False, False, dict(_UNSTABLE_INFO)
+        mujoco.mj_forward(self.model, data)
+        space = self.sawyer_observation_space
+        obs = _CLIP(self._get_obs(), space.low, space.high)
+        self._last_stable_obs = obs
+        reward, info = self.evaluate_state(obs, action)
+        truncate = self.curr_path_length == self.max_path_length
+        return np.array(obs, dtype=np.float64), reward, False, truncate, info
+
+    def set_xyz_action(self, action: np.ndarray) -> None:
+        """Stock's mocap update: every mocap moves by the clipped action, the hand's (the
+        first) is clipped to its box. On floats for a float64 action and one mocap (the
+        same operations as stock's arrays), else on arrays, in place."""
+        data = self.data
+        action = np.asarray(action)
+        mocap = data.mocap_pos
+        if action.dtype != np.float64 or action.shape != (3,) or len(mocap) != 1:
+            pos_delta = _CLIP(action, -1, 1) * self.action_scale
+            np.add(mocap, pos_delta, out=mocap)
+            hand = mocap[0]
+            _CLIP(hand, self.mocap_low, self.mocap_high, out=hand)
+            data.mocap_quat = _MOCAP_QUAT
+            return
+        scale = self.action_scale
+        (x, y, z) = mocap[0].tolist()
+        (dx, dy, dz) = action.tolist()
+        (low_x, low_y, low_z), (high_x, high_y, high_z) = per_episode(
+            self, "mocap box", lambda: (self.mocap_low.tolist(), self.mocap_high.tolist())
+        )
+        # np.clip: max then min, NaN kept (max/min return their first argument then)
+        x = min(max(x + min(max(dx, -1.0), 1.0) * scale, low_x), high_x)
+        y = min(max(y + min(max(dy, -1.0), 1.0) * scale, low_y), high_y)
+        z = min(max(z + min(max(dz, -1.0), 1.0) * scale, low_z), high_z)
+        mocap[0, 0], mocap[0, 1], mocap[0, 2] = x, y, z
+        if self.curr_path_length == 0:
+            # only this method sets the mocap's orientation, to the same value every time
+            data.mocap_quat = _MOCAP_QUAT
+
+    def get_body_com(self, body_name: str) -> np.ndarray:
+        return self.data.xpos[self._ids("body", body_name)]
+
+    def _get_site_pos(self, site_name: str) -> np.ndarray:
+        return self.data.site_xpos[self._ids("site", site_name)].copy()
+
+    def get_endeff_pos(self) -> np.ndarray:
+        return self.data.xpos[self._ids("body", "hand")]
+
+    @property
+    def tcp_center(self) -> np.ndarray:
+        xpos = self.data.site_xpos
+        right = xpos[self._ids("site", "rightEndEffector")]
+        left = xpos[self._ids("site", "leftEndEffector")]
+        return (right + left) / 2.0
+
+    def touching_object(self, object_geom_id: int) -> bool:
+        data = self.data
+        contact = data.contact
+        left_id, right_id = (
+            self._ids("geom", "leftpad_geom"),
+            self._ids("geom", "rightpad_geom"),
+        )
+        addresses = forces = None  # read only when a pad touches the object
+        left = right = 0  # summed in contact order from 0, as stock's sum() does
+        for index, pair in enumerate(contact.geom.tolist()):
+            on_left, on_right = left_id in pair, right_id in pair
+            if object_geom_id not in pair or not (on_left or on_right):
+                continue
+            if forces is None:
+                addresses, forces = contact.efc_address.tolist(), data.efc_force
+            force = forces[addresses[index]]
+            if on_left:
+                left = left + force
+            if on_right:
+                right = right + force
+        return left > 0 and right > 0
+
+    def compute_reward(self, action: np.ndarray, obs: np.ndarray) -> tuple:
+        task_reward = self._fast_task_reward
+        if task_reward is None or self.reward_function_version != "v2":
+            return super().compute_reward(action, obs)  # type: ignore[misc]
+        assert self._target_pos is not None, "`reset_model()` must come first"
+        return task_reward(self, action, obs)
+
+    def _get_quat_objects(self) -> np.ndarray:
+        kind, name = self._fast_orientation
+        if kind == "xquat":
+            return self.data.xquat[self._ids("body", name)]
+        mats = self.data.geom_xmat if kind == "geom_xmat" else self.data.xmat
+        return quat_from_matrix(mats[self._ids(_ORIENTATION_KIND[kind], name)])
+
+    def _get_pos_objects(self) -> np.ndarray:
+        kind, name = self._fast_position
+        if kind == "body":
+            return self.data.xpos[self._ids("body", name)]
+        position = self.data.site_xpos[self._ids("site", name)]
+        return position + _FAUCET_HANDLE if self._fast_task == "faucet-open-v3" else position
+
+    def _get_obs(self) -> np.ndarray:
+        """Stock's observation (hand, gripper, object, the previous of those, goal), each
+        part written where ``np.hstack`` puts it."""
+        out = np.empty(_OBS_LEN)
+        self._observe_current(out)
+        out[18:36] = self._prev_obs
+        if self._partially_observable:
+            out[36:39] = 0.0
+        else:
+            out[36:39] = self._get_pos_goal()
+        self._prev_obs = out[:18].copy()
+        return out
+
+    def _get_curr_obs_combined_no_goal(self) -> np.ndarray:
+        out = np.empty(18)
+        self._observe_current(out)
+        return out
+
+    def _observe_current(self, out: np.ndarray) -> None:
+        """Write stock's ``_get_curr_obs_combined_no_goal`` into ``out[:18]``."""
+        xpos = self.data.xpos
+        out[0:3] = xpos[self._ids("body", "hand")]
+        gap = xpos[self._ids("body", "rightclaw")] - xpos[self._ids("body", "leftclaw")]
+        out[3] = min(max(vector_norm(gap) / 0.1, 0.0), 1.0)
+        obj_pos = self._get_pos_objects()
+        obj_quat = self._get_quat_objects()
+        if len(obj_pos) == 3:
+            out[4:7] = obj_pos
+            out[7:11] = obj_quat
+            out[11:18] = 0.0
+            return
+        out[4:18] = 0.0
+        for i in range(len(obj_pos) // 3):
+            out[4 + 7 * i : 7 + 7 * i] = obj_pos[3 * i : 3 * i + 3]
+            out[7 + 7 * i : 11 + 7 * i] = obj_quat[4 * i : 4 * i + 4]
+
+
 @functools.cache
 def fast_class(cls: type, task: str) -> type:
     """A subclass of ``task``'s Metaworld env class ``cls`` whose step computes the same numbers
-    faster."""
-
-    task_reward = TASK_REWARDS.get(task)
-
+    faster: ``FastStep`` before ``cls``, with the task's attributes and caches of its own."""
     from metaworld.sawyer_xyz_env import SawyerXYZEnv
 
-    class FastEnv(cls):  # type: ignore[misc,valid-type]
-        _fast_position, _fast_orientation = OBJECT_SOURCES[task]
-        _hand_resets = HandResets()
-        _hand_reset_call: str | None = None
-        _fast_ids: dict[tuple[str, str], int] = {}
-
-        def __init__(self, *args: object, **kwargs: object) -> None:
-            self._fast_episode: dict = {}  # fast_rewards.per_episode's store, emptied by reset
-            super().__init__(*args, **kwargs)
-
-        def _initialize_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
-            """``MujocoEnv._initialize_simulation`` on a copy of the model compiled once per
-            file: the same bytes, for a copy (~1 ms) instead of a compile (~0.5 s an env)."""
-            model = copy.copy(compiled_model(self.fullpath))
-            model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
-            model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
-            return model, mujoco.MjData(model)
-
-        def reset(
-            self, seed: int | None = None, options: dict | None = None
-        ) -> tuple[np.ndarray, dict]:
-            """``SawyerXYZEnv.reset``, statement for statement; its two hand resets go through
-            ``_reset_hand`` below (``dldsctl.env.fast_reset``)."""
-            self.curr_path_length = 0
-            self._fast_episode = {}
-            self._hand_reset_call = ERASED
-            try:
-                self.reset_model()
-                self._hand_reset_call = CANONICAL  # MujocoEnv.reset: mj_resetData, reset_model
-                obs, info = super(SawyerXYZEnv, self).reset()
-            finally:
-                self._hand_reset_call = None
-            self._prev_obs = obs[:18].copy()
-            obs[18:36] = self._prev_obs
-            obs = obs.astype(np.float64)
-            return obs, info
-
-        def _reset_hand(self, steps: int = 50) -> None:
-            """Stock's hand reset, simulated once per model state (``fast_reset``)."""
-            if self._hand_reset_call == ERASED:
-                # no physics: mj_resetData erases it; the kinematics are what the rest of
-                # reset_model may read (the positions of bodies fixed to the world)
-                mujoco.mj_kinematics(self.model, self.data)
-                self.init_tcp = self.tcp_center
-                return
-            if self._hand_reset_call != CANONICAL:
-                super()._reset_hand(steps)
-                return
-            key = HandResets.key(self.model, self.hand_init_pos, steps)
-            known = self._hand_resets.get(key)
-            if known is None:
-                super()._reset_hand(steps)
-                self._hand_resets.put(key, HandReset.of(self.model, self.data))
-                return
-            known.restore(self.model, self.data)
-            self.init_tcp = self.tcp_center
-
-        def _ids(self, kind: str, name: str) -> int:
-            """The MuJoCo id of a body, site or geom, looked up once per env class (every env
-            of the class loads the same model file, so the ids are the same)."""
-            try:
-                return self._fast_ids[kind, name]
-            except KeyError:
-                found = self._fast_ids[kind, name] = getattr(self.model, kind)(name).id
-                return found
-
-        def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
-            """``SawyerXYZEnv.step``, statement for statement, on ids instead of names, less
-            its re-positioning of the target sites before ``mj_forward``, which recomputes
-            every site's position from the model (the sites are set only where stock returns
-            without ``mj_forward``)."""
-            assert len(action) == 4, f"Actions should be size 4, got {len(action)}"
-            self.set_xyz_action(action[:3])
-            if self.curr_path_length >= self.max_path_length:
-                raise ValueError("You must reset the env manually once truncate==True")
-            data = self.data
-            grip = action[-1]
-            ctrl = data.ctrl
-            ctrl[0], ctrl[1] = grip, -grip  # stock's data.ctrl[:] = [grip, -grip] (two actuators)
-            mujoco.mj_step(self.model, data, nstep=self.frame_skip)
-            mujoco.mj_rnePostConstraint(self.model, data)
-            self.curr_path_length += 1
-            if self._did_see_sim_exception:  # as stock: the last stable observation, no reward
-                for name, pos in self._target_site_config:
-                    data.site_xpos[self._ids("site", name)] = pos[:3]
-                return self._last_stable_obs, 0.0, False, False, dict(_UNSTABLE_INFO)
-            mujoco.mj_forward(self.model, data)
-            space = self.sawyer_observation_space
-            obs = _CLIP(self._get_obs(), space.low, space.high)
-            self._last_stable_obs = obs
-            reward, info = self.evaluate_state(obs, action)
-            truncate = self.curr_path_length == self.max_path_length
-            return np.array(obs, dtype=np.float64), reward, False, truncate, info
-
-        def set_xyz_action(self, action: np.ndarray) -> None:
-            """Stock's mocap update: every mocap moves by the clipped action, the hand's (the
-            first) is clipped to its box. On floats for a float64 action and one mocap (the
-            same operations as stock's arrays), else on arrays, in place."""
-            data = self.data
-            action = np.asarray(action)
-            mocap = data.mocap_pos
-            if action.dtype != np.float64 or action.shape != (3,) or len(mocap) != 1:
-                pos_delta = _CLIP(action, -1, 1) * self.action_scale
-                np.add(mocap, pos_delta, out=mocap)
-                hand = mocap[0]
-                _CLIP(hand, self.mocap_low, self.mocap_high, out=hand)
-                data.mocap_quat = _MOCAP_QUAT
-                return
-            scale = self.action_scale
-            (x, y, z) = mocap[0].tolist()
-            (dx, dy, dz) = action.tolist()
-            (low_x, low_y, low_z), (high_x, high_y, high_z) = per_episode(
-                self, "mocap box", lambda: (self.mocap_low.tolist(), self.mocap_high.tolist())
-            )
-            # np.clip: max then min, NaN kept (max/min return their first argument then)
-            x = min(max(x + min(max(dx, -1.0), 1.0) * scale, low_x), high_x)
-            y = min(max(y + min(max(dy, -1.0), 1.0) * scale, low_y), high_y)
-            z = min(max(z + min(max(dz, -1.0), 1.0) * scale, low_z), high_z)
-            mocap[0, 0], mocap[0, 1], mocap[0, 2] = x, y, z
-            if self.curr_path_length == 0:
-                # only this method sets the mocap's orientation, to the same value every time
-                data.mocap_quat = _MOCAP_QUAT
-
-        def get_body_com(self, body_name: str) -> np.ndarray:
-            return self.data.xpos[self._ids("body", body_name)]
-
-        def _get_site_pos(self, site_name: str) -> np.ndarray:
-            return self.data.site_xpos[self._ids("site", site_name)].copy()
-
-        def get_endeff_pos(self) -> np.ndarray:
-            return self.data.xpos[self._ids("body", "hand")]
-
-        @property
-        def tcp_center(self) -> np.ndarray:
-            xpos = self.data.site_xpos
-            right = xpos[self._ids("site", "rightEndEffector")]
-            left = xpos[self._ids("site", "leftEndEffector")]
-            return (right + left) / 2.0
-
-        def touching_object(self, object_geom_id: int) -> bool:
-            data = self.data
-            contact = data.contact
-            left_id, right_id = (
-                self._ids("geom", "leftpad_geom"),
-                self._ids("geom", "rightpad_geom"),
-            )
-            addresses = forces = None  # read only when a pad touches the object
-            left = right = 0  # summed in contact order from 0, as stock's sum() does
-            for index, pair in enumerate(contact.geom.tolist()):
-                on_left, on_right = left_id in pair, right_id in pair
-                if object_geom_id not in pair or not (on_left or on_right):
-                    continue
-                if forces is None:
-                    addresses, forces = contact.efc_address.tolist(), data.efc_force
-                force = forces[addresses[index]]
-                if on_left:
-                    left = left + force
-                if on_right:
-                    right = right + force
-            return left > 0 and right > 0
-
-        def compute_reward(self, action: np.ndarray, obs: np.ndarray) -> tuple:
-            if task_reward is None or self.reward_function_version != "v2":
-                return super().compute_reward(action, obs)
-            assert self._target_pos is not None, "`reset_model()` must come first"
-            return task_reward(self, action, obs)
-
-        def _get_quat_objects(self) -> np.ndarray:
-            kind, name = self._fast_orientation
-            if kind == "xquat":
-                return self.data.xquat[self._ids("body", name)]
-            mats = self.data.geom_xmat if kind == "geom_xmat" else self.data.xmat
-            return quat_from_matrix(mats[self._ids(_ORIENTATION_KIND[kind], name)])
-
-        def _get_pos_objects(self) -> np.ndarray:
-            kind, name = self._fast_position
-            if kind == "body":
-                return self.data.xpos[self._ids("body", name)]
-            position = self.data.site_xpos[self._ids("site", name)]
-            return position + _FAUCET_HANDLE if task == "faucet-open-v3" else position
-
-        def _get_obs(self) -> np.ndarray:
-            """Stock's observation (hand, gripper, object, the previous of those, goal), each
-            part written where ``np.hstack`` puts it."""
-            out = np.empty(_OBS_LEN)
-            self._observe_current(out)
-            out[18:36] = self._prev_obs
-            if self._partially_observable:
-                out[36:39] = 0.0
-            else:
-                out[36:39] = self._get_pos_goal()
-            self._prev_obs = out[:18].copy()
-            return out
-
-        def _get_curr_obs_combined_no_goal(self) -> np.ndarray:
-            out = np.empty(18)
-            self._observe_current(out)
-            return out
-
-        def _observe_current(self, out: np.ndarray) -> None:
-            """Write stock's ``_get_curr_obs_combined_no_goal`` into ``out[:18]``."""
-            xpos = self.data.xpos
-            out[0:3] = xpos[self._ids("body", "hand")]
-            gap = xpos[self._ids("body", "rightclaw")] - xpos[self._ids("body", "leftclaw")]
-            out[3] = min(max(vector_norm(gap) / 0.1, 0.0), 1.0)
-            obj_pos = self._get_pos_objects()
-            obj_quat = self._get_quat_objects()
-            if len(obj_pos) == 3:
-                out[4:7] = obj_pos
-                out[7:11] = obj_quat
-                out[11:18] = 0.0
-                return
-            out[4:18] = 0.0
-            for i in range(len(obj_pos) // 3):
-                out[4 + 7 * i : 7 + 7 * i] = obj_pos[3 * i : 3 * i + 3]
-                out[7 + 7 * i : 11 + 7 * i] = obj_quat[4 * i : 4 * i + 4]
-
+    position, orientation = OBJECT_SOURCES[task]
+    attributes: dict[str, Any] = {
+        "_fast_task": task,
+        "_fast_task_reward": staticmethod(TASK_REWARDS[task]) if task in TASK_REWARDS else None,
+        "_fast_position": position,
+        "_fast_orientation": orientation,
+        "_hand_resets": HandResets(),
+        "_fast_ids": {},
+    }
     if task in TASK_STATES:
-        FastEnv.evaluate_state = TASK_STATES[task]
+        attributes["evaluate_state"] = TASK_STATES[task]
     if cls._gripper_caging_reward is SawyerXYZEnv._gripper_caging_reward:
-        FastEnv._gripper_caging_reward = gripper_caging_reward  # soccer has its own: kept
+        attributes["_gripper_caging_reward"] = gripper_caging_reward  # soccer has its own: kept
     if cls._get_id_main_object is SawyerXYZEnv._get_id_main_object:
-        FastEnv._get_id_main_object = _main_object_id  # "objGeom", looked up once
-    FastEnv.__name__ = FastEnv.__qualname__ = f"Fast{cls.__name__}"
-    return FastEnv
+        attributes["_get_id_main_object"] = _main_object_id  # "objGeom", looked up once
+    return type(f"Fast{cls.__name__}", (FastStep, cls), attributes)

@@ -8,6 +8,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -18,6 +19,9 @@ from dldsctl.files import ensure_writable_dir, write_atomic
 from dldsctl.storage import config_file, store
 from dldsctl.storage.address import RunAddress
 from dldsctl.storage.run_directory import RunDirectory
+
+if TYPE_CHECKING:
+    from dldsctl.figures.statistics import ScoreSet
 
 
 @dataclass(frozen=True)
@@ -313,6 +317,10 @@ def _cell(row: dict | None) -> str:
     return "–" if row is None else f"{row['value']:.2f} [{row['low']:.2f}, {row['high']:.2f}]"
 
 
+#: The column names of the aggregate tables, by measure.
+_MEASURE_NAMES = {"train": "train", "eval": "eval", "return": "norm. return"}
+
+
 def tabulate_aggregate(
     figure: Figure, profile: str, results: Path, out: Path, reps: int | None = None
 ) -> Tabulation:
@@ -323,87 +331,10 @@ def tabulate_aggregate(
     from dldsctl.figures import statistics as st
 
     reps = reps or st.REPS
-    everything = runs_of(figure, results)
-    labels = [v.label for v in figure.variants]
-    reasons = {r.directory: r.unusable() for r in everything}
-    runs = [r for r in everything if not reasons[r.directory]]
-    cells = st.load_cells(runs, lambda r: r.variant.label)
-    left_out = [reason for reason in reasons.values() if reason]
-    if not cells:
-        why = f" ({left_out[0]})" if left_out else ""
-        raise UsageError(
-            f"no finished runs of {figure.name} ({profile}) under {results}{why}; "
-            f"make them with: dldsctl reproduce {figure.name} --profile {profile}"
-        )
-    tasks = list(dict.fromkeys(r.address.task for r in runs))
-    scores = st.score_set(cells, tasks, labels, {t: figure.seeds_of(t) for t in tasks})
+    scores, left_out = _final_scores(figure, profile, results)
     reference = _reference(figure)
-    rows: list[dict] = []
-    for measure in st.MEASURES:
-        rows += st.per_task(scores, measure, reps) + st.across_tasks(scores, measure, reps)
-        if reference is not None:
-            rows += st.improvement(scores, measure, reference, reps)
-    find = {(r["kind"], r["measure"], r["task"], r["variant"], r["statistic"]): r for r in rows}
-    names = {"train": "train", "eval": "eval", "return": "norm. return"}
-    lines = [
-        f"{figure.name} ({profile}): final scores, rliable, 95% stratified-bootstrap CIs "
-        f"({reps} resamples), {len(scores.tasks)} task(s) × {scores.runs} run(s)",
-        "",
-        f"train: mean training success of the last {st.TRAIN_TAIL} iterations (the paper's "
-        "fig. 2); eval: the last deterministic evaluation; norm. return: the average "
-        f"discounted return of the last {st.TRAIN_TAIL} iterations over the scripted expert's "
-        "under the run's goal protocol.",
-        "",
-        "| task | variant | "
-        + " | ".join(f"{names[m]} {s}" for m in st.MEASURES for s in ("mean", "IQM"))
-        + " |",
-        "|---|---|" + "---|" * 2 * len(st.MEASURES),
-    ]
-    for task in scores.tasks:
-        for v in labels:
-            got = [find.get(("task", m, task, v, s)) for m in st.MEASURES for s in ("mean", "iqm")]
-            lines.append(f"| {task} | {v} | " + " | ".join(_cell(g) for g in got) + " |")
-    lines += [
-        "",
-        f"Across the {len(scores.tasks)} tasks:",
-        "",
-        "| variant | "
-        + " | ".join(f"{names[m]} {s}" for m in st.MEASURES for s in ("IQM", "optimality gap"))
-        + " |",
-        "|---|" + "---|" * 2 * len(st.MEASURES),
-    ]
-    for v in labels:
-        got = [
-            find.get(("aggregate", m, "all", v, s))
-            for m in st.MEASURES
-            for s in ("iqm", "optimality_gap")
-        ]
-        lines.append(f"| {v} | " + " | ".join(_cell(g) for g in got) + " |")
-    if reference is not None:
-        lines += [
-            "",
-            f"Probability that {reference} improves on each variant (over tasks and runs):",
-            "",
-            "| variant | " + " | ".join(names[m] for m in st.MEASURES) + " |",
-            "|---|" + "---|" * len(st.MEASURES),
-        ]
-        for v in labels:
-            if v == reference:
-                continue
-            got = [
-                find.get(("improvement", m, "all", v, f"P({reference} > it)")) for m in st.MEASURES
-            ]
-            lines.append(f"| {v} | " + " | ".join(_cell(g) for g in got) + " |")
-        lines += _threshold_lines(scores, reference)
-    notes = list(scores.notes)
-    if scores.runs < 4:
-        notes.append(
-            f"with {scores.runs} runs a task, a task's IQM is its mean (a 25% trim of "
-            f"{scores.runs} runs removes none); across tasks it trims "
-            f"{len(scores.tasks) * scores.runs} runs"
-        )
-    lines += [""] + [f"note: {n}" for n in notes]
-    text = "\n".join(lines).rstrip()
+    rows = _aggregate_rows(scores, reference, reps)
+    text = _aggregate_markdown(figure, profile, scores, reference, rows, reps)
     folder = ensure_writable_dir(out, "output directory ")
     stem = folder / f"{figure.name}-{profile}-aggregate"
     markdown, table = stem.with_suffix(".md"), stem.with_suffix(".csv")
@@ -422,3 +353,134 @@ def tabulate_aggregate(
         w.writerow(["measure", "variant", "tau", "fraction", "low", "high"])
         w.writerows(profile_rows)
     return Tabulation(text, [markdown, table, *plots, profile_csv], left_out)
+
+
+def _final_scores(figure: Figure, profile: str, results: Path) -> tuple[ScoreSet, list[str]]:
+    """The final scores of the figure's usable runs (a ``statistics.ScoreSet``) and why the
+    others were left out; UsageError where none is usable."""
+    from dldsctl.figures import statistics as st
+
+    everything = runs_of(figure, results)
+    reasons = {r.directory: r.unusable() for r in everything}
+    runs = [r for r in everything if not reasons[r.directory]]
+    cells = st.load_cells(runs, lambda r: r.variant.label)
+    left_out = [reason for reason in reasons.values() if reason]
+    if not cells:
+        why = f" ({left_out[0]})" if left_out else ""
+        raise UsageError(
+            f"no finished runs of {figure.name} ({profile}) under {results}{why}; "
+            f"make them with: dldsctl reproduce {figure.name} --profile {profile}"
+        )
+    tasks = list(dict.fromkeys(r.address.task for r in runs))
+    labels = [v.label for v in figure.variants]
+    return st.score_set(cells, tasks, labels, {t: figure.seeds_of(t) for t in tasks}), left_out
+
+
+def _aggregate_rows(scores: ScoreSet, reference: str | None, reps: int) -> list[dict]:
+    """Every statistic, per measure: per task, across tasks and, given a reference, the
+    probability that it improves on each variant."""
+    from dldsctl.figures import statistics as st
+
+    rows: list[dict] = []
+    for measure in st.MEASURES:
+        rows += st.per_task(scores, measure, reps) + st.across_tasks(scores, measure, reps)
+        if reference is not None:
+            rows += st.improvement(scores, measure, reference, reps)
+    return rows
+
+
+def _aggregate_markdown(
+    figure: Figure,
+    profile: str,
+    scores: ScoreSet,
+    reference: str | None,
+    rows: list[dict],
+    reps: int,
+) -> str:
+    """The aggregate tables as Markdown: a title and the measures' meaning, the per-task
+    table, the across-tasks table, the improvement table and thresholds, the notes."""
+    from dldsctl.figures import statistics as st
+
+    find = {(r["kind"], r["measure"], r["task"], r["variant"], r["statistic"]): r for r in rows}
+    lines = [
+        f"{figure.name} ({profile}): final scores, rliable, 95% stratified-bootstrap CIs "
+        f"({reps} resamples), {len(scores.tasks)} task(s) × {scores.runs} run(s)",
+        "",
+        f"train: mean training success of the last {st.TRAIN_TAIL} iterations (the paper's "
+        "fig. 2); eval: the last deterministic evaluation; norm. return: the average "
+        f"discounted return of the last {st.TRAIN_TAIL} iterations over the scripted expert's "
+        "under the run's goal protocol.",
+        "",
+    ]
+    labels = list(scores.variants)
+    lines += _per_task_table(scores, labels, find)
+    lines += _across_tasks_table(scores, labels, find)
+    if reference is not None:
+        lines += _improvement_table(labels, reference, find)
+        lines += _threshold_lines(scores, reference)
+    notes = list(scores.notes)
+    if scores.runs < 4:
+        notes.append(
+            f"with {scores.runs} runs a task, a task's IQM is its mean (a 25% trim of "
+            f"{scores.runs} runs removes none); across tasks it trims "
+            f"{len(scores.tasks) * scores.runs} runs"
+        )
+    lines += [""] + [f"note: {n}" for n in notes]
+    return "\n".join(lines).rstrip()
+
+
+def _per_task_table(scores: ScoreSet, labels: list[str], find: dict) -> list[str]:
+    from dldsctl.figures import statistics as st
+
+    lines = [
+        "| task | variant | "
+        + " | ".join(f"{_MEASURE_NAMES[m]} {s}" for m in st.MEASURES for s in ("mean", "IQM"))
+        + " |",
+        "|---|---|" + "---|" * 2 * len(st.MEASURES),
+    ]
+    for task in scores.tasks:
+        for v in labels:
+            got = [find.get(("task", m, task, v, s)) for m in st.MEASURES for s in ("mean", "iqm")]
+            lines.append(f"| {task} | {v} | " + " | ".join(_cell(g) for g in got) + " |")
+    return lines
+
+
+def _across_tasks_table(scores: ScoreSet, labels: list[str], find: dict) -> list[str]:
+    from dldsctl.figures import statistics as st
+
+    statistics = ("IQM", "optimality gap")
+    lines = [
+        "",
+        f"Across the {len(scores.tasks)} tasks:",
+        "",
+        "| variant | "
+        + " | ".join(f"{_MEASURE_NAMES[m]} {s}" for m in st.MEASURES for s in statistics)
+        + " |",
+        "|---|" + "---|" * 2 * len(st.MEASURES),
+    ]
+    for v in labels:
+        got = [
+            find.get(("aggregate", m, "all", v, s))
+            for m in st.MEASURES
+            for s in ("iqm", "optimality_gap")
+        ]
+        lines.append(f"| {v} | " + " | ".join(_cell(g) for g in got) + " |")
+    return lines
+
+
+def _improvement_table(labels: list[str], reference: str, find: dict) -> list[str]:
+    from dldsctl.figures import statistics as st
+
+    lines = [
+        "",
+        f"Probability that {reference} improves on each variant (over tasks and runs):",
+        "",
+        "| variant | " + " | ".join(_MEASURE_NAMES[m] for m in st.MEASURES) + " |",
+        "|---|" + "---|" * len(st.MEASURES),
+    ]
+    for v in labels:
+        if v == reference:
+            continue
+        got = [find.get(("improvement", m, "all", v, f"P({reference} > it)")) for m in st.MEASURES]
+        lines.append(f"| {v} | " + " | ".join(_cell(g) for g in got) + " |")
+    return lines

@@ -19,7 +19,7 @@ from torch.func import functional_call, grad_and_value
 
 from dldsctl.training.optim import FlatAdam
 from dldsctl.training.policies.base import KStepPolicy
-from dldsctl.training.ppo import LOSS_FIELDS, LossSettings, minibatch_loss
+from dldsctl.training.ppo import LOSS_FIELDS, LossSettings, Minibatch, minibatch_loss
 
 #: ``minibatch_loss``'s batch arguments: the LOSS_FIELDS, the advantages and the mask; then
 #: the anchor term's two (reference mean actions and weight, both None without it); any
@@ -40,7 +40,7 @@ class _Loss(nn.Module):
         anchor = tensors[BATCH_ARGUMENTS : BATCH_ARGUMENTS + ANCHOR_ARGUMENTS]
         demo = tensors[BATCH_ARGUMENTS + ANCHOR_ARGUMENTS :]
         anchored = anchor if anchor[0] is not None else None
-        return minibatch_loss(self.policy, *batch, self.settings, demo or None, anchored)
+        return minibatch_loss(self.policy, Minibatch(*batch), self.settings, demo or None, anchored)
 
 
 class CompiledMinibatchStep:

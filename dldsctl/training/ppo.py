@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -202,17 +203,26 @@ class LossSettings:
         return LossSettings(settings.clip, settings.value_coef, settings.entropy_coef, per_step)
 
 
+class Minibatch(NamedTuple):
+    """One minibatch of decisions, as ``minibatch_loss`` reads it: the ``LOSS_FIELDS`` of the
+    batch (``old_log_probs`` is its ``log_probs``), the normalised advantages and the mask of
+    the applied steps (None: every step counts). A named tuple, so the compiled step traces it
+    as the tensors it holds."""
+
+    obs: torch.Tensor
+    hand: torch.Tensor
+    step: torch.Tensor
+    actions: torch.Tensor
+    old_log_probs: torch.Tensor
+    value_obs: torch.Tensor
+    returns: torch.Tensor
+    advantages: torch.Tensor
+    mask: torch.Tensor | None
+
+
 def minibatch_loss(
     policy: KStepPolicy,
-    obs: torch.Tensor,
-    hand: torch.Tensor,
-    step: torch.Tensor,
-    actions: torch.Tensor,
-    old_log_probs: torch.Tensor,
-    value_obs: torch.Tensor,
-    returns: torch.Tensor,
-    adv: torch.Tensor,
-    mask: torch.Tensor | None,
+    batch: Minibatch,
     settings: LossSettings,
     demo: tuple[torch.Tensor, ...] | None = None,
     anchor: tuple[torch.Tensor, torch.Tensor] | None = None,
@@ -224,15 +234,22 @@ def minibatch_loss(
     their ``demo_nll`` joins the actor's loss (the DAPG-style demo term). ``anchor``: the
     reference policy's mean actions at the minibatch's states and a weight w: w times
     ``anchor_distance`` joins it (``demo_anchor``)."""
-    clip, per_step = settings.clip, settings.per_step
-    dist = policy.distribution(obs, hand, step)
-    new_logp = step_log_probs(dist, actions) if per_step else log_prob(dist, actions)
-    log_ratio = new_logp.view(obs.shape[0], -1) - old_log_probs
+    clip, mask = settings.clip, batch.mask
+    # -- policy loss: the clipped surrogate of the probability ratio ------------------------
+    dist = policy.distribution(batch.obs, batch.hand, batch.step)
+    if settings.per_step:
+        new_logp = step_log_probs(dist, batch.actions)
+    else:
+        new_logp = log_prob(dist, batch.actions)
+    log_ratio = new_logp.view(batch.obs.shape[0], -1) - batch.old_log_probs
     ratio = log_ratio.exp()
+    adv = batch.advantages
     surrogate = torch.min(ratio * adv, ratio.clamp(1 - clip, 1 + clip) * adv)
     policy_loss = -_masked_mean(surrogate, mask)
-    value = policy.value(value_obs)
-    value_loss = 0.5 * _masked_mean((value - returns) ** 2, mask)
+    # -- value loss: the critic's squared error to the returns -------------------------------
+    value = policy.value(batch.value_obs)
+    value_loss = 0.5 * _masked_mean((value - batch.returns) ** 2, mask)
+    # -- entropy bonus and the demo-seeded run's terms --------------------------------------
     ent = entropy(dist)
     loss = policy_loss + settings.value_coef * value_loss
     if settings.entropy_coef:
@@ -243,6 +260,7 @@ def minibatch_loss(
     if anchor is not None:
         reference, weight = anchor
         loss = loss + weight * anchor_distance(dist, reference)
+    # -- statistics: approximate KL (the KL stop reads it) and the clip fraction ------------
     with torch.no_grad():
         approx_kl = _masked_mean((ratio - 1) - log_ratio, mask)
         clipped = _masked_mean(((ratio - 1).abs() > clip).float(), mask)
@@ -343,7 +361,7 @@ def ppo_update(
                 stats.append(compiled_step(*tensors, *extra))
             else:
                 loss, mb_stats = minibatch_loss(
-                    policy, *tensors, loss_settings, demo_tensors, anchor
+                    policy, Minibatch(*tensors), loss_settings, demo_tensors, anchor
                 )
                 optimizer.zero_grad()
                 loss.backward()

@@ -81,105 +81,165 @@ def _tensor(x: np.ndarray) -> torch.Tensor:
     return torch.as_tensor(x, dtype=torch.float32)
 
 
-def collect_round(
-    envs: EnvBatch,
-    policy: KStepPolicy,
-    norm: RunningNorm | None,
-    episode: int,
-    episode_length: int,
-    gamma: float,
-    deterministic: bool = False,
-    update_norm: bool = True,
-    after_step=None,
-    record_steps: bool = False,
-    variations: list[int] | None = None,
-) -> Round:
-    """Run episode number ``episode`` in every env of ``envs`` with ``policy`` (on each env's
-    goal variation ``variations`` where given).
+@dataclass(frozen=True)
+class Episode:
+    """Which episode a round runs and how: episode number ``number`` of every env (on each
+    env's goal variation ``variations`` where given), ``length`` steps, rewards discounted by
+    ``gamma``; ``deterministic``: the mean action; ``update_norm``: the normaliser learns
+    from the states; ``record_steps``: keep every env step's observation and reward (per-step
+    credit, ``credit: step``); ``after_step(t)``: called after each env step (rendering)."""
 
-    ``record_steps`` also keeps the observation and reward of every env step (for per-step
-    credit, ``credit: step``); observations inside a decision are normalised with the
-    statistics of the decision's start.
-    """
-    k = policy.rollout
-    n = envs.num_envs
+    number: int
+    length: int
+    gamma: float
+    deterministic: bool = False
+    update_norm: bool = True
+    record_steps: bool = False
+    variations: list[int] | None = None
+    after_step: Callable[[int], None] | None = None
+
+
+@dataclass
+class _Tally:
+    """What a round gathers as it goes: per decision (obs, hand, step, actions, log-probs,
+    values, decision rewards, lengths), per env step (with ``record_steps``) and per env."""
+
+    envs: int
+    decisions: dict[str, list] = field(
+        default_factory=lambda: {k: [] for k in ("obs", "hand", "step", "act", "logp", "val")}
+    )
+    rewards: list[np.ndarray] = field(default_factory=list)
+    lengths: list[int] = field(default_factory=list)
+    step_obs: list[np.ndarray] = field(default_factory=list)
+    step_rewards: list[np.ndarray] = field(default_factory=list)
+    success: np.ndarray = field(init=False)
+    last_success: np.ndarray = field(init=False)
+    returns: np.ndarray = field(init=False)
+    discounted: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.success = np.zeros(self.envs, dtype=bool)
+        self.last_success = np.zeros(self.envs, dtype=bool)
+        self.returns = np.zeros(self.envs)
+        self.discounted = np.zeros(self.envs)
+
+
+def collect_round(
+    envs: EnvBatch, policy: KStepPolicy, norm: RunningNorm | None, episode: Episode
+) -> Round:
+    """Run ``episode`` in every env of ``envs`` with ``policy``: at each decision the policy
+    sees the normalised state and gives k actions, which the envs apply (fewer where the
+    episode ends first). Observations inside a decision are normalised with the statistics of
+    the decision's start."""
+    tally = _Tally(envs.num_envs)
     env_time = infer_time = 0.0
     t0 = time.perf_counter()
-    raw = envs.reset(episode, variations)
+    raw = envs.reset(episode.number, episode.variations)
     env_time += time.perf_counter() - t0
-    buf: dict[str, list] = {key: [] for key in ("obs", "hand", "step", "act", "logp", "val")}
-    rewards, lengths = [], []
-    step_obs: list[np.ndarray] = []
-    step_rewards: list[np.ndarray] = []
-    success = np.zeros(n, dtype=bool)
-    last_success = np.zeros(n, dtype=bool)
-    ep_return = np.zeros(n)
-    ep_discounted = np.zeros(n)
     t = 0
-    while t < episode_length:
+    while t < episode.length:
+        # -- decide: the policy's k actions at the decision's state --------------------------
         t1 = time.perf_counter()
-        if norm is not None and update_norm:
-            norm.update(raw)
-        obs = norm(raw) if norm is not None else raw
-        hand = raw[:, HAND].copy()
-        with torch.inference_mode():
-            obs_t = _tensor(obs)
-            dist = policy.distribution(obs_t, _tensor(hand), torch.full((n,), float(t)))
-            act_t = dist.mean if deterministic else dist.sample()
-            logp = step_log_probs(dist, act_t).numpy()
-            val = policy.value(obs_t).numpy()
-        act = act_t.numpy()
-        if not np.isfinite(act).all():
-            raise DivergedError(
-                f"the policy's actions at episode step {t} are NaN or infinite; "
-                "not sent to MuJoCo (try a smaller learning_rate)"
-            )
+        obs, hand, act, logp, val = _decide(policy, norm, raw, t, episode)
         env_actions = np.clip(act, -1.0, 1.0).astype(np.float64)
         t2 = time.perf_counter()
         infer_time += t2 - t1
-        steps = min(k, episode_length - t)
-        dec_reward = np.zeros(n)
-        for i in range(steps):
-            if record_steps:
-                step_obs.append(obs if i == 0 else (norm(raw) if norm is not None else raw))
-            raw, r, s = envs.step(env_actions[:, i])
-            if record_steps:
-                step_rewards.append(r)
-            if after_step is not None:
-                after_step(t + i)
-            dec_reward += gamma**i * r
-            ep_discounted += gamma ** (t + i) * r
-            ep_return += r
-            success |= s
-            last_success = s
+        # -- apply: the envs step through them, the decision's reward Σᵢ γⁱ r_{t+i} ---------
+        steps = min(policy.rollout, episode.length - t)
+        raw, dec_reward = _apply(envs, norm, obs, raw, env_actions, t, steps, episode, tally)
         env_time += time.perf_counter() - t2
-        for key, value in zip(buf, (obs, hand, t, act, logp, val), strict=True):
-            buf[key].append(value)
-        rewards.append(dec_reward)
-        lengths.append(steps)
+        for key, value in zip(tally.decisions, (obs, hand, t, act, logp, val), strict=True):
+            tally.decisions[key].append(value)
+        tally.rewards.append(dec_reward)
+        tally.lengths.append(steps)
         t += steps
+    # -- bootstrap: V at the time limit (a truncation) ---------------------------------------
     t3 = time.perf_counter()
     with torch.inference_mode():
         obs_last = norm(raw) if norm is not None else raw
         last_values = policy.value(_tensor(obs_last)).numpy()
     infer_time += time.perf_counter() - t3
+    return _round_of(tally, last_values, episode.record_steps, env_time, infer_time)
+
+
+def _decide(
+    policy: KStepPolicy, norm: RunningNorm | None, raw: np.ndarray, t: int, episode: Episode
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The normalised observation, the hand, the k actions (sampled or the mean), their
+    log-probabilities and the value at decision step ``t`` (the normaliser updated first)."""
+    if norm is not None and episode.update_norm:
+        norm.update(raw)
+    obs = norm(raw) if norm is not None else raw
+    hand = raw[:, HAND].copy()
+    n = raw.shape[0]
+    with torch.inference_mode():
+        obs_t = _tensor(obs)
+        dist = policy.distribution(obs_t, _tensor(hand), torch.full((n,), float(t)))
+        act_t = dist.mean if episode.deterministic else dist.sample()
+        logp = step_log_probs(dist, act_t).numpy()
+        val = policy.value(obs_t).numpy()
+    act = act_t.numpy()
+    if not np.isfinite(act).all():
+        raise DivergedError(
+            f"the policy's actions at episode step {t} are NaN or infinite; "
+            "not sent to MuJoCo (try a smaller learning_rate)"
+        )
+    return obs, hand, act, logp, val
+
+
+def _apply(
+    envs: EnvBatch,
+    norm: RunningNorm | None,
+    obs: np.ndarray,
+    raw: np.ndarray,
+    env_actions: np.ndarray,
+    t: int,
+    steps: int,
+    episode: Episode,
+    tally: _Tally,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Step the envs through a decision's first ``steps`` actions from episode step ``t``;
+    returns the last raw observation and the decision's discounted reward, the returns and
+    successes added to ``tally``."""
+    gamma = episode.gamma
+    dec_reward = np.zeros(envs.num_envs)
+    for i in range(steps):
+        if episode.record_steps:
+            tally.step_obs.append(obs if i == 0 else (norm(raw) if norm is not None else raw))
+        raw, r, s = envs.step(env_actions[:, i])
+        if episode.record_steps:
+            tally.step_rewards.append(r)
+        if episode.after_step is not None:
+            episode.after_step(t + i)
+        dec_reward += gamma**i * r
+        tally.discounted += gamma ** (t + i) * r
+        tally.returns += r
+        tally.success |= s
+        tally.last_success = s
+    return raw, dec_reward
+
+
+def _round_of(
+    tally: _Tally, last_values: np.ndarray, record_steps: bool, env_s: float, infer_s: float
+) -> Round:
+    decisions = tally.decisions
     return Round(
-        obs=np.stack(buf["obs"]).astype(np.float32),
-        hand=np.stack(buf["hand"]).astype(np.float32),
-        step=np.array(buf["step"]),
-        actions=np.stack(buf["act"]),
-        log_probs=np.stack(buf["logp"]),
-        values=np.stack(buf["val"]),
-        rewards=np.stack(rewards),
-        lengths=np.array(lengths),
+        obs=np.stack(decisions["obs"]).astype(np.float32),
+        hand=np.stack(decisions["hand"]).astype(np.float32),
+        step=np.array(decisions["step"]),
+        actions=np.stack(decisions["act"]),
+        log_probs=np.stack(decisions["logp"]),
+        values=np.stack(decisions["val"]),
+        rewards=np.stack(tally.rewards),
+        lengths=np.array(tally.lengths),
         last_values=last_values,
-        success=success,
-        final_success=last_success,
-        returns=ep_return,
-        discounted_returns=ep_discounted,
-        step_obs=np.stack(step_obs).astype(np.float32) if record_steps else None,
-        step_rewards=np.stack(step_rewards) if record_steps else None,
-        timing={"env": env_time, "inference": infer_time},
+        success=tally.success,
+        final_success=tally.last_success,
+        returns=tally.returns,
+        discounted_returns=tally.discounted,
+        step_obs=np.stack(tally.step_obs).astype(np.float32) if record_steps else None,
+        step_rewards=np.stack(tally.step_rewards) if record_steps else None,
+        timing={"env": env_s, "inference": infer_s},
     )
 
 
@@ -194,18 +254,8 @@ def deterministic_round(
     variations: list[int] | None = None,
 ) -> Round:
     """One episode of every env with the mean action, the normaliser frozen."""
-    return collect_round(
-        envs,
-        policy,
-        norm,
-        episode,
-        episode_length,
-        gamma,
-        deterministic=True,
-        update_norm=False,
-        after_step=after_step,
-        variations=variations,
-    )
+    spec = Episode(episode, episode_length, gamma, True, False, False, variations, after_step)
+    return collect_round(envs, policy, norm, spec)
 
 
 def scored_episodes(
@@ -223,16 +273,8 @@ def scored_episodes(
     (episode numbers ``first_round``, ``first_round`` + 1, …), the first ``episodes`` kept."""
     success, returns = [], []
     for r in range(-(-episodes // envs.num_envs)):
-        rnd = collect_round(
-            envs,
-            policy,
-            norm,
-            first_round + r,
-            episode_length,
-            gamma,
-            deterministic=deterministic,
-            update_norm=False,
-        )
+        spec = Episode(first_round + r, episode_length, gamma, deterministic, update_norm=False)
+        rnd = collect_round(envs, policy, norm, spec)
         success.append(rnd.success)
         returns.append(rnd.returns)
     return (

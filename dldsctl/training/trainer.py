@@ -33,7 +33,7 @@ from dldsctl.training.ppo import (
     make_optimizer,
     ppo_update,
 )
-from dldsctl.training.sampler import RunningNorm, collect_round, scored_episodes
+from dldsctl.training.sampler import Episode, RunningNorm, collect_round, scored_episodes
 from dldsctl.training.seeding import start_from_demos
 from dldsctl.training.settings import RunSettings
 
@@ -144,11 +144,13 @@ class Trainer:
                 self.envs,
                 self.policy,
                 self.norm,
-                episode=it * sched.rounds + r,
-                episode_length=run.sampling.episode_length,
-                gamma=self.settings.gamma,
-                update_norm=self.cloning is None,  # a cloned actor keeps the demos' scaling
-                record_steps=self.per_step_credit,
+                Episode(
+                    it * sched.rounds + r,
+                    run.sampling.episode_length,
+                    self.settings.gamma,
+                    update_norm=self.cloning is None,  # a cloned actor keeps the demos' scaling
+                    record_steps=self.per_step_credit,
+                ),
             )
             for r in range(sched.rounds)
         ]
