@@ -65,26 +65,25 @@ def evaluate(
     `goals: fixed` run is also scored on its own goal variation and on the other 49 of its
     seed, one episode each (how far it generalises).
     """
-    from dldsctl.storage.config_file import read_config
     from dldsctl.storage.store import require_checkpoint
 
     require_checkpoint(run_dir)  # before torch and MuJoCo load
     from dldsctl.storage.provenance import note
-    from dldsctl.storage.trained import evaluate_fixed_goal, evaluate_run
+    from dldsctl.storage.trained import evaluate_fixed_goal, evaluate_loaded, load_trained
     from dldsctl.training.settings import RunSettings
 
     warn([n for n in [note(run_dir, "evaluating it with today's")] if n])
     iteration, named = _kept_named(run_dir, iteration)
-
-    if RunSettings.of(read_config(run_dir)).goal is not None:
-        fixed = evaluate_fixed_goal(run_dir, iteration=iteration)
+    loaded = load_trained(run_dir, iteration)  # once, for both evaluations
+    if RunSettings.of(loaded[0]).goal is not None:
+        fixed = evaluate_fixed_goal(loaded)
         console.print(
             f"{run_dir}{named}: its goal variation {fixed.variation}: success "
             f"{fixed.own.success_rate:.2f}, return {fixed.own.mean_return:.1f}; the other "
             f"{fixed.others.episodes} variations of its seed: success "
             f"{fixed.others.success_rate:.2f}, mean return {fixed.others.mean_return:.1f}"
         )
-    result = evaluate_run(run_dir, episodes, seed, iteration=iteration)
+    result = evaluate_loaded(loaded, episodes, seed)
     console.print(
         f"{run_dir}{named}: success {result.success_rate:.2f} over {result.episodes} deterministic "
         f"episodes, mean return {result.mean_return:.1f}"

@@ -79,12 +79,15 @@ class FixedGoalEvaluation:
     others: Evaluation
 
 
-def evaluate_fixed_goal(
-    run_dir: Path, num_envs: int = 10, iteration: str | None = None
-) -> FixedGoalEvaluation:
-    """The mean-action policy of a fixed-goal run on its variation (one episode: env and policy
-    are deterministic there) and on the other 49 of its seed's MT1 variations."""
-    cfg, policy, norm = load_trained(run_dir, iteration)
+#: A trained policy as ``load_trained`` reads it: the run's config, the policy, its normaliser.
+Loaded = tuple[dict[str, Any], KStepPolicy, RunningNorm | None]
+
+
+def evaluate_fixed_goal(loaded: Loaded, num_envs: int = 10) -> FixedGoalEvaluation:
+    """The mean-action policy of a fixed-goal run (``load_trained``) on its variation (one
+    episode: env and policy are deterministic there) and on the other 49 of its seed's MT1
+    variations."""
+    cfg, policy, norm = loaded
     run = RunSettings.of(cfg)
     goal = fixed_goal(run.seed)
     env = run.execution.env
@@ -120,7 +123,12 @@ def evaluate_run(
 ) -> Evaluation:
     """``episodes`` deterministic (mean-action) episodes of the run's checkpoint (or of the one
     kept at ``iteration``)."""
-    cfg, policy, norm = load_trained(run_dir, iteration)
+    return evaluate_loaded(load_trained(run_dir, iteration), episodes, seed, num_envs)
+
+
+def evaluate_loaded(loaded: Loaded, episodes: int, seed: int, num_envs: int = 10) -> Evaluation:
+    """``episodes`` deterministic (mean-action) episodes of a policy ``load_trained`` read."""
+    cfg, policy, norm = loaded
     run = RunSettings.of(cfg)
     count = min(episodes, num_envs)
     envs = EnvBatch(run.task, count, seed, stream=Stream.EVALUATE, env=run.execution.env)
