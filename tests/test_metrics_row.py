@@ -50,13 +50,14 @@ def test_every_format_is_a_prefix_filter_of_the_newest():
 
 def test_a_cell_outside_its_bounds_is_named():
     row = {name: "1" for name in metrics_row.header()}
-    assert metrics_row.row_problem(row, 1, 2) == ""
-    assert "success_rate is 1.5, outside [0, 1]" in metrics_row.row_problem(
-        {**row, "success_rate": "1.5"}, 1, 2
-    )
-    assert "not a whole number" in metrics_row.row_problem({**row, "episodes": "2.5"}, 1, 2)
-    assert metrics_row.row_problem({**row, "optimizer_steps": ""}, 1, 1) == ""
-    assert "not a number" in metrics_row.row_problem({**row, "optimizer_steps": ""}, 1, 2)
+    newest, oldest = metrics_row.row_rules(2), metrics_row.row_rules(1)
+    assert metrics_row.row_problem(row, 1, newest) == ""
+    bad_rate = {**row, "success_rate": "1.5"}
+    assert "success_rate is 1.5, outside [0, 1]" in metrics_row.row_problem(bad_rate, 1, newest)
+    assert "not a whole number" in metrics_row.row_problem({**row, "episodes": "2.5"}, 1, newest)
+    unwritten = {**row, "optimizer_steps": ""}
+    assert metrics_row.row_problem(unwritten, 1, oldest) == ""
+    assert "not a number" in metrics_row.row_problem(unwritten, 1, newest)
 
 
 @pytest.mark.slow

@@ -27,6 +27,7 @@ from typing import Any
 
 import mujoco
 import numpy as np
+from metaworld.sawyer_xyz_env import SawyerXYZEnv
 
 from dldsctl.env.fast_reset import CANONICAL, ERASED, HandReset, HandResets
 from dldsctl.env.fast_rewards import gripper_caging_reward, per_episode, vector_norm
@@ -172,8 +173,6 @@ class FastStep:
     ) -> tuple[np.ndarray, dict]:
         """``SawyerXYZEnv.reset``, statement for statement; its two hand resets go through
         ``_reset_hand`` below (``dldsctl.env.fast_reset``)."""
-        from metaworld.sawyer_xyz_env import SawyerXYZEnv
-
         self.curr_path_length = 0
         self._fast_episode = {}
         self._hand_reset_call = ERASED
@@ -374,8 +373,6 @@ class FastStep:
 def fast_class(cls: type, task: str) -> type:
     """A subclass of ``task``'s Metaworld env class ``cls`` whose step computes the same numbers
     faster: ``FastStep`` before ``cls``, with the task's attributes and caches of its own."""
-    from metaworld.sawyer_xyz_env import SawyerXYZEnv
-
     position, orientation = OBJECT_SOURCES[task]
     attributes: dict[str, Any] = {
         "_fast_task": task,

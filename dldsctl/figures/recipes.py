@@ -8,20 +8,18 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from dldsctl.errors import UsageError
 from dldsctl.figures import aggregate as res
+from dldsctl.figures import statistics as st
 from dldsctl.figures.spec import Figure, Variant, expand
+from dldsctl.figures.statistics import ScoreSet
 from dldsctl.files import ensure_writable_dir, write_atomic
 from dldsctl.storage import config_file, store
 from dldsctl.storage.address import RunAddress
 from dldsctl.storage.run_directory import RunDirectory
-
-if TYPE_CHECKING:
-    from dldsctl.figures.statistics import ScoreSet
 
 
 @dataclass(frozen=True)
@@ -291,8 +289,6 @@ def _threshold_lines(scores, reference: str) -> list[str]:
     """The paper's thresholded success at every τ at once: where the reference's performance
     profile of the normalised return is above, below or level with each other variant's, and
     the τ at which that flips."""
-    from dldsctl.figures import statistics as st
-
     if reference not in scores.scores["return"]:
         return []
     points, _ = st.profiles(scores, "return")
@@ -328,8 +324,6 @@ def tabulate_aggregate(
     (``<fig>-<profile>-aggregate.md/.csv``) and its performance profiles
     (``<fig>-<profile>-profile.png/.pdf/.csv``), each interval of ``reps`` bootstrap
     resamples (default ``statistics.REPS``). UsageError without finished runs."""
-    from dldsctl.figures import statistics as st
-
     reps = reps or st.REPS
     scores, left_out = _final_scores(figure, profile, results)
     reference = _reference(figure)
@@ -358,8 +352,6 @@ def tabulate_aggregate(
 def _final_scores(figure: Figure, profile: str, results: Path) -> tuple[ScoreSet, list[str]]:
     """The final scores of the figure's usable runs (a ``statistics.ScoreSet``) and why the
     others were left out; UsageError where none is usable."""
-    from dldsctl.figures import statistics as st
-
     everything = runs_of(figure, results)
     reasons = {r.directory: r.unusable() for r in everything}
     runs = [r for r in everything if not reasons[r.directory]]
@@ -379,8 +371,6 @@ def _final_scores(figure: Figure, profile: str, results: Path) -> tuple[ScoreSet
 def _aggregate_rows(scores: ScoreSet, reference: str | None, reps: int) -> list[dict]:
     """Every statistic, per measure: per task, across tasks and, given a reference, the
     probability that it improves on each variant."""
-    from dldsctl.figures import statistics as st
-
     rows: list[dict] = []
     for measure in st.MEASURES:
         rows += st.per_task(scores, measure, reps) + st.across_tasks(scores, measure, reps)
@@ -399,8 +389,6 @@ def _aggregate_markdown(
 ) -> str:
     """The aggregate tables as Markdown: a title and the measures' meaning, the per-task
     table, the across-tasks table, the improvement table and thresholds, the notes."""
-    from dldsctl.figures import statistics as st
-
     find = {(r["kind"], r["measure"], r["task"], r["variant"], r["statistic"]): r for r in rows}
     lines = [
         f"{figure.name} ({profile}): final scores, rliable, 95% stratified-bootstrap CIs "
@@ -430,8 +418,6 @@ def _aggregate_markdown(
 
 
 def _per_task_table(scores: ScoreSet, labels: list[str], find: dict) -> list[str]:
-    from dldsctl.figures import statistics as st
-
     lines = [
         "| task | variant | "
         + " | ".join(f"{_MEASURE_NAMES[m]} {s}" for m in st.MEASURES for s in ("mean", "IQM"))
@@ -446,8 +432,6 @@ def _per_task_table(scores: ScoreSet, labels: list[str], find: dict) -> list[str
 
 
 def _across_tasks_table(scores: ScoreSet, labels: list[str], find: dict) -> list[str]:
-    from dldsctl.figures import statistics as st
-
     statistics = ("IQM", "optimality gap")
     lines = [
         "",
@@ -469,8 +453,6 @@ def _across_tasks_table(scores: ScoreSet, labels: list[str], find: dict) -> list
 
 
 def _improvement_table(labels: list[str], reference: str, find: dict) -> list[str]:
-    from dldsctl.figures import statistics as st
-
     lines = [
         "",
         f"Probability that {reference} improves on each variant (over tasks and runs):",

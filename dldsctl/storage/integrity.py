@@ -103,6 +103,7 @@ def metrics_problem(path: Path) -> tuple[int, str]:
     version = metrics_row.format_of(header)
     if version is None:
         return 0, f"{path}: not a dldsctl metrics file (its header differs)"
+    rules = metrics_row.row_rules(version)
     rows = list(csv.reader(io.StringIO(text)))[1:]
     last_steps = -1
     for number, row in enumerate(rows, start=1):
@@ -110,7 +111,7 @@ def metrics_problem(path: Path) -> tuple[int, str]:
         if len(row) != len(header):
             return number - 1, f"{where} has {len(row)} fields, not {len(header)}"
         cells = dict(zip(header, row, strict=True))
-        reason = metrics_row.row_problem(cells, number, version)
+        reason = metrics_row.row_problem(cells, number, rules)
         if reason:
             return number - 1, f"{where}: {reason}"
         steps = int(float(cells["env_steps"]))

@@ -48,11 +48,12 @@ def rows_to_resume(directory: Path, iteration: int) -> list[dict[str, str]]:
     version = metrics_row.format_of(header)
     if version is None:
         raise StoreError(f"{path}: not a dldsctl metrics file (its header differs); {fix}")
+    rules = metrics_row.row_rules(version)
     rows = list(csv.DictReader(io.StringIO("\n".join(lines) + "\n")))
     for number, row in enumerate(rows[:iteration], start=1):
         if None in row.values() or None in row or row["iteration"] != str(number):
             raise StoreError(f"{path}: row {number} is damaged; {fix}")
-        reason = metrics_row.row_problem(row, number, version)
+        reason = metrics_row.row_problem(row, number, rules)
         if reason:
             raise StoreError(f"{path}: row {number}: {reason}; {fix}")
     if len(rows) < iteration:

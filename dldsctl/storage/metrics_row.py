@@ -148,14 +148,6 @@ def newer_than(version: int) -> set[str]:
     return {column.name for column in COLUMNS if column.since > version}
 
 
-def column(name: str) -> Column:
-    """The declaration of the column ``name`` (KeyError where none)."""
-    for c in COLUMNS:
-        if c.name == name:
-            return c
-    raise KeyError(name)
-
-
 def clock_columns() -> list[str]:
     """The columns that measure the clock and so differ between identical runs."""
     return [column.name for column in COLUMNS if column.clock]
@@ -171,16 +163,25 @@ def axis_labels() -> dict[str, str]:
     return {column.name: column.label for column in COLUMNS if column.label is not None}
 
 
-def row_problem(cells: dict[str, str], number: int, version: int) -> str:
-    """What is wrong with row ``number`` of a metrics file of format ``version`` ("" if
-    nothing): a cell that is not a finite number where one is written, a fractional count, a
-    value outside its column's bounds, another iteration number. Cells may be empty in sparse
-    and clock columns, and in the columns the file's format predates."""
-    declared = {c.name: c for c in COLUMNS}
+#: Per column of a file's format: its declaration and whether its cell may be empty.
+RowRules = dict[str, tuple[Column, bool]]
+
+
+def row_rules(version: int) -> RowRules:
+    """The rules of a row of format ``version``, worked out once per file: each column's
+    declaration, and whether its cell may be empty (a sparse or clock column, or one the
+    format predates)."""
     newer = newer_than(version)
+    return {c.name: (c, c.sparse or c.clock or c.name in newer) for c in COLUMNS}
+
+
+def row_problem(cells: dict[str, str], number: int, rules: RowRules) -> str:
+    """What is wrong with row ``number`` of a metrics file whose format gives ``rules`` (""
+    if nothing): a cell that is not a finite number where one is written, a fractional count,
+    a value outside its column's bounds, another iteration number."""
     for name, cell in cells.items():
-        c = declared[name]
-        if cell == "" and (c.sparse or c.clock or name in newer):
+        c, may_be_empty = rules[name]
+        if cell == "" and may_be_empty:
             continue
         try:
             value = float(cell)
