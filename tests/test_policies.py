@@ -369,3 +369,35 @@ def test_every_policy_option_has_one_declaration():
         RunSettings.of(resolve_config("dlds", "reach-v3", 0, 1000, {"rollout": 2}))
     )
     assert (dlds.shape.rollout, dlds.units, dlds.residual) == (2, 3, True)
+
+
+@pytest.mark.parametrize("algo", ["ppo", "dlds"])
+def test_a_round_held_fixed_decides_as_every_decision_computing_its_own_terms(algo):
+    """While collecting, the terms of the parameters alone (R_j, the noise scales, the
+    log-probabilities' normaliser) are computed once a round: the decisions, their noise and
+    their log-probabilities are those computed afresh, to the bit, and a parameter changed
+    after the round is seen by the next one."""
+    policy, _ = policy_for(algo)
+    randomise_actor(policy, 0.3)
+
+    def decide(seed: int, step: float):
+        obs, hand, _ = random_inputs(8, seed)
+        dist = policy.distribution(obs, hand, torch.full((8,), step))
+        actions = dist.sample(torch.Generator().manual_seed(seed))
+        return actions, step_log_probs(dist, actions), policy.value(obs)
+
+    with torch.inference_mode():
+        afresh = [decide(s, 10.0 * s) for s in range(1, 6)]
+        with policy.held_fixed():
+            held = [decide(s, 10.0 * s) for s in range(1, 6)]
+    for one, other in zip(afresh, held, strict=True):
+        for a, b in zip(one, other, strict=True):
+            assert torch.equal(a, b)
+    with torch.no_grad():
+        policy.log_std.add_(0.5)
+        if algo == "dlds":
+            policy.eigen["lam"].add_(0.5)
+    with torch.inference_mode(), policy.held_fixed():
+        changed = decide(1, 10.0)
+    assert not torch.equal(changed[0], afresh[0][0])
+    assert not torch.equal(changed[1], afresh[0][1])

@@ -217,10 +217,11 @@ class FastStep:
             return found
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
-        """``SawyerXYZEnv.step``, statement for statement, on ids instead of names, less
-        its re-positioning of the target sites before ``mj_forward``, which recomputes
-        every site's position from the model (the sites are set only where stock returns
-        without ``mj_forward``)."""
+        """``SawyerXYZEnv.step``, statement for statement, on ids instead of names, less two
+        things nothing reads: its re-positioning of the target sites before ``mj_forward``,
+        which recomputes every site's position from the model (the sites are set only where
+        stock returns without ``mj_forward``), and ``mj_rnePostConstraint``'s body
+        accelerations and forces."""
         assert len(action) == 4, f"Actions should be size 4, got {len(action)}"
         self.set_xyz_action(action[:3])
         if self.curr_path_length >= self.max_path_length:
@@ -230,7 +231,8 @@ class FastStep:
         ctrl = data.ctrl
         ctrl[0], ctrl[1] = grip, -grip  # stock's data.ctrl[:] = [grip, -grip] (two actuators)
         mujoco.mj_step(self.model, data, nstep=self.frame_skip)
-        mujoco.mj_rnePostConstraint(self.model, data)
+        # stock's mj_rnePostConstraint is left out: it writes only cacc, cfrc_int and cfrc_ext,
+        # which nothing reads (no sensors in these models, no Metaworld term, not mj_forward)
         self.curr_path_length += 1
         if self._did_see_sim_exception:  # as stock: the last stable observation, no reward
             for name, pos in self._target_site_config:

@@ -131,6 +131,13 @@ def collect_round(
     sees the normalised state and gives k actions, which the envs apply (fewer where the
     episode ends first). Observations inside a decision are normalised with the statistics of
     the decision's start."""
+    with policy.held_fixed():
+        return _collect(envs, policy, norm, episode)
+
+
+def _collect(
+    envs: EnvBatch, policy: KStepPolicy, norm: RunningNorm | None, episode: Episode
+) -> Round:
     tally = _Tally(envs.num_envs)
     env_time = infer_time = 0.0
     t0 = time.perf_counter()

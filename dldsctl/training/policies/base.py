@@ -12,7 +12,8 @@ per-step noise s_i·e_i, a one-factor Gaussian with covariance diag(s²) + c²·
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -40,17 +41,35 @@ class KStepGaussian:
     mean: Tensor
     log_std: Tensor  # (k, 4) per-step scale s, shared by the batch
     shared_log_std: Tensor | None = None  # (4,) scale c of the offset shared by the k steps
+    fixed: dict[str, Tensor] | None = None  # the policy's ``held_fixed`` store, if it holds
+
+    def term(self, name: str, compute: Callable[[], Tensor]) -> Tensor:
+        """A term of the scales alone: ``compute()``, or the one kept in ``fixed``."""
+        return kept(self.fixed, name, compute)
 
     def sample(self, generator: torch.Generator | None = None) -> Tensor:
         """Actions drawn from ``generator`` (torch's global one if None)."""
+        std = self.term("std", self.log_std.exp)
         if self.shared_log_std is None:
-            return self.mean + self.log_std.exp() * _normal_like(self.mean, generator)
+            return self.mean + std * _normal_like(self.mean, generator)
         shared = _normal_like(self.mean[:, :1], generator)
         return (
             self.mean
-            + self.shared_log_std.exp() * shared
-            + self.log_std.exp() * _normal_like(self.mean, generator)
+            + self.term("shared std", self.shared_log_std.exp) * shared
+            + std * _normal_like(self.mean, generator)
         )
+
+
+def kept(store: dict[str, Tensor] | None, name: str, compute: Callable[[], Tensor]) -> Tensor:
+    """``store[name]``, computed by ``compute()`` the first time; computed every time without
+    a store."""
+    if store is None:
+        return compute()
+    try:
+        return store[name]
+    except KeyError:
+        value = store[name] = compute()
+        return value
 
 
 def _normal_like(like: Tensor, generator: torch.Generator | None) -> Tensor:
@@ -141,6 +160,22 @@ class KStepPolicy(nn.Module):
         self.shared_log_std = (
             nn.Parameter(torch.full((4,), float(shared))) if shared is not None else None
         )
+        self._fixed_terms: dict[str, Any] | None = None  # ``held_fixed``'s store
+
+    @contextmanager
+    def held_fixed(self) -> Iterator[None]:
+        """While the parameters do not change (a round's collection, under inference mode),
+        terms that read only them are computed once (``once``) instead of at every decision:
+        the same operations on the same numbers, so the same results."""
+        self._fixed_terms = {}
+        try:
+            yield
+        finally:
+            self._fixed_terms = None
+
+    def once(self, name: str, compute: Callable[[], Tensor]) -> Tensor:
+        """``compute()``, kept under ``name`` while ``held_fixed`` holds (else computed)."""
+        return kept(self._fixed_terms, name, compute)
 
     @classmethod
     def from_settings(cls, settings: PolicySettings, **fixed: Any) -> KStepPolicy:
@@ -152,7 +187,8 @@ class KStepPolicy(nn.Module):
         raise NotImplementedError
 
     def distribution(self, obs: Tensor, hand: Tensor, step: Tensor) -> KStepGaussian:
-        return KStepGaussian(self.mean_actions(obs, hand, step), self.log_std, self.shared_log_std)
+        mean = self.mean_actions(obs, hand, step)
+        return KStepGaussian(mean, self.log_std, self.shared_log_std, self._fixed_terms)
 
     def value(self, obs: Tensor) -> Tensor:
         return self.critic(obs).squeeze(-1)
@@ -177,8 +213,10 @@ def step_log_probs(dist: KStepGaussian, actions: Tensor) -> Tensor:
     (sums over its 4 numbers); their sum over k is the decision's log-probability."""
     if dist.shared_log_std is not None:
         return _one_factor_step_log_probs(dist, actions)
-    z = (actions - dist.mean) * torch.exp(-dist.log_std)
-    return -0.5 * (z**2).sum(-1) - (dist.log_std.sum(-1) + _HALF_LOG_2PI * z.shape[-1])
+    z = (actions - dist.mean) * dist.term("1 / std", lambda: torch.exp(-dist.log_std))
+    return -0.5 * (z**2).sum(-1) - dist.term(
+        "log normaliser", lambda: dist.log_std.sum(-1) + _HALF_LOG_2PI * z.shape[-1]
+    )
 
 
 def _one_factor_step_log_probs(dist: KStepGaussian, actions: Tensor) -> Tensor:
@@ -189,14 +227,19 @@ def _one_factor_step_log_probs(dist: KStepGaussian, actions: Tensor) -> Tensor:
     mean c·E[u] and variance s_i² + c²/P_i.
     """
     z = actions - dist.mean
-    inv_var = torch.exp(-2 * dist.log_std)  # (k, 4)
-    c = dist.shared_log_std.exp()  # (4,)
+    log_std, shared_log_std = dist.log_std, dist.shared_log_std
+    inv_var = dist.term("1 / s²", lambda: torch.exp(-2 * log_std))  # (k, 4)
+    c = dist.term("c", shared_log_std.exp)  # (4,)
     weighted = z * inv_var
     before = torch.cumsum(weighted, -2) - weighted  # Σ_{j<i} z_j / s_j²
-    precision = 1 + c * c * (torch.cumsum(inv_var, -2) - inv_var)  # P_i, (k, 4)
-    var = torch.exp(2 * dist.log_std) + c * c / precision
+    precision = dist.term(  # P_i, (k, 4)
+        "precision", lambda: 1 + c * c * (torch.cumsum(inv_var, -2) - inv_var)
+    )
+    var = dist.term("variance", lambda: torch.exp(2 * log_std) + c * c / precision)
     dev = z - c * c * before / precision
-    return (-0.5 * (dev * dev / var + torch.log(var)) - _HALF_LOG_2PI).sum(-1)
+    return (
+        -0.5 * (dev * dev / var + dist.term("log variance", lambda: torch.log(var))) - _HALF_LOG_2PI
+    ).sum(-1)
 
 
 def log_prob(dist: KStepGaussian, actions: Tensor) -> Tensor:

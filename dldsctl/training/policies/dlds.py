@@ -78,7 +78,10 @@ class DLDSPolicy(KStepPolicy):
         return list(self.eigen.values()) if self.eigen is not None else []
 
     def lds_matrices(self) -> Tensor:
-        """R_j of every global unit, (n, 3, 3) (Eq. 16-17)."""
+        """R_j of every global unit, (n, 3, 3) (Eq. 16-17); once a round while collecting."""
+        return self.once("lds matrices", self._build_lds_matrices)
+
+    def _build_lds_matrices(self) -> Tensor:
         e = self.eigen
         return lds.lds_matrix(lds.EigenParams(e["left"], e["log_sigma"], e["right"], e["lam"]))
 
