@@ -73,6 +73,9 @@ class Part:
 
 @dataclass
 class Decision:
+    """One claim under one profile: its verdict, the comparisons behind it (over all tasks
+    and per task, with each task's own verdict) and every run it read or lacked."""
+
     claim: Claim
     profile: str
     figure: Figure
@@ -82,10 +85,6 @@ class Decision:
     per_task: list[Part] = field(default_factory=list)
     task_verdicts: dict[str, str] = field(default_factory=dict)
     runs: list[ClaimRun] = field(default_factory=list)
-
-    @property
-    def carried_by(self) -> list[str]:
-        return [t for t, v in self.task_verdicts.items() if v == self.verdict]
 
     @property
     def seeds_needed(self) -> float | None:
