@@ -42,6 +42,20 @@ def test_run_writes_the_run_store_and_skips_when_done(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.slow
+def test_a_long_eager_run_is_told_of_the_compiled_step_when_it_starts(tmp_path):
+    """25 iterations (TINY's 500-step batches) are where compile=true pays: the command says
+    so as it starts the run; once the run is finished, the same command has nothing to start
+    and says nothing of it."""
+    first = tiny_run(tmp_path, "--algo ppo --task reach-v2 --steps 12500")
+    assert first.returncode == 0, first.stderr
+    said = " ".join(first.stdout.split())
+    assert "this run is eager and 25 iterations or longer: --set compile=true" in said
+    again = tiny_run(tmp_path, "--algo ppo --task reach-v2 --steps 12500")
+    assert again.returncode == 0, again.stderr
+    assert "compile=true" not in again.stdout
+
+
 def test_same_config_and_seed_give_identical_metrics_in_two_processes(tmp_path):
     for name in ("a", "b"):
         res = dldsctl(

@@ -61,6 +61,10 @@ def run(
     never stops the others (its traceback is in its error.log; the exit code is then 1).
     Ctrl-C stops every run at a clean point (exit code 130); the same command resumes them.
 
+    A run of 25 iterations or more (125,000 env steps at the default batch) trains faster with
+    --set compile=true (a C++ compiler needed; other float rounding, so a variant of its own):
+    the command says so when it starts such a run eager (docs/performance.md).
+
     With demonstrations (--set demos=N or --demos FILE) a run starts its policy from them: the
     dLDS units from their fit, the actor by behaviour cloning (the best of bc_candidates clones
     in selection_episodes episodes), then PPO with a decaying demo term (docs/method.md); each
@@ -80,6 +84,11 @@ def run(
     notes = [note(from_, "re-running its config with today's")] if from_ is not None else []
     notes += [note(j.directory, "resuming it with today's") for j in job_list if j.resumes]
     warn([n for n in notes if n])
+    if from_ is None:
+        from dldsctl.runs.estimate import compile_advice
+
+        if advice := compile_advice([j.cfg for j in job_list if j.starts_afresh]):
+            console.print(advice)
     finish(make(job_list, execution, console))
 
 

@@ -134,8 +134,12 @@ def compile_advice(cfgs: list[dict[str, Any]]) -> str:
     ]
     if not long_eager:
         return ""
+    if len(runs) == 1:
+        which = "this run is"
+    else:
+        which = f"{len(long_eager)} of these runs " + ("is" if len(long_eager) == 1 else "are")
     return (
-        f"{len(long_eager)} of these runs are eager and {COMPILE_PAYS_AFTER} iterations or "
+        f"{which} eager and {COMPILE_PAYS_AFTER} iterations or "
         "longer: --set compile=true (a C++ compiler needed) makes a k-step policy's update "
         "about 4 times as fast once compiled, which pays for the compile after ~5 iterations "
         "(~25 on a cold cache); a variant of its own (other float rounding), so a profile "

@@ -50,6 +50,12 @@ class Job:
         files = RunDirectory(self.directory)
         return files.checkpoint.is_file() and not files.done.exists()
 
+    @property
+    def starts_afresh(self) -> bool:
+        """Whether the job starts its run from nothing (neither finished nor partial)."""
+        files = RunDirectory(self.directory)
+        return not files.checkpoint.is_file() and not files.done.exists()
+
 
 @dataclass
 class Outcome:
