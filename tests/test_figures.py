@@ -408,6 +408,27 @@ def test_a_task_still_being_run_is_left_out_of_the_aggregate_not_shrinking_the_o
     assert any("c: left out" in n and "no finished run" in n for n in scores.notes)
 
 
+def test_a_task_with_more_seeds_keeps_them_all_in_its_own_row():
+    """Ten seeds on one task and three on another (paper-setting's task_seeds): the across-task
+    statistics resample three runs a task, as rliable's matrices need; the task's own mean,
+    IQM and interval use all ten."""
+    from dldsctl.figures.statistics import per_task, score_set
+
+    learnt = [{"train": 1.0, "eval": 1.0}] + [{"train": 0.0, "eval": 0.0}] * 9
+    cells = {("hard", v): learnt for v in ("PPO", "dLDS")}
+    cells.update({("easy", v): [{"train": 0.5, "eval": 1.0}] * 3 for v in ("PPO", "dLDS")})
+    scores = score_set(cells, ["hard", "easy"], ["PPO", "dLDS"], {"hard": 10, "easy": 3})
+    assert scores.tasks == ["hard", "easy"] and scores.runs == 3 and scores.most_runs == 10
+    assert scores.scores["train"]["dLDS"].shape == (3, 2)
+    assert scores.task_scores("train", "dLDS", "hard").shape == (10,)
+    rows = {(r["task"], r["variant"], r["statistic"]): r for r in per_task(scores, "train", 200)}
+    hard = rows[("hard", "dLDS", "mean")]
+    assert hard["value"] == pytest.approx(0.1)  # one seed of ten, not one of the first three
+    assert hard["low"] == 0.0 and hard["high"] < 0.4  # three runs would give [0, 1]
+    assert rows[("easy", "PPO", "mean")]["value"] == 0.5
+    assert any("hard / dLDS: 7 run(s)" in n and "per-task statistics" in n for n in scores.notes)
+
+
 @pytest.mark.slow
 def test_plot_and_status_work_from_outside_the_checkout(tmp_path, monkeypatch):
     """From another working directory the experiments file is the one beside --results (or

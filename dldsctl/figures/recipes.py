@@ -390,9 +390,15 @@ def _aggregate_markdown(
     """The aggregate tables as Markdown: a title and the measures' meaning, the per-task
     table, the across-tasks table, the improvement table and thresholds, the notes."""
     find = {(r["kind"], r["measure"], r["task"], r["variant"], r["statistic"]): r for r in rows}
-    lines = [
+    title = (
         f"{figure.name} ({profile}): final scores, rliable, 95% stratified-bootstrap CIs "
-        f"({reps} resamples), {len(scores.tasks)} task(s) × {scores.runs} run(s)",
+        f"({reps} resamples), {len(scores.tasks)} task(s) × {scores.runs} run(s)"
+    )
+    ragged = scores.most_runs > scores.runs
+    if ragged:
+        title += f" across tasks (per task every finished run, up to {scores.most_runs})"
+    lines = [
+        title,
         "",
         f"train: mean training success of the last {st.TRAIN_TAIL} iterations (the paper's "
         "fig. 2); eval: the last deterministic evaluation; norm. return: the average "
@@ -412,6 +418,7 @@ def _aggregate_markdown(
             f"with {scores.runs} runs a task, a task's IQM is its mean (a 25% trim of "
             f"{scores.runs} runs removes none); across tasks it trims "
             f"{len(scores.tasks) * scores.runs} runs"
+            + ("; a task with more runs is trimmed in its own row" if ragged else "")
         )
     lines += [""] + [f"note: {n}" for n in notes]
     return "\n".join(lines).rstrip()

@@ -65,14 +65,27 @@ def final_scores(frame: pd.DataFrame) -> dict[str, float]:
 @dataclass
 class ScoreSet:
     """Final scores of a figure's finished runs: ``scores[measure][variant]`` is a (runs,
-    tasks) matrix over ``tasks``, the same number of runs in every cell; ``notes`` says what
-    was left out to make it rectangular."""
+    tasks) matrix over ``tasks``, the same number of runs in every cell (what the statistics
+    across tasks resample); ``by_task[measure][variant][task]`` holds every finished run of
+    the cell (where a task has more seeds than another, the per-task statistics use them
+    all); ``notes`` says what was left out of which."""
 
     tasks: list[str]
     variants: list[str]
     scores: dict[str, dict[str, np.ndarray]]
     runs: int
     notes: list[str] = field(default_factory=list)
+    by_task: dict[str, dict[str, dict[str, np.ndarray]]] = field(default_factory=dict)
+
+    @property
+    def most_runs(self) -> int:
+        """The most finished runs of any cell (``runs`` where every cell has the same)."""
+        cells = [c for by_variant in self.by_task.values() for c in by_variant.values()]
+        return max((len(runs) for c in cells for runs in c.values()), default=self.runs)
+
+    def task_scores(self, measure: str, variant: str, task: str) -> np.ndarray:
+        """Every finished run's score of one cell, (runs,)."""
+        return self.by_task[measure][variant][task]
 
 
 def score_set(
@@ -106,20 +119,25 @@ def score_set(
         for v in variants:
             extra = len(cells[(t, v)]) - runs
             if extra:
-                notes.append(f"{t} / {v}: {extra} run(s) beyond the {runs} of every cell left out")
+                notes.append(
+                    f"{t} / {v}: {extra} run(s) beyond the {runs} of every cell are in the "
+                    "per-task statistics, not in those across tasks"
+                )
     scores: dict[str, dict[str, np.ndarray]] = {m: {} for m in MEASURES}
+    by_task: dict[str, dict[str, dict[str, np.ndarray]]] = {m: {} for m in MEASURES}
     for m in MEASURES:
         for v in variants:
-            columns = []
-            for t in kept:
-                values = [run.get(m, np.nan) for run in cells[(t, v)][:runs]]
-                columns.append(values)
-            matrix = np.array(columns, dtype=float).T  # (runs, tasks)
+            every = {t: np.array([run.get(m, np.nan) for run in cells[(t, v)]]) for t in kept}
+            matrix = np.array([every[t][:runs] for t in kept], dtype=float).T  # (runs, tasks)
             if np.isnan(matrix).any():
                 notes.append(f"{m}: {v} has runs without an evaluation; {m} left out for it")
                 continue
             scores[m][v] = matrix
-    return ScoreSet(kept, list(variants), scores, runs, notes)
+            by_task[m][v] = {
+                t: every[t] if not np.isnan(every[t]).any() else matrix[:, j]
+                for j, t in enumerate(kept)
+            }
+    return ScoreSet(kept, list(variants), scores, runs, notes, by_task)
 
 
 @contextmanager
@@ -147,10 +165,11 @@ def interval(
 
 
 def per_task(scores: ScoreSet, measure: str, reps: int = REPS) -> list[dict]:
-    """Per task and variant: mean and IQM of the final scores with 95% bootstrap CIs."""
+    """Per task and variant: mean and IQM of the final scores with 95% bootstrap CIs, over
+    every finished run of the cell."""
     rows = []
-    for j, task in enumerate(scores.tasks):
-        single = {v: m[:, j : j + 1] for v, m in scores.scores[measure].items()}
+    for task in scores.tasks:
+        single = {v: scores.task_scores(measure, v, task)[:, None] for v in scores.scores[measure]}
         if not single:
             continue
         both = interval(
