@@ -234,6 +234,15 @@ def reflow_help() -> None:
         command.help = _reflowed(command.help or inspect.getdoc(command.callback) or "")
 
 
+def _one_line_record(record: logging.LogRecord) -> bool:
+    """A library's log record as its message alone, without the traceback it may carry (e.g.
+    distributed's client, closing after the scheduler is lost, logs its cancelled tasks'):
+    dldsctl says in one line what such a failure means."""
+    if not record.name.startswith("dldsctl"):
+        record.exc_info = record.exc_text = record.stack_info = None
+    return True
+
+
 def main() -> None:
     """Entry point of the `dldsctl` console script.
 
@@ -245,6 +254,8 @@ def main() -> None:
 
     usable_streams()
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
+    for handler in logging.getLogger().handlers:
+        handler.addFilter(_one_line_record)
     signal.signal(signal.SIGTERM, _interrupt)
     try:
         check_mujoco_gl()

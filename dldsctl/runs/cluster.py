@@ -17,7 +17,6 @@ and it takes a second to load.
 from __future__ import annotations
 
 import contextlib
-import logging
 import os
 import shutil
 import tempfile
@@ -48,24 +47,6 @@ def run_id(job: Job) -> str:
     return f"dldsctl:{RunAddress.of(job.cfg).key}"
 
 
-class _OneLineRecords(logging.Filter):
-    """distributed's own log records as one line each: its client logs the tracebacks of its
-    internal tasks (a reconnect cancelled once the scheduler is gone) with the message, and
-    dldsctl reports what they mean (``LOST_SCHEDULER``) itself."""
-
-    def filter(self, record: logging.LogRecord) -> bool:
-        if record.name.startswith("distributed"):
-            record.exc_info = record.exc_text = record.stack_info = None
-        return True
-
-
-def _one_line_logs() -> None:
-    """Every handler of the root logger (``cli.app``'s) keeps distributed's records to one line."""
-    for handler in logging.getLogger().handlers:
-        if not any(isinstance(f, _OneLineRecords) for f in handler.filters):
-            handler.addFilter(_OneLineRecords())
-
-
 def connect(address: str | None, timeout: float = CONNECT_TIMEOUT):
     """A Client for ``address`` (or $DLDSCTL_SCHEDULER); UsageError if none answers in time."""
     address = address or os.environ.get(ENV_SCHEDULER)
@@ -75,7 +56,6 @@ def connect(address: str | None, timeout: float = CONNECT_TIMEOUT):
         from distributed import Client
     except ImportError:  # pragma: no cover - a dependency of dldsctl
         raise UsageError("--backend dask needs the 'distributed' package") from None
-    _one_line_logs()
     try:
         return Client(address, timeout=f"{timeout}s")
     except (OSError, TimeoutError, ValueError) as exc:
